@@ -1,0 +1,28 @@
+# Two commands do all the set-up on a fresh machine: `make test` and `make reports`.
+# Both build .venv when it is missing or when requirements.lock / pyproject.toml changed.
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+CORES   ?= 2
+PROFILE ?= tiny
+
+.PHONY: test reports venv clean-results
+
+venv: $(STAMP)
+
+$(STAMP): requirements.lock pyproject.toml
+	test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install --quiet --upgrade pip
+	# torch first, by its exact version: pip takes the CPU wheel on this disk (never torchvision).
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --no-deps -e .
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+reports: $(STAMP)
+	.venv/bin/snakemake --cores $(CORES) --config profile=$(PROFILE) -- reports/all
+
+clean-results:
+	rm -rf results/$(PROFILE) reports/$(PROFILE)

@@ -1,0 +1,100 @@
+# SocialNav-MoE reproduction: one config, three profiles. Validated against
+# workflow/schemas/config.schema.yaml when the Snakefile loads (an unknown key or a bad value
+# stops with one line naming it). Choose a profile with `--config profile=smoke|tiny|paper`.
+profile: tiny
+
+# Phrases that mark the action question of a dialogue (case-insensitive regular expressions).
+# Used to find the action turn of raw LLaVA / SNEI files that carry no meta.turn_kinds.
+action_question:
+  - "what should the robot do( next)?"
+  - "what action should the robot (take|do|perform)"
+  - "what (is|would be) the robot'?s? next (action|move|step)"
+  - "how should the robot (move|proceed|navigate)"
+
+profiles:
+  smoke:             # CI: seconds per rule
+    seeds: [0]
+    data:
+      source: synthetic
+      n_train: 24
+      n_test: 8
+      image_size: 32
+      pretrain_scenes: 400
+      seed: 1009
+    augment: {seed: 17, copies: 1}
+
+  tiny:              # default: any laptop, CPU; the paper's split sizes
+    seeds: [0, 1, 2]
+    data:
+      source: synthetic
+      n_train: 265
+      n_test: 60
+      image_size: 64
+      pretrain_scenes: 20000
+      seed: 2026
+    augment: {seed: 17, copies: 1}
+
+  paper:             # GPU cluster: real SNEI and the paper's checkpoints
+    seeds: [0]
+    data:
+      source: snei
+      snei:
+        annotations: data/SNEI/snei_llava.json   # LLaVA-format JSON array or JSON Lines
+        images: data/SNEI/images
+        n_test: 60                               # random split of the 325 images ...
+        split_seed: 0
+        test_ids: null                           # ... or a file with one test id per line
+    augment: {seed: 17, copies: 1}
+
+# The paper's final SocialNav-MoE (Sections IV-A, IV-C).
+final:
+  slm: phi
+  vision: siglip
+  vision_frozen: true
+  turns: multi
+  dataset: augmented
+  rft: gspo-ssr                # none | dpo | <grpo|gspo>-<hard|char|ssr>, or {method, reward}
+  moe: {experts: 4, top_k: 1}
+
+# Every table of the paper as overrides of `final`. Rows that differ only by a recipe
+# already listed are the same job (the DAG is the union of all recipes).
+ablations:
+  table1_efficiency:
+    - {}
+  table2_accuracy:
+    - {dataset: original}
+    - {dataset: augmented}
+  table3_slm:                  # SigLIP, without RFT
+    - {slm: phi, rft: none}
+    - {slm: qwen, rft: none}
+    - {slm: stablelm, rft: none}
+  table4_topk:                 # without RFT
+    - {rft: none, moe: {experts: 1, top_k: 1}}
+    - {rft: none, moe: {experts: 2, top_k: 1}}
+    - {rft: none, moe: {experts: 2, top_k: 2}}
+    - {rft: none, moe: {experts: 3, top_k: 1}}
+    - {rft: none, moe: {experts: 3, top_k: 2}}
+    - {rft: none, moe: {experts: 3, top_k: 3}}
+    - {rft: none, moe: {experts: 4, top_k: 1}}
+    - {rft: none, moe: {experts: 4, top_k: 2}}
+    - {rft: none, moe: {experts: 4, top_k: 3}}
+    - {rft: none, moe: {experts: 4, top_k: 4}}
+  table5_vision:               # 4 experts top-1, without RFT
+    - {vision: clip, rft: none}
+    - {vision: siglip, rft: none}
+  table6_vision_training:      # SigLIP, without RFT
+    - {vision_frozen: true, rft: none}
+    - {vision_frozen: false, rft: none}
+  table7_rft:                  # 4 experts top-1
+    - {rft: dpo}
+    - {rft: grpo-ssr}
+    - {rft: gspo-ssr}
+  table8_reward:               # GSPO
+    - {rft: gspo-hard}
+    - {rft: gspo-char}
+    - {rft: gspo-ssr}
+  table9_turns:
+    - {rft: none, turns: multi}
+    - {rft: none, turns: single}
+    - {rft: gspo-ssr, turns: multi}
+    - {rft: gspo-ssr, turns: single}

@@ -1,0 +1,3 @@
+from socialnav_moe.cli import main
+
+raise SystemExit(main())

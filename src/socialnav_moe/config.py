@@ -1,0 +1,184 @@
+"""Load and validate config.yaml; resolve recipes (the paper's ablations) into output paths.
+
+A *recipe* fixes every choice of one trained model (DESIGN.md): the language model, the vision
+encoder and whether it is frozen, single- or multi-turn, original or augmented data, the RFT
+method and reward, and the MoE size. Each ablation row is an override of the final recipe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from socialnav_moe.errors import InputError
+
+SCHEMA_FILE = "config.schema.yaml"
+RFT_METHODS = ("none", "dpo", "grpo", "gspo")
+REWARDS = ("hard", "char", "ssr")
+
+
+class ConfigError(InputError):
+    """A config value that the schema or a cross-field check rejects."""
+
+
+@lru_cache(maxsize=1)
+def schema() -> dict:
+    text = resources.files("socialnav_moe").joinpath(SCHEMA_FILE).read_text(encoding="utf-8")
+    return yaml.safe_load(text)
+
+
+def validate(cfg: dict, file: str | Path = "config.yaml") -> dict:
+    """Validate ``cfg`` against the schema; raise one ConfigError naming the first bad key."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(schema())
+    error = jsonschema.exceptions.best_match(validator.iter_errors(cfg))
+    if error is not None:
+        key = ".".join(str(p) for p in error.absolute_path) or "<top level>"
+        raise ConfigError(file, error.message, record=key)
+    for table, rows in cfg["ablations"].items():
+        for i, row in enumerate(rows):
+            moe = {**cfg["final"]["moe"], **row.get("moe", {})}
+            if moe["top_k"] > moe["experts"]:
+                raise ConfigError(file, f"top_k {moe['top_k']} > experts {moe['experts']}",
+                                  record=f"ablations.{table}.{i}.moe")
+    return cfg
+
+
+def load(path: str | Path = "config.yaml", overrides: dict | None = None) -> dict:
+    """Read, apply top-level ``overrides`` (e.g. ``{"profile": "smoke"}``) and validate."""
+    path = Path(path)
+    try:
+        cfg = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(path, f"cannot read config: {exc}".splitlines()[0]) from None
+    if not isinstance(cfg, dict):
+        raise ConfigError(path, "config must be a mapping")
+    cfg.update(overrides or {})
+    return validate(cfg, path)
+
+
+def profile_settings(cfg: dict, profile: str | None = None) -> dict:
+    """The settings block of one profile (the active one by default)."""
+    return cfg["profiles"][profile or cfg["profile"]]
+
+
+def parse_rft(value: str | dict) -> tuple[str, str | None]:
+    """``"gspo-ssr"`` or ``{"method": "gspo", "reward": "ssr"}`` -> ``("gspo", "ssr")``."""
+    if isinstance(value, dict):
+        method, reward = value["method"], value.get("reward")
+    else:
+        method, _, reward = value.partition("-")
+        reward = reward or None
+    if method not in RFT_METHODS:
+        raise ValueError(f"unknown RFT method {method!r}")
+    if method in ("grpo", "gspo") and reward not in REWARDS:
+        raise ValueError(f"RFT method {method} needs a reward in {REWARDS}, got {reward!r}")
+    if method in ("none", "dpo") and reward is not None:
+        raise ValueError(f"RFT method {method} takes no reward, got {reward!r}")
+    return method, reward
+
+
+@dataclasses.dataclass(frozen=True, order=True)
+class Recipe:
+    """One trained model of the paper; fields in the order of the path scheme."""
+
+    slm: str
+    vision: str
+    vision_frozen: bool
+    turns: str
+    dataset: str
+    rft: str  # slug: none | dpo | grpo-ssr | ...
+    experts: int
+    top_k: int
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Recipe":
+        method, reward = parse_rft(d["rft"])
+        return cls(slm=d["slm"], vision=d["vision"], vision_frozen=bool(d["vision_frozen"]),
+                   turns=d["turns"], dataset=d["dataset"],
+                   rft=method if reward is None else f"{method}-{reward}",
+                   experts=int(d["moe"]["experts"]), top_k=int(d["moe"]["top_k"]))
+
+    @property
+    def rft_method(self) -> str:
+        return parse_rft(self.rft)[0]
+
+    @property
+    def rft_reward(self) -> str | None:
+        return parse_rft(self.rft)[1]
+
+    @property
+    def backbone(self) -> str:
+        return f"{self.slm}-{self.vision}"
+
+    @property
+    def sft_setting(self) -> str:
+        return f"{'frozen' if self.vision_frozen else 'trained'}-{self.turns}-{self.dataset}"
+
+    @property
+    def moe_slug(self) -> str:
+        return f"moe-e{self.experts}k{self.top_k}"
+
+    @property
+    def slug(self) -> str:
+        return "/".join((self.backbone, self.sft_setting, self.rft, self.moe_slug))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def apply_override(final: dict, override: dict) -> Recipe:
+    """Recipe of one ablation row: the final recipe with the row's fields replaced."""
+    merged = {**final, **override}
+    merged["moe"] = {**final["moe"], **override.get("moe", {})}
+    return Recipe.from_dict(merged)
+
+
+def final_recipe(cfg: dict) -> Recipe:
+    return Recipe.from_dict(cfg["final"])
+
+
+def table_recipes(cfg: dict) -> dict[str, list[Recipe]]:
+    """Each table's rows as recipes, in the config's order."""
+    return {t: [apply_override(cfg["final"], row) for row in rows]
+            for t, rows in cfg["ablations"].items()}
+
+
+def all_recipes(cfg: dict) -> list[Recipe]:
+    """The union of the final recipe and every table's rows, each once, sorted."""
+    recipes = {final_recipe(cfg)}
+    for rows in table_recipes(cfg).values():
+        recipes.update(rows)
+    return sorted(recipes)
+
+
+# ----------------------------------------------------------------------------- paths
+def results_root(profile: str) -> Path:
+    return Path("results") / profile
+
+
+def data_dir(profile: str, dataset: str) -> Path:
+    """``results/<profile>/data/<original|augmented|pretrain>``."""
+    return results_root(profile) / "data" / dataset
+
+
+def run_dir(profile: str, recipe: Recipe, seed: int) -> Path:
+    """The final stage's folder of a recipe and seed (DESIGN.md path scheme)."""
+    return (results_root(profile) / recipe.backbone / recipe.sft_setting / f"seed{seed}" / "sft"
+            / recipe.rft / recipe.moe_slug)
+
+
+_ACTION_DEFAULT = [r"what should the robot do( next)?"]
+
+
+def action_question_regex(cfg: dict | None) -> re.Pattern:
+    """One case-insensitive pattern from the config's ``action_question`` phrases."""
+    phrases = (cfg or {}).get("action_question") or _ACTION_DEFAULT
+    return re.compile("|".join(f"(?:{p})" for p in phrases), re.IGNORECASE)

@@ -1,0 +1,124 @@
+# JSON Schema of config.yaml (workflow/schemas/config.schema.yaml links here, so that the
+# Snakefile and the package validate against one file).
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: socialnav-moe config
+type: object
+additionalProperties: false
+required: [profile, profiles, final, ablations]
+properties:
+  profile: {enum: [smoke, tiny, paper]}
+  action_question:
+    type: array
+    minItems: 1
+    items: {type: string, minLength: 1}
+  profiles:
+    type: object
+    additionalProperties: false
+    required: [smoke, tiny, paper]
+    properties:
+      smoke: {$ref: "#/$defs/profile"}
+      tiny: {$ref: "#/$defs/profile"}
+      paper: {$ref: "#/$defs/profile"}
+  final: {$ref: "#/$defs/recipe"}
+  ablations:
+    type: object
+    additionalProperties: false
+    properties:
+      table1_efficiency: {$ref: "#/$defs/rows"}
+      table2_accuracy: {$ref: "#/$defs/rows"}
+      table3_slm: {$ref: "#/$defs/rows"}
+      table4_topk: {$ref: "#/$defs/rows"}
+      table5_vision: {$ref: "#/$defs/rows"}
+      table6_vision_training: {$ref: "#/$defs/rows"}
+      table7_rft: {$ref: "#/$defs/rows"}
+      table8_reward: {$ref: "#/$defs/rows"}
+      table9_turns: {$ref: "#/$defs/rows"}
+
+$defs:
+  rows:
+    type: array
+    minItems: 1
+    items: {$ref: "#/$defs/override"}
+
+  rft:
+    oneOf:
+      - {type: string, pattern: "^(none|dpo|(grpo|gspo)-(hard|char|ssr))$"}
+      - type: object
+        additionalProperties: false
+        required: [method]
+        properties:
+          method: {enum: [none, dpo, grpo, gspo]}
+          reward: {enum: [hard, char, ssr, null]}
+
+  moe:
+    type: object
+    additionalProperties: false
+    required: [experts, top_k]
+    properties:
+      experts: {type: integer, minimum: 1, maximum: 16}
+      top_k: {type: integer, minimum: 1, maximum: 16}
+
+
+  recipe:                      # a full recipe: every field of an override, all required
+    allOf:
+      - {$ref: "#/$defs/override"}
+      - required: [slm, vision, vision_frozen, turns, dataset, rft, moe]
+
+  override:
+    type: object
+    additionalProperties: false
+    properties:
+      slm: {enum: [phi, qwen, stablelm]}
+      vision: {enum: [siglip, clip]}
+      vision_frozen: {type: boolean}
+      turns: {enum: [multi, single]}
+      dataset: {enum: [original, augmented]}
+      rft: {$ref: "#/$defs/rft"}
+      moe: {$ref: "#/$defs/moe"}
+
+  profile:
+    type: object
+    additionalProperties: false
+    required: [seeds, data, augment]
+    properties:
+      seeds:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {type: integer, minimum: 0}
+      data: {$ref: "#/$defs/data"}
+      augment:
+        type: object
+        additionalProperties: false
+        required: [seed, copies]
+        properties:
+          seed: {type: integer, minimum: 0}
+          copies: {type: integer, minimum: 1, maximum: 8}
+
+  data:
+    type: object
+    required: [source]
+    oneOf:
+      - additionalProperties: false
+        required: [source, n_train, n_test, image_size, pretrain_scenes, seed]
+        properties:
+          source: {const: synthetic}
+          n_train: {type: integer, minimum: 1}
+          n_test: {type: integer, minimum: 1}
+          image_size: {type: integer, minimum: 16, maximum: 1024}
+          pretrain_scenes: {type: integer, minimum: 0}
+          seed: {type: integer, minimum: 0}
+      - additionalProperties: false
+        required: [source, snei]
+        properties:
+          source: {const: snei}
+          snei:
+            type: object
+            additionalProperties: false
+            required: [annotations, images, n_test, split_seed]
+            properties:
+              annotations: {type: string, minLength: 1}
+              images: {type: string, minLength: 1}
+              n_test: {type: integer, minimum: 1}
+              split_seed: {type: integer, minimum: 0}
+              test_ids: {type: [string, "null"]}

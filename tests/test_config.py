@@ -1,0 +1,70 @@
+import copy
+
+import pytest
+
+from socialnav_moe import config as C
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return C.load("config.yaml")
+
+
+def test_repo_config_is_valid_and_has_every_table(cfg):
+    assert set(cfg["ablations"]) == {f"table{i}_{n}" for i, n in [
+        (1, "efficiency"), (2, "accuracy"), (3, "slm"), (4, "topk"), (5, "vision"),
+        (6, "vision_training"), (7, "rft"), (8, "reward"), (9, "turns")]}
+
+
+def test_table_keys_match_paper_results(cfg):
+    import yaml
+    from importlib import resources
+    paper = yaml.safe_load(resources.files("socialnav_moe").joinpath("paper_results.yaml").read_text())
+    tables = {k for k in paper if k.startswith("table")}
+    assert tables == set(cfg["ablations"])
+
+
+def test_unknown_key_is_named(cfg):
+    bad = copy.deepcopy(cfg)
+    bad["profiles"]["tiny"]["data"]["n_trian"] = 3
+    with pytest.raises(C.ConfigError) as err:
+        C.validate(bad)
+    assert "profiles.tiny.data" in str(err.value)
+
+
+def test_bad_value_is_named(cfg):
+    bad = copy.deepcopy(cfg)
+    bad["ablations"]["table7_rft"][0]["rft"] = "ppo-ssr"
+    with pytest.raises(C.ConfigError) as err:
+        C.validate(bad)
+    assert "ablations.table7_rft.0.rft" in str(err.value)
+
+
+def test_top_k_above_experts_is_rejected(cfg):
+    bad = copy.deepcopy(cfg)
+    bad["ablations"]["table4_topk"].append({"moe": {"experts": 2, "top_k": 3}})
+    with pytest.raises(C.ConfigError, match="top_k 3 > experts 2"):
+        C.validate(bad)
+
+
+def test_recipes_share_prefixes(cfg):
+    recipes = C.all_recipes(cfg)
+    assert len(recipes) == len(set(recipes)) == 22
+    final = C.final_recipe(cfg)
+    assert str(C.run_dir("tiny", final, 0)) == (
+        "results/tiny/phi-siglip/frozen-multi-augmented/seed0/sft/gspo-ssr/moe-e4k1")
+    t4 = C.table_recipes(cfg)["table4_topk"]
+    assert {r.rft for r in t4} == {"none"} and len({r.moe_slug for r in t4}) == 10
+
+
+@pytest.mark.parametrize("value, parsed", [
+    ("none", ("none", None)), ("dpo", ("dpo", None)), ("gspo-ssr", ("gspo", "ssr")),
+    ({"method": "grpo", "reward": "hard"}, ("grpo", "hard"))])
+def test_parse_rft(value, parsed):
+    assert C.parse_rft(value) == parsed
+
+
+@pytest.mark.parametrize("value", ["gspo", "dpo-ssr", {"method": "grpo"}])
+def test_parse_rft_rejects(value):
+    with pytest.raises(ValueError):
+        C.parse_rft(value)

@@ -1,0 +1,1 @@
+../../src/socialnav_moe/config.schema.yaml
