@@ -22,6 +22,10 @@ profiles:
       pretrain_scenes: 400
       seed: 1009
     augment: {seed: 17, copies: 1}
+    model:
+      vision: {image_size: 32, patch: 8, hidden: 32, layers: 2, heads: 2, intermediate: 128}
+      text: {hidden: 64, layers: 2, heads: 2, intermediate: 256, vocab_size: 512, max_positions: 512}
+    pretrain_vision: {steps: 60, batch_size: 64, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 32, seed: 5}
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
     seeds: [0, 1, 2]
@@ -33,6 +37,10 @@ profiles:
       pretrain_scenes: 20000
       seed: 2026
     augment: {seed: 17, copies: 1}
+    model:
+      vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
+      text: {hidden: 128, layers: 4, heads: 4, intermediate: 512, vocab_size: 1024, max_positions: 512}
+    pretrain_vision: {steps: 3000, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]
@@ -45,6 +53,13 @@ profiles:
         split_seed: 0
         test_ids: null                           # ... or a file with one test id per line
     augment: {seed: 17, copies: 1}
+    model:
+      checkpoints:
+        siglip: google/siglip-so400m-patch14-384
+        clip: openai/clip-vit-large-patch14-336
+        phi: microsoft/phi-2
+        qwen: Qwen/Qwen1.5-1.8B
+        stablelm: stabilityai/stablelm-2-1_6b
 
 # The paper's final SocialNav-MoE (Sections IV-A, IV-C).
 final:

@@ -64,6 +64,16 @@ def _augment(p):
     p.add_argument("--out", required=True, help="augmented dataset folder to write")
 
 
+@command("pretrain-vision", "socialnav_moe.train.pretrain_vision:main",
+         "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)")
+def _pretrain_vision(p):
+    _profile_args(p)
+    p.add_argument("--vision", required=True, choices=["siglip", "clip"])
+    p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
+    p.add_argument("--data", required=True, help="SNEI-like dataset folder, for the linear probe")
+    p.add_argument("--out", required=True, help="output folder: tower/ (safetensors), probe.json")
+
+
 @command("report-data", "socialnav_moe.report.dataset:main",
          "dataset report: example-scenes figure, augmentation figure, statistics table")
 def _report_data(p):

@@ -79,7 +79,7 @@ $defs:
   profile:
     type: object
     additionalProperties: false
-    required: [seeds, data, augment]
+    required: [seeds, data, augment, model]
     properties:
       seeds:
         type: array
@@ -87,6 +87,8 @@ $defs:
         uniqueItems: true
         items: {type: integer, minimum: 0}
       data: {$ref: "#/$defs/data"}
+      model: {$ref: "#/$defs/model"}
+      pretrain_vision: {$ref: "#/$defs/pretrain_vision"}
       augment:
         type: object
         additionalProperties: false
@@ -122,3 +124,55 @@ $defs:
               n_test: {type: integer, minimum: 1}
               split_seed: {type: integer, minimum: 0}
               test_ids: {type: [string, "null"]}
+
+  model:
+    type: object
+    additionalProperties: false
+    properties:
+      vision:                  # a tiny tower built from a transformers config (smoke/tiny)
+        type: object
+        additionalProperties: false
+        required: [image_size, patch, hidden, layers, heads, intermediate]
+        properties:
+          image_size: {type: integer, minimum: 8}
+          patch: {type: integer, minimum: 1}
+          hidden: {type: integer, minimum: 4}
+          layers: {type: integer, minimum: 1}
+          heads: {type: integer, minimum: 1}
+          intermediate: {type: integer, minimum: 4}
+      text:                    # a tiny language model built from a transformers config
+        type: object
+        additionalProperties: false
+        required: [hidden, layers, heads, intermediate, vocab_size, max_positions]
+        properties:
+          hidden: {type: integer, minimum: 4}
+          layers: {type: integer, minimum: 1}
+          heads: {type: integer, minimum: 1}
+          intermediate: {type: integer, minimum: 4}
+          vocab_size: {type: integer, minimum: 64}
+          max_positions: {type: integer, minimum: 64}
+      checkpoints:             # paper profile: hub names or local folders, per architecture
+        type: object
+        additionalProperties: false
+        required: [siglip, clip, phi, qwen, stablelm]
+        properties:
+          siglip: {type: string}
+          clip: {type: string}
+          phi: {type: string}
+          qwen: {type: string}
+          stablelm: {type: string}
+    oneOf:
+      - required: [vision, text]
+      - required: [checkpoints]
+
+  pretrain_vision:             # smoke/tiny: stand-in for the published encoders' pretraining
+    type: object
+    additionalProperties: false
+    required: [steps, batch_size, lr, weight_decay, caption_hidden, seed]
+    properties:
+      steps: {type: integer, minimum: 1}
+      batch_size: {type: integer, minimum: 2}
+      lr: {type: number, exclusiveMinimum: 0}
+      weight_decay: {type: number, minimum: 0}
+      caption_hidden: {type: integer, minimum: 4}
+      seed: {type: integer, minimum: 0}

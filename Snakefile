@@ -1,0 +1,27 @@
+# SocialNav-MoE reproduction: every stage of the paper as a rule (DESIGN.md).
+#   snakemake --cores 2 reports/all                       # the whole report, default profile
+#   snakemake --cores 2 --config profile=smoke reports/all
+import sys
+
+from socialnav_moe import config as C
+
+configfile: "config.yaml"
+
+try:
+    C.validate(config, workflow.configfiles[-1] if workflow.configfiles else "config.yaml")
+except C.ConfigError as err:
+    print(f"error: {err}", file=sys.stderr)
+    sys.exit(1)
+
+PROFILE = config["profile"]
+CONFIGFILE = workflow.configfiles[-1] if workflow.configfiles else "config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/data.smk"
+include: "workflow/rules/report.smk"
+
+
+rule all:
+    default_target: True
+    input: "reports/all"

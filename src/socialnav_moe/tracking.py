@@ -1,0 +1,89 @@
+"""MLflow: one run per job, tagged with rule, profile, recipe, seed and git commit.
+
+The store is ``$MLFLOW_TRACKING_URI`` when set (a tracking server on a cluster), else a local
+SQLite file ``results/mlflow.db`` (browse it with ``mlflow ui --backend-store-uri
+sqlite:///results/mlflow.db`` from the repository root). SQLite must be created once before
+parallel jobs write to it: the workflow's ``mlflow_store`` rule calls :func:`init_store`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import subprocess
+from pathlib import Path
+from typing import Iterator, Mapping
+
+DEFAULT_DB = Path("results") / "mlflow.db"
+ARTIFACTS = Path("results") / "mlartifacts"
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{DEFAULT_DB}"
+
+
+def experiment_name(profile: str) -> str:
+    return f"socialnav-moe-{profile}"
+
+
+@functools.lru_cache(maxsize=1)
+def git_commit() -> str:
+    """HEAD's hash, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def _experiment(mlflow, profile: str) -> str:
+    name = experiment_name(profile)
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    location = None if os.environ.get("MLFLOW_TRACKING_URI") else ARTIFACTS.resolve().as_uri()
+    return mlflow.create_experiment(name, artifact_location=location)
+
+
+def init_store(profiles: list[str]) -> None:
+    """Create the store's tables and one experiment per profile (run once, before jobs)."""
+    import mlflow
+
+    DEFAULT_DB.parent.mkdir(parents=True, exist_ok=True)
+    mlflow.set_tracking_uri(tracking_uri())
+    for profile in profiles:
+        _experiment(mlflow, profile)
+
+
+def _flatten(d: Mapping, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+@contextlib.contextmanager
+def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | None = None,
+        seed: int | None = None) -> Iterator[object]:
+    """An MLflow run for one job; yields the ``mlflow`` module for ``log_metric`` etc."""
+    import mlflow
+
+    mlflow.set_tracking_uri(tracking_uri())
+    tags = {"rule": rule, "profile": profile, "git_commit": git_commit()}
+    if recipe is not None:
+        tags["recipe"] = recipe
+    if seed is not None:
+        tags["seed"] = str(seed)
+    name = "/".join(str(x) for x in (rule, recipe, None if seed is None else f"seed{seed}") if x)
+    with mlflow.start_run(experiment_id=_experiment(mlflow, profile), run_name=name, tags=tags):
+        if params:
+            mlflow.log_params({k: str(v)[:500] for k, v in _flatten(params).items()})
+        yield mlflow

@@ -1,0 +1,27 @@
+# Data stage: synthetic SNEI-like set (smoke/tiny) or real SNEI (paper), then augmentation.
+
+DATA = "results/{profile}/data"
+
+
+if settings(PROFILE)["data"]["source"] == "synthetic":
+
+    rule synth:
+        output:
+            data=directory(f"{DATA}/original"),
+            pretrain=directory(f"{DATA}/pretrain"),
+        log: "results/{profile}/logs/synth.log",
+        shell: cli("synth") + " --out {output.data} --pretrain-out {output.pretrain} 2> {log}"
+
+else:
+
+    rule import_snei:
+        output: data=directory(f"{DATA}/original"),
+        log: "results/{profile}/logs/import_snei.log",
+        shell: cli("import-snei") + " --out {output.data} 2> {log}"
+
+
+rule augment:
+    input: f"{DATA}/original",
+    output: directory(f"{DATA}/augmented"),
+    log: "results/{profile}/logs/augment.log",
+    shell: cli("augment") + " --src {input} --out {output} 2> {log}"
