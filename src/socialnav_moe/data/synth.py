@@ -1,0 +1,167 @@
+"""``python -m socialnav_moe synth``: the synthetic SNEI-like set and the pretraining corpus.
+
+Every scene has its own random stream, ``SeedSequence(seed, spawn_key=(stream, index))``: the
+fine-tuning set (train first, then test) is stream 0 and the pretraining corpus stream 1, so the
+two never share a seed, and the output does not depend on how the work is split over processes.
+A pretraining scene equal to a fine-tuning scene is redrawn (spawn key ``(1, index, attempt)``).
+
+Outputs, each written whole or not at all:
+
+* ``OUT/{train,test}.jsonl`` + ``OUT/images/<id>.png``: LLaVA-layout records with ``meta``
+  (turn kinds, annotated and acceptable actions, norms, the scene).
+* ``PRE/captions.jsonl`` + ``PRE/images.npy`` (N x H x W x 3 uint8, same order).
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from socialnav_moe import io
+from socialnav_moe.data import conversations, render, scenes
+
+FINETUNE, PRETRAIN = 0, 1      # spawn-key streams
+CHUNK = 2500                   # pretraining scenes per worker task
+PROGRESS_EVERY = 5000
+
+
+def scene_rng(seed: int, stream: int, index: int, attempt: int = 0) -> np.random.Generator:
+    key = (stream, index) if attempt == 0 else (stream, index, attempt)
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def scene_key(scene: scenes.Scene) -> str:
+    """Equal for equal scenes (the dataclass repr names every field)."""
+    return repr(scene)
+
+
+def draw_scene(seed: int, stream: int, index: int,
+               taken: set[str] | frozenset[str]) -> tuple[scenes.Scene, np.random.Generator]:
+    """The scene of one index (and its rng, to go on drawing from), avoiding ``taken`` scenes."""
+    for attempt in itertools.count():
+        rng = scene_rng(seed, stream, index, attempt)
+        scene = scenes.sample_scene(rng)
+        if scene_key(scene) not in taken:
+            return scene, rng
+
+
+def _action(a: tuple[str, str]) -> dict:
+    return {"direction": a[0], "speed": a[1]}
+
+
+def finetune_record(scene: scenes.Scene, rng: np.random.Generator, rid: str) -> dict:
+    """One LLaVA-layout record with its meta (the scene state is never shown to the model)."""
+    analysis = scenes.analyse(scene)
+    action = scenes.annotate(analysis, rng)
+    turns, kinds = conversations.dialogue(scene, action, analysis.norms, rng)
+    return {"id": rid, "image": f"{rid}.png", "conversations": turns,
+            "meta": {"turn_kinds": kinds, "action": _action(action),
+                     "acceptable": [list(a) for a in analysis.acceptable],
+                     "norms": analysis.norms, "scene": scene.to_dict()}}
+
+
+def split_ids(n_train: int, n_test: int) -> list[str]:
+    return [f"train-{i:04d}" for i in range(n_train)] + [f"test-{i:04d}" for i in range(n_test)]
+
+
+def write_finetune(data: dict, out: Path) -> set[str]:
+    """Write the train/test set into ``out``; return the keys of its scenes."""
+    taken: set[str] = set()
+    records = {"train": [], "test": []}
+    (out / "images").mkdir(parents=True)
+    for i, rid in enumerate(split_ids(data["n_train"], data["n_test"])):
+        scene, rng = draw_scene(data["seed"], FINETUNE, i, taken)
+        taken.add(scene_key(scene))
+        records[rid.split("-")[0]].append(finetune_record(scene, rng, rid))
+        img = render.render(scene, data["image_size"])
+        Image.fromarray(img).save(out / "images" / f"{rid}.png", format="PNG")
+    for split, recs in records.items():
+        io.write_jsonl(out / f"{split}.jsonl", recs)
+    return taken
+
+
+def pretrain_chunk(job: tuple) -> list[dict]:
+    """Scenes ``start:stop`` of the corpus: fill their rows of the image file, return captions."""
+    seed, start, stop, size, npy, taken = job
+    images = np.load(npy, mmap_mode="r+")
+    width = max(5, len(str(images.shape[0] - 1)))
+    captions = []
+    for i in range(start, stop):
+        scene, rng = draw_scene(seed, PRETRAIN, i, taken)
+        analysis = scenes.analyse(scene)
+        captions.append({"id": f"pre-{i:0{width}d}",
+                         "caption": conversations.caption(scene, rng),
+                         "action": _action(scenes.annotate(analysis, rng)),
+                         "acceptable": [list(a) for a in analysis.acceptable]})
+        images[i] = render.render(scene, size)
+    images.flush()
+    return captions
+
+
+def write_pretrain(data: dict, out: Path, taken: set[str], workers: int) -> None:
+    """Write ``captions.jsonl`` and ``images.npy`` of the pretraining corpus into ``out``."""
+    n, size = data["pretrain_scenes"], data["image_size"]
+    out.mkdir(parents=True, exist_ok=True)
+    npy = out / "images.npy"
+    np.lib.format.open_memmap(npy, mode="w+", dtype=np.uint8, shape=(n, size, size, 3)).flush()
+    jobs = [(data["seed"], s, min(s + CHUNK, n), size, str(npy), frozenset(taken))
+            for s in range(0, n, CHUNK)]
+    captions: list[dict] = []
+    with _pool(workers if len(jobs) > 1 else 1) as pool:
+        for chunk in pool.imap(pretrain_chunk, jobs):
+            done = len(captions) + len(chunk)
+            if done // PROGRESS_EVERY > len(captions) // PROGRESS_EVERY or done == n:
+                print(f"synth: pretraining corpus {done}/{n} scenes", file=sys.stderr, flush=True)
+            captions += chunk
+    io.write_jsonl(out / "captions.jsonl", captions)
+
+
+class _Serial:
+    """A stand-in for a process pool of one."""
+
+    imap = staticmethod(map)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _pool(workers: int):
+    return multiprocessing.Pool(workers) if workers > 1 else _Serial()
+
+
+def generate(settings: dict, out: Path, pretrain_out: Path | None = None,
+             workers: int | None = None) -> None:
+    """Write a profile's synthetic set into ``out`` and its corpus into ``pretrain_out``."""
+    data = settings["data"]
+    workers = workers or min(2, os.cpu_count() or 1)
+    with io.atomic_path(out, is_dir=True) as tmp:
+        taken = write_finetune(data, Path(tmp))
+        if pretrain_out is not None:
+            with io.atomic_path(pretrain_out, is_dir=True) as pre:
+                write_pretrain(data, Path(pre), taken, workers)
+
+
+def main(args) -> int:
+    from socialnav_moe import config
+
+    cfg = config.load(args.config)
+    settings = config.profile_settings(cfg, args.profile)
+    if settings["data"].get("source", "synthetic") != "synthetic":
+        raise config.ConfigError(args.config, "profile data.source is not 'synthetic'",
+                                 record=f"profiles.{args.profile or cfg['profile']}.data.source")
+    pretrain = Path(args.pretrain_out) if args.pretrain_out else None
+    generate(settings, Path(args.out), pretrain)
+    n = settings["data"]
+    print(f"synth: {n['n_train']} train + {n['n_test']} test scenes -> {args.out}"
+          + (f"; {n['pretrain_scenes']} pretraining scenes -> {pretrain}" if pretrain else ""),
+          file=sys.stderr)
+    return 0
