@@ -26,6 +26,10 @@ profiles:
       vision: {image_size: 32, patch: 8, hidden: 32, layers: 2, heads: 2, intermediate: 128}
       text: {hidden: 64, layers: 2, heads: 2, intermediate: 256, vocab_size: 512, max_positions: 512}
     pretrain_vision: {steps: 60, batch_size: 64, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 32, seed: 5}
+    train:
+      align: {epochs: 1, lr: 1.0e-3, batch_size: 16, max_samples: 400, train_lm: true}
+      sft: {epochs: 2, lr: 2.0e-3, batch_size: 8}
+      moeft: {epochs: 1, lr: 5.0e-4, batch_size: 8, aux_loss_coef: 0.01, renormalize: false}
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
     seeds: [0, 1, 2]
@@ -41,6 +45,10 @@ profiles:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 128, layers: 4, heads: 4, intermediate: 512, vocab_size: 1024, max_positions: 512}
     pretrain_vision: {steps: 3000, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    train:
+      align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: 8000, train_lm: true}
+      sft: {epochs: 10, lr: 2.0e-3, batch_size: 16}
+      moeft: {epochs: 3, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]
@@ -60,6 +68,10 @@ profiles:
         phi: microsoft/phi-2
         qwen: Qwen/Qwen1.5-1.8B
         stablelm: stabilityai/stablelm-2-1_6b
+    train:                     # Section IV-A
+      align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false}
+      sft: {epochs: 20, lr: 2.0e-5, batch_size: 4}
+      moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false}
 
 # The paper's final SocialNav-MoE (Sections IV-A, IV-C).
 final:

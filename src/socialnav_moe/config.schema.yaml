@@ -79,7 +79,7 @@ $defs:
   profile:
     type: object
     additionalProperties: false
-    required: [seeds, data, augment, model]
+    required: [seeds, data, augment, model, train]
     properties:
       seeds:
         type: array
@@ -89,6 +89,7 @@ $defs:
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}
+      train: {$ref: "#/$defs/train"}
       augment:
         type: object
         additionalProperties: false
@@ -176,3 +177,27 @@ $defs:
       weight_decay: {type: number, minimum: 0}
       caption_hidden: {type: integer, minimum: 4}
       seed: {type: integer, minimum: 0}
+
+  stage:                       # optimiser settings of one training stage
+    type: object
+    required: [epochs, lr, batch_size]
+    properties:
+      epochs: {type: number, exclusiveMinimum: 0}
+      lr: {type: number, exclusiveMinimum: 0}
+      batch_size: {type: integer, minimum: 1}
+      max_samples: {type: [integer, "null"], minimum: 1}
+      weight_decay: {type: number, minimum: 0}
+      warmup_ratio: {type: number, minimum: 0, maximum: 1}
+      aux_loss_coef: {type: number, minimum: 0}
+      renormalize: {type: boolean}
+      train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
+      gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+
+  train:
+    type: object
+    additionalProperties: false
+    required: [align, sft, moeft]
+    properties:
+      align: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      sft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}

@@ -97,7 +97,7 @@ def examples_figure(folder: Path, records: list[dict], path: Path, n: int = 3) -
     import matplotlib.pyplot as plt
 
     picks = records[:: max(1, len(records) // n)][:n]
-    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 9.5), gridspec_kw={"height_ratios": [1, 2.3]})
+    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 7.4), gridspec_kw={"height_ratios": [1, 1.55]})
     for col, rec in zip(axes.T, picks):
         col[0].imshow(_image(folder, rec), interpolation="nearest")
         col[0].set_title(rec["id"], fontsize=9)
