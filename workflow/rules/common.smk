@@ -9,7 +9,8 @@ PY = f"{os.environ.get('SOCIALNAV_PYTHON', sys.executable)} -m socialnav_moe"
 
 def cli(stage):
     """The shell prefix of one stage: its subcommand with the workflow's config and profile."""
-    return f"{PY} {stage} --config {CONFIGFILE} --profile {{wildcards.profile}}"
+    return (f"OMP_NUM_THREADS={{threads}} {PY} {stage} --config {CONFIGFILE}"
+            " --profile {wildcards.profile}")
 
 
 def settings(profile):

@@ -1,0 +1,125 @@
+# Training: foundation stages once per profile (tokenizer, vision pretraining, Step I
+# alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (DESIGN.md).
+
+STORE = "results/mlflow.db"
+RUN = "results/{profile}/{slm}-{vision}/{frozen}-{turns}-{dataset}/seed{seed}/sft"
+
+wildcard_constraints:
+    slm="phi|qwen|stablelm",
+    vision="siglip|clip",
+    frozen="frozen|trained",
+    turns="multi|single",
+    dataset="original|augmented",
+    seed=r"\d+",
+    rft="none|dpo|(grpo|gspo)-(hard|char|ssr)",
+    experts=r"\d+",
+    top_k=r"\d+",
+
+
+def synthetic(wildcards):
+    return settings(wildcards.profile)["data"]["source"] == "synthetic"
+
+
+def foundation_inputs(wildcards):
+    """Step I's inputs: the corpus, plus (smoke/tiny) the tokenizer and the pretrained tower."""
+    if not synthetic(wildcards):
+        return {}
+    return {"tower": f"results/{wildcards.profile}/{wildcards.vision}/pretrain_vision",
+            "tokenizer": f"results/{wildcards.profile}/tokenizer"}
+
+
+def foundation_args(wildcards, input):
+    return f"--tower {input.tower} --tokenizer {input.tokenizer}" if synthetic(wildcards) else ""
+
+
+def recipe_slug(w):
+    return f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}/{w.rft}/moe-e{w.experts}k{w.top_k}"
+
+
+def moeft_init(w):
+    """MoE fine-tuning starts from the RFT-enhanced model, or the SFT model without RFT."""
+    run = RUN.format(**w)
+    return f"{run}/model" if w.rft == "none" else f"{run}/{w.rft}/model"
+
+
+rule mlflow_store:
+    output: STORE,
+    run:
+        from socialnav_moe import tracking
+        tracking.init_store(list(config["profiles"]))
+
+
+rule tokenizer:
+    input:
+        data=f"{DATA}/augmented",
+        corpus=f"{DATA}/pretrain",
+        store=ancient(STORE),
+    output: directory("results/{profile}/tokenizer"),
+    log: "results/{profile}/logs/tokenizer.log",
+    shell: cli("tokenizer") + " --data {input.data} --corpus {input.corpus} --out {output} 2> {log}"
+
+
+rule pretrain_vision:
+    input:
+        corpus=f"{DATA}/pretrain",
+        data=f"{DATA}/original",
+        store=ancient(STORE),
+    output: directory("results/{profile}/{vision}/pretrain_vision"),
+    log: "results/{profile}/logs/pretrain_vision-{vision}.log",
+    shell: cli("pretrain-vision") + " --vision {wildcards.vision} --corpus {input.corpus}"
+           " --data {input.data} --out {output} 2> {log}"
+
+
+rule align:
+    input:
+        unpack(foundation_inputs),
+        corpus=f"{DATA}/pretrain",
+        store=ancient(STORE),
+    output: directory("results/{profile}/{slm}-{vision}/align/model"),
+    params: foundation=foundation_args,
+    log: "results/{profile}/logs/align-{slm}-{vision}.log",
+    shell: cli("align") + " --slm {wildcards.slm} --vision {wildcards.vision} {params.foundation}"
+           " --corpus {input.corpus} --out {output} 2> {log}"
+
+
+rule sft:
+    input:
+        init="results/{profile}/{slm}-{vision}/align/model",
+        data=f"{DATA}/{{dataset}}",
+        store=ancient(STORE),
+    output: directory(f"{RUN}/model"),
+    params:
+        frozen=lambda w: str(w.frozen == "frozen").lower(),
+        recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}",
+    log: f"{RUN}/sft.log",
+    shell: cli("sft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
+           " --vision-frozen {params.frozen} --seed {wildcards.seed} --recipe {params.recipe}"
+           " --out {output} 2> {log}"
+
+
+rule moeft:
+    input:
+        init=moeft_init,
+        data=f"{DATA}/{{dataset}}",
+        store=ancient(STORE),
+    output: directory(f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}/model"),
+    params: recipe=recipe_slug,
+    log: f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}/moeft.log",
+    shell: cli("moeft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
+           " --experts {wildcards.experts} --top-k {wildcards.top_k} --seed {wildcards.seed}"
+           " --recipe {params.recipe} --out {output} 2> {log}"
+
+
+def model_targets(profile, rft_methods=None):
+    """The MoEFT model folder of every recipe and seed (optionally only some RFT methods)."""
+    return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
+            for s in settings(profile)["seeds"]
+            if rft_methods is None or r.rft_method in rft_methods]
+
+
+rule final_model:
+    input: [f"{C.run_dir(PROFILE, C.final_recipe(config), s)}/model" for s in settings(PROFILE)["seeds"]],
+
+
+rule models_without_rft:
+    input: model_targets(PROFILE, rft_methods={"none"}),
