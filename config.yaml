@@ -30,6 +30,10 @@ profiles:
       align: {epochs: 1, lr: 1.0e-3, batch_size: 16, max_samples: 400, train_lm: true}
       sft: {epochs: 2, lr: 2.0e-3, batch_size: 8}
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 8, aux_loss_coef: 0.01, renormalize: false}
+      rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            max_completion_length: 24, max_prompts: 4, eval_samples: 2, dpo_beta: 0.1, dpo_batch_size: 2}
+    metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
     seeds: [0, 1, 2]
@@ -44,11 +48,15 @@ profiles:
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 128, layers: 4, heads: 4, intermediate: 512, vocab_size: 1024, max_positions: 512}
-    pretrain_vision: {steps: 3000, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    pretrain_vision: {steps: 1000, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:
       align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: 8000, train_lm: true}
       sft: {epochs: 10, lr: 2.0e-3, batch_size: 16}
       moeft: {epochs: 3, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
+      rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
+    metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]
@@ -72,6 +80,11 @@ profiles:
       align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false}
       sft: {epochs: 20, lr: 2.0e-5, batch_size: 4}
       moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false}
+      # RFT: 3 epochs, lr 2e-6, group size 8 (Sec. IV-A); beta, clip, temperature: GRPO/GSPO papers
+      rft: {epochs: 3, lr: 2.0e-6, batch_size: 16, num_generations: 8, steps_per_generation: 4, beta: 0.04,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
+    metrics: {ssr_model: bert-base-uncased, ssr_layers: 9}   # SSR: "a pretrained BERT encoder" (bert_score's layer for it)
 
 # The paper's final SocialNav-MoE (Sections IV-A, IV-C).
 final:

@@ -79,7 +79,7 @@ $defs:
   profile:
     type: object
     additionalProperties: false
-    required: [seeds, data, augment, model, train]
+    required: [seeds, data, augment, model, train, metrics]
     properties:
       seeds:
         type: array
@@ -90,6 +90,7 @@ $defs:
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}
       train: {$ref: "#/$defs/train"}
+      metrics: {$ref: "#/$defs/metrics"}
       augment:
         type: object
         additionalProperties: false
@@ -196,8 +197,39 @@ $defs:
   train:
     type: object
     additionalProperties: false
-    required: [align, sft, moeft]
+    required: [align, sft, moeft, rft]
     properties:
       align: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       sft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      rft: {$ref: "#/$defs/rft_stage"}
+
+  rft_stage:                   # RFT (train/rft.py): GRPO / GSPO (TRL GRPOTrainer) and DPO
+    type: object
+    additionalProperties: false
+    required: [epochs, lr, batch_size, num_generations, beta, temperature, max_completion_length]
+    properties:
+      epochs: {type: number, exclusiveMinimum: 0}
+      lr: {type: number, exclusiveMinimum: 0}
+      batch_size: {type: integer, minimum: 2}          # completions per optimiser step (x num_generations)
+      num_generations: {type: integer, minimum: 2}     # group size G (paper: 8)
+      steps_per_generation: {type: integer, minimum: 1}  # optimiser steps per rollout batch
+      beta: {type: number, exclusiveMinimum: 0}        # KL coefficient of eq. 2
+      epsilon_grpo: {type: number, exclusiveMinimum: 0, maximum: 1}   # clip, token-level ratios
+      epsilon_gspo: {type: number, exclusiveMinimum: 0, maximum: 1}   # clip below 1, sequence ratios
+      epsilon_high_gspo: {type: number, exclusiveMinimum: 0, maximum: 1}  # clip above 1, sequence ratios
+      temperature: {type: number, exclusiveMinimum: 0}
+      max_completion_length: {type: integer, minimum: 1}
+      max_prompts: {type: [integer, "null"], minimum: 1}   # a fixed subset of the training prompts
+      eval_prompts: {type: [integer, "null"], minimum: 1}  # prompts of the before/after reward
+      eval_samples: {type: integer, minimum: 0}        # sampled answers per prompt, before/after
+      weight_decay: {type: number, minimum: 0}
+      dpo_beta: {type: number, exclusiveMinimum: 0}
+      dpo_batch_size: {type: integer, minimum: 1}
+
+  metrics:                     # scorers of the SSR reward (and the evaluation)
+    type: object
+    required: [ssr_model, ssr_layers]
+    properties:
+      ssr_model: {type: string, minLength: 1}          # "minilm" = the bundled all-MiniLM-L6-v2
+      ssr_layers: {type: integer, minimum: 1}

@@ -97,6 +97,30 @@ rule sft:
            " --out {output} 2> {log}"
 
 
+def rft_args(w):
+    method, reward = C.parse_rft(w.rft)
+    return f"--method {method}" + (f" --reward {reward}" if reward else "")
+
+
+rule rft:
+    input:
+        init=f"{RUN}/model",
+        data=f"{DATA}/{{dataset}}",
+        store=ancient(STORE),
+    output:
+        model=directory(f"{RUN}/{{rft}}/model"),
+        summary=f"{RUN}/{{rft}}/rft.json",
+    wildcard_constraints: rft="dpo|(grpo|gspo)-(hard|char|ssr)",
+    params:
+        method=rft_args,
+        frozen=lambda w: str(w.frozen == "frozen").lower(),
+        recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}/{w.rft}",
+    log: f"{RUN}/{{rft}}/rft.log",
+    shell: cli("rft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
+           " {params.method} --vision-frozen {params.frozen} --seed {wildcards.seed}"
+           " --recipe {params.recipe} --out $(dirname {output.model}) 2> {log}"
+
+
 rule moeft:
     input:
         init=moeft_init,
@@ -123,3 +147,7 @@ rule final_model:
 
 rule models_without_rft:
     input: model_targets(PROFILE, rft_methods={"none"}),
+
+
+rule models:
+    input: model_targets(PROFILE),

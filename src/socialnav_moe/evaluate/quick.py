@@ -1,0 +1,181 @@
+"""Quick action accuracy: a check used until the full evaluation stage exists.
+
+For every record of a split, the prompt is the image and the dialogue up to the action question,
+with the *ground-truth* earlier answers (multi-turn; ``turns="single"``: the action question
+alone, as a single-turn model was trained), then the greedy answer is generated, parsed by
+:func:`socialnav_moe.evaluate.actions.parse_action` and compared with ``meta.action``:
+exact (direction and speed), direction and speed accuracy. ``blank_images=True`` feeds a
+constant grey image instead of the scene (does the model use the image?).
+:func:`constant_answer_accuracy` scores the majority action of the training set on the test set.
+Generation is batched with left padding. ``history="generated"`` replaces the ground-truth earlier
+answers by the model's own (true multi-turn inference): with ground-truth history the earlier
+answers already describe the scene in words, so a model can answer the action question from the
+text alone, and the blank-image check then measures little; with generated history the
+description itself must come from the image.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from socialnav_moe.evaluate.actions import majority_action, parse_action, score
+
+GREY = 128
+
+
+def _truth(record: dict) -> tuple[str, str]:
+    a = record["meta"]["action"]
+    return a["direction"], a["speed"]
+
+
+def action_prompt(record: dict, turns: str = "multi") -> list[dict]:
+    """Chat messages up to (and including) the action question, without ``<image>``,
+    the earlier answers being the ground truth."""
+    from socialnav_moe.data import snei
+    from socialnav_moe.train.common import strip_image_token
+
+    pairs = snei.pairs(record)
+    k = snei.action_pair_index(record)
+    if turns == "single":
+        return [{"role": "user", "content": strip_image_token(pairs[k][0])}]
+    msgs = []
+    for q, a in pairs[:k]:
+        msgs += [{"role": "user", "content": strip_image_token(q)}, {"role": "assistant", "content": a}]
+    msgs.append({"role": "user", "content": strip_image_token(pairs[k][0])})
+    return msgs
+
+
+def _with_image(messages: list[dict], image) -> list[dict]:
+    """TRL's structured form: the image part before the first user text."""
+    out = [dict(m) for m in messages]
+    out[0] = {"role": "user", "content": [{"type": "image", "image": image},
+                                          {"type": "text", "text": out[0]["content"]}]}
+    for m in out[1:]:
+        m["content"] = [{"type": "text", "text": m["content"]}]
+    return out
+
+
+def _generate(model, processor, conversations: list[list[dict]], images: list, max_new_tokens: int,
+              batch_size: int) -> list[str]:
+    """Greedy next assistant turn of each conversation (batched, left padding)."""
+    import torch
+
+    tok = processor.tokenizer
+    old_side = tok.padding_side
+    answers: list[str] = []
+    try:
+        tok.padding_side = "left"
+        for i in range(0, len(conversations), batch_size):
+            batch = [_with_image(c, img) for c, img in zip(conversations[i:i + batch_size],
+                                                         images[i:i + batch_size])]
+            inputs = processor.apply_chat_template(
+                batch, add_generation_prompt=True, tokenize=True, return_dict=True,
+                return_tensors="pt", processor_kwargs={"padding": True, "padding_side": "left"})
+            inputs = {k: v.to(model.device) for k, v in inputs.items()}
+            with torch.no_grad():
+                out = model.generate(**inputs, do_sample=False, max_new_tokens=max_new_tokens,
+                                     pad_token_id=tok.pad_token_id, eos_token_id=tok.eos_token_id)
+            new = out[:, inputs["input_ids"].shape[1]:]
+            answers += [t.strip() for t in tok.batch_decode(new, skip_special_tokens=True)]
+    finally:
+        tok.padding_side = old_side
+    return answers
+
+
+def _images(records: list[dict], images_dir: str | Path, blank_images: bool) -> list:
+    import numpy as np
+    from PIL import Image
+
+    from socialnav_moe.train.common import load_image
+
+    out = []
+    for rec in records:
+        img = load_image(images_dir, rec["image"])
+        if blank_images:
+            img = Image.fromarray(np.full((img.height, img.width, 3), GREY, dtype=np.uint8))
+        out.append(img)
+    return out
+
+
+def generate_answers(model, processor, records: list[dict], images_dir: str | Path, *,
+                     turns: str = "multi", blank_images: bool = False, max_new_tokens: int = 40,
+                     batch_size: int = 16, history: str = "truth",
+                     history_max_new_tokens: int = 96) -> list[str]:
+    """Greedy action answers for ``records``.
+
+    ``history="truth"``: the earlier answers are the ground truth (teacher forcing);
+    ``"generated"``: the model answers every earlier question itself, turn by turn (true
+    multi-turn inference, as the paper evaluates), and the action question follows its own
+    answers. Ignored with ``turns="single"``.
+    """
+    from socialnav_moe.data import snei
+    from socialnav_moe.train.common import strip_image_token
+
+    images = _images(records, images_dir, blank_images)
+    if turns == "single" or history == "truth":
+        convs = [action_prompt(rec, turns) for rec in records]
+        return _generate(model, processor, convs, images, max_new_tokens, batch_size)
+    if history != "generated":
+        raise ValueError(f"history must be 'truth' or 'generated', got {history!r}")
+    convs = [[] for _ in records]
+    ks = [snei.action_pair_index(rec) for rec in records]
+    for t in range(max(ks) + 1):
+        idx = [i for i, k in enumerate(ks) if t <= k]
+        for i in idx:
+            convs[i].append({"role": "user", "content": strip_image_token(snei.pairs(records[i])[t][0])})
+        todo = [i for i in idx if t < ks[i]]
+        if todo:
+            said = _generate(model, processor, [convs[i] for i in todo], [images[i] for i in todo],
+                             history_max_new_tokens, batch_size)
+            for i, a in zip(todo, said):
+                convs[i].append({"role": "assistant", "content": a})
+    return _generate(model, processor, convs, images, max_new_tokens, batch_size)
+
+
+def action_accuracy(model_dir: str | Path, data_dir: str | Path, split: str = "test",
+                    blank_images: bool = False, max_new_tokens: int = 40, turns: str = "multi",
+                    batch_size: int = 16, return_answers: bool = False,
+                    history: str = "truth", history_max_new_tokens: int = 96) -> dict:
+    """``{"n", "exact", "direction", "speed"}`` of the model's greedy action answers on a split."""
+    from socialnav_moe.model import load
+    from socialnav_moe.train.common import load_split
+
+    model, processor = load(model_dir)
+    records = load_split(data_dir, split)
+    answers = generate_answers(model, processor, records, Path(data_dir) / "images", turns=turns,
+                               blank_images=blank_images, max_new_tokens=max_new_tokens,
+                               batch_size=batch_size, history=history,
+                               history_max_new_tokens=history_max_new_tokens)
+    result = score([parse_action(a) for a in answers], [_truth(r) for r in records])
+    result.update(split=split, blank_images=bool(blank_images), turns=turns,
+                  history=history if turns == "multi" else "none")
+    if return_answers:
+        result["answers"] = answers
+    return result
+
+
+def constant_answer_accuracy(train: list[dict], test: list[dict]) -> dict:
+    """Scores of always answering the training set's majority action on ``test``."""
+    action = majority_action(_truth(r) for r in train)
+    result = score([action] * len(test), [_truth(r) for r in test])
+    result["action"] = list(action)
+    return result
+
+
+def main(args) -> int:
+    from socialnav_moe.train.common import load_split, set_threads
+
+    set_threads()
+    result = action_accuracy(args.model, args.data, args.split, blank_images=args.blank_images,
+                             turns=args.turns, return_answers=True, history=args.history)
+    result["constant"] = constant_answer_accuracy(load_split(args.data, "train"),
+                                                  load_split(args.data, args.split))
+    text = json.dumps({k: v for k, v in result.items() if k != "answers"}, indent=2, sort_keys=True)
+    if args.out:
+        from socialnav_moe.io import write_json
+
+        write_json(args.out, result)
+    print(text)
+    return 0

@@ -1,0 +1,66 @@
+"""``python -m socialnav_moe sft``: Step II, supervised fine-tuning on the SNEI(-like) dialogues.
+
+Starts from the alignment model (``--init``, a model directory), trains on ``DATA/train.jsonl``
+with TRL's ``SFTTrainer``, the loss on the assistant answers only:
+
+* ``--turns multi``: each dialogue is one sample (the image, then all five question/answer
+  pairs; every answer is supervised in the context of the ground-truth history), the paper's
+  multi-turn context ``alpha_t``;
+* ``--turns single``: each question/answer pair is its own sample with the image and no history.
+
+The projector and the language model are always trained; the vision tower is frozen with
+``--vision-frozen true`` (bitwise unchanged) and trained with ``false``. Hyper-parameters:
+``profiles.<p>.train.sft``. Output: the model directory ``OUT``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from socialnav_moe import config
+
+
+def set_trainable(model, vision_frozen: bool) -> None:
+    from socialnav_moe.train.common import freeze, unfreeze
+
+    unfreeze(model)
+    if vision_frozen:
+        freeze(model.model.vision_tower)
+
+
+def main(args) -> int:
+    from socialnav_moe.train.common import Timer
+
+    timer = Timer()
+    from socialnav_moe import tracking
+    from socialnav_moe.model import load, save
+    from socialnav_moe.train import common
+
+    threads = common.set_threads()
+    common.quiet()
+    cfg = config.load(args.config)
+    profile = args.profile or cfg["profile"]
+    stage = common.stage_settings(cfg, profile, "sft")
+    seed = int(args.seed)
+    frozen = common.parse_bool(args.vision_frozen)
+    model, processor = load(args.init)
+    set_trainable(model, frozen)
+    counts = common.trainable_counts(model)
+    timer.mark("start")
+    records = common.load_split(args.data, "train", cfg)
+    rows = common.dialogue_rows(records, f"{args.data}/images", args.turns)
+    timer.mark("data")
+    params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "vision_frozen": frozen, "seed": seed,
+              "records": len(records), "samples": len(rows), "threads": threads, **counts,
+              "inputs": {"init": args.init, "data": args.data}}
+    with tracking.run("sft", profile, params=params, recipe=args.recipe, seed=seed) as ml:
+        timer.mark("start")
+        losses = common.train(model, processor, rows, stage, seed, ml=ml, timer=timer,
+                              max_steps=args.max_steps)
+        save(model, processor, args.out)
+        timer.mark("save")
+        times = timer.report("sft", ml)
+    print(f"sft: {len(rows)} samples ({args.turns}-turn, vision {'frozen' if frozen else 'trained'}), "
+          f"{len(losses)} steps, loss {losses[0][1]:.3f} -> {losses[-1][1]:.3f}; "
+          f"{times['total']:.0f}s -> {args.out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,267 @@
+"""Training stages on smoke sizes: loss mask, sample layout, what each stage trains, determinism,
+MoE round trip, MLflow runs, the quick action check. Everything runs in this process (the CLI
+handlers are called through ``cli.main``), a few optimiser steps each."""
+
+import copy
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("trl")
+
+from socialnav_moe import cli, config  # noqa: E402
+from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.evaluate import quick  # noqa: E402
+from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
+from socialnav_moe.model import load, save, upcycle  # noqa: E402
+from socialnav_moe.model.moe import MoEBlock, moe_blocks  # noqa: E402
+from socialnav_moe.train import common  # noqa: E402
+from socialnav_moe.train import pretrain_vision as pv  # noqa: E402
+
+CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
+
+
+def run_cli(*args) -> int:
+    return cli.main([str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    old = os.environ.get("MLFLOW_TRACKING_URI")
+    os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{root / 'mlflow.db'}"
+    cfg = config.load(CONFIG)
+    settings = copy.deepcopy(config.profile_settings(cfg, "smoke"))
+    settings["data"]["pretrain_scenes"] = 96
+    data, pre = root / "data", root / "pretrain"
+    synth.generate(settings, data, pre, workers=1)
+    assert run_cli("tokenizer", "--config", CONFIG, "--profile", "smoke", "--data", data,
+                   "--corpus", pre, "--out", root / "tok") == 0
+    tower = pv.build_tower("siglip", settings["model"]["vision"], seed=3)
+    tower.save_pretrained(str(root / "pv" / "tower"))
+    assert run_cli("align", "--config", CONFIG, "--profile", "smoke", "--slm", "phi",
+                   "--vision", "siglip", "--tower", root / "pv", "--tokenizer", root / "tok",
+                   "--corpus", pre, "--out", root / "align", "--max-steps", 2) == 0
+    yield {"root": root, "data": data, "pretrain": pre, "align": root / "align", "tower": tower,
+           "settings": settings}
+    if old is None:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    else:
+        os.environ["MLFLOW_TRACKING_URI"] = old
+
+
+def sft(env, out, frozen="true", seed=0, turns="multi", steps=3):
+    assert run_cli("sft", "--config", CONFIG, "--profile", "smoke", "--init", env["align"],
+                   "--data", env["data"], "--turns", turns, "--vision-frozen", frozen,
+                   "--seed", seed, "--out", out, "--max-steps", steps, "--recipe", "test") == 0
+    return load(out)[0]
+
+
+@pytest.fixture(scope="module")
+def sft_frozen(env):
+    out = env["root"] / "sft_frozen"
+    return out, sft(env, out)
+
+
+def state(model):
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def part(st, prefix):
+    return {k: v for k, v in st.items() if k.startswith(prefix)}
+
+
+def same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def records(env, split="train"):
+    return common.load_split(env["data"], split)
+
+
+def collate(processor, rows):
+    from trl.trainer.sft_trainer import DataCollatorForVisionLanguageModeling
+
+    ds = common.to_dataset(rows)
+    col = DataCollatorForVisionLanguageModeling(processor=processor, assistant_only_loss=True)
+    return col([ds[i] for i in range(len(rows))])
+
+
+def mlflow_runs(rule):
+    import mlflow
+
+    mlflow.set_tracking_uri(os.environ["MLFLOW_TRACKING_URI"])
+    runs = mlflow.search_runs(experiment_names=["socialnav-moe-smoke"])
+    return runs[runs["tags.rule"] == rule]
+
+
+def loss_history(run_id):
+    import mlflow
+
+    return [m.value for m in mlflow.tracking.MlflowClient().get_metric_history(run_id, "loss")]
+
+
+# ----------------------------------------------------------------------------- samples
+def test_loss_mask_covers_assistant_answers_only(env):
+    _, processor = load(env["align"])
+    recs = records(env)[:2]
+    rows = common.dialogue_rows(recs, env["data"] / "images", "multi")
+    batch = collate(processor, rows)
+    tok = processor.tokenizer
+    for i, rec in enumerate(recs):
+        labels = batch["labels"][i]
+        assert tok.decode(labels[labels != -100]) == "".join(a + "</s>" for _, a in snei.pairs(rec))
+        # the image tokens and every question are outside the loss
+        ids = batch["input_ids"][i]
+        assert (labels[ids == tok.convert_tokens_to_ids("<image>")] == -100).all()
+    assert batch["pixel_values"].shape[0] == 2
+
+
+def test_single_turn_samples_carry_no_history(env):
+    recs = records(env)[:3]
+    rows = common.dialogue_rows(recs, env["data"] / "images", "single")
+    pairs = [p for r in recs for p in snei.pairs(r)]
+    assert len(rows) == len(pairs) == 5 * len(recs)
+    for row, (q, a) in zip(rows, pairs):
+        assert [m["role"] for m in row["messages"]] == ["user", "assistant"]
+        assert row["messages"][0]["content"] == q.replace("<image>\n", "")
+        assert row["messages"][1]["content"] == a
+        assert len(row["images"]) == 1
+    multi = common.dialogue_rows(recs, env["data"] / "images", "multi")
+    assert len(multi) == 3 and len(multi[0]["messages"]) == 10
+    assert "<image>" not in json.dumps([r["messages"] for r in rows + multi])
+
+
+def test_generator_action_answers_parse_to_their_annotation(env):
+    for split in ("train", "test"):
+        for rec in records(env, split):
+            a = rec["meta"]["action"]
+            assert parse_action(snei.action_turn(rec)[1]) == (a["direction"], a["speed"])
+
+
+def test_processor_normalises_like_the_tower_was_pretrained(env):
+    from PIL import Image
+
+    _, processor = load(env["align"])
+    images = np.load(env["pretrain"] / "images.npy")[:3]
+    got = processor.image_processor([Image.fromarray(x) for x in images], return_tensors="pt")
+    assert torch.allclose(got["pixel_values"], pv.normalize_images(images, "siglip"), atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- stages
+def test_align_keeps_the_pretrained_tower_and_logs_the_loss(env):
+    model, _ = load(env["align"])
+    tower = {f"{k}": v for k, v in env["tower"].state_dict().items() if not k.startswith("head.")}
+    assert same(part(state(model), "model.vision_tower."),
+                {f"model.vision_tower.{k}": v for k, v in tower.items()})
+    run = mlflow_runs("align").iloc[-1]
+    assert len(loss_history(run["run_id"])) == 2
+    assert float(run["params.samples"]) > 0
+
+
+def test_frozen_tower_unchanged_projector_and_lm_trained(env, sft_frozen):
+    before = state(load(env["align"])[0])
+    after = state(sft_frozen[1])
+    assert same(part(before, "model.vision_tower."), part(after, "model.vision_tower."))
+    for prefix in ("model.multi_modal_projector.", "model.language_model.", "lm_head."):
+        assert not same(part(before, prefix), part(after, prefix)), prefix
+    run = mlflow_runs("sft").iloc[-1]
+    assert len(loss_history(run["run_id"])) == 3 and run["tags.recipe"] == "test"
+
+
+def test_trained_tower_changes(env):
+    before = state(load(env["align"])[0])
+    after = state(sft(env, env["root"] / "sft_trained", frozen="false"))
+    assert not same(part(before, "model.vision_tower."), part(after, "model.vision_tower."))
+
+
+def test_same_seed_same_weights(env, sft_frozen):
+    again = sft(env, env["root"] / "sft_again")
+    assert same(state(sft_frozen[1]), state(again))
+
+
+def test_single_turn_sft_runs(env):
+    sft(env, env["root"] / "sft_single", turns="single", steps=2)
+    run = mlflow_runs("sft").sort_values("start_time").iloc[-1]
+    assert run["params.turns"] == "single" and int(run["params.samples"]) == 5 * 24
+
+
+def test_moeft_trains_only_experts_and_routers(env, sft_frozen):
+    out = env["root"] / "moe"
+    assert run_cli("moeft", "--config", CONFIG, "--profile", "smoke", "--init", sft_frozen[0],
+                   "--data", env["data"], "--experts", 2, "--top-k", 1, "--seed", 0,
+                   "--out", out, "--max-steps", 3) == 0
+    after, _ = load(out)
+    assert len(moe_blocks(after)) == 1 and after.config.socialnav_moe["layers"] == [0]
+    start = load(sft_frozen[0])[0]
+    upcycle(start, experts=2, top_k=1, seed=0, aux_loss_coef=0.01)
+    b, a = state(start), state(after)
+    moe = [k for k in a if ".mlp.experts." in k or ".mlp.router." in k]
+    rest = [k for k in a if k not in moe]
+    assert moe and all(torch.equal(a[k], b[k]) for k in rest)
+    assert not all(torch.equal(a[k], b[k]) for k in moe if ".experts." in k)
+    assert not all(torch.equal(a[k], b[k]) for k in moe if ".router." in k)
+    run = mlflow_runs("moeft").iloc[-1]
+    from mlflow.tracking import MlflowClient
+
+    aux = MlflowClient().get_metric_history(run["run_id"], "aux_loss")
+    assert len(aux) == 3 and all(m.value > 0 for m in aux)
+
+
+def test_moe_model_reloads_with_identical_logits(env, sft_frozen, tmp_path):
+    model, processor = load(sft_frozen[0])
+    upcycle(model, experts=3, top_k=2, seed=1)
+    from socialnav_moe.model.moe import moe_blocks as blocks
+
+    import socialnav_moe.train.moeft as moeft
+
+    moeft.set_trainable(model)
+    rows = common.dialogue_rows(records(env)[:4], env["data"] / "images", "multi")
+    settings = {**common.STAGE_DEFAULTS, "epochs": 1, "lr": 1e-3, "batch_size": 2}
+    common.train(model, processor, rows, settings, seed=0, max_steps=2)
+    save(model, processor, tmp_path / "m")
+    again, _ = load(tmp_path / "m")
+    assert all(isinstance(b, MoEBlock) for b in blocks(again)) and len(blocks(again)) == 1
+    batch = collate(processor, rows[:2])
+    batch.pop("labels")
+    with torch.no_grad():
+        assert torch.equal(model.eval()(**batch).logits, again(**batch).logits)
+
+
+def test_quick_action_accuracy_and_constant_answer(env, sft_frozen):
+    res = quick.action_accuracy(sft_frozen[0], env["data"], max_new_tokens=8)
+    assert res["n"] == 8 and {"exact", "direction", "speed"} <= res.keys()
+    blank = quick.action_accuracy(sft_frozen[0], env["data"], blank_images=True,
+                                  max_new_tokens=4, turns="single")
+    assert blank["n"] == 8 and blank["blank_images"] and blank["turns"] == "single"
+    gen = quick.action_accuracy(sft_frozen[0], env["data"], max_new_tokens=4, history="generated",
+                                history_max_new_tokens=3, return_answers=True)
+    assert gen["n"] == 8 and gen["history"] == "generated" and len(gen["answers"]) == 8
+    train, test = records(env), records(env, "test")
+    const = quick.constant_answer_accuracy(train, test)
+    want = tuple(const["action"])
+    assert const["exact"] == np.mean([(r["meta"]["action"]["direction"], r["meta"]["action"]["speed"])
+                                      == want for r in test])
+
+
+def test_action_prompt_uses_ground_truth_history(env):
+    rec = records(env, "test")[0]
+    msgs = quick.action_prompt(rec)
+    k = snei.action_pair_index(rec)
+    assert len(msgs) == 2 * k + 1 and msgs[-1]["role"] == "user"
+    assert [m["content"] for m in msgs[1::2]] == [a for _, a in snei.pairs(rec)[:k]]
+    assert quick.action_prompt(rec, "single") == [msgs[-1]]
+
+
+def test_bad_data_stops_with_one_line_and_no_output(env, sft_frozen, tmp_path, capsys):
+    bad = tmp_path / "bad"
+    (bad / "images").mkdir(parents=True)
+    (bad / "train.jsonl").write_text('{"id": "x", "image": "missing.png", "conversations": []}\n')
+    code = run_cli("sft", "--config", CONFIG, "--profile", "smoke", "--init", env["align"],
+                   "--data", bad, "--seed", 0, "--out", tmp_path / "out")
+    assert code == 2 and not (tmp_path / "out").exists()
+    assert "train.jsonl" in capsys.readouterr().err
