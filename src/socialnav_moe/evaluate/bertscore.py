@@ -90,18 +90,23 @@ class BertScorer:
         return out
 
     def score(self, candidates: list[str], references: list[str]) -> Scores:
-        if len(candidates) != len(references):
-            raise ValueError(f"{len(candidates)} candidates but {len(references)} references")
-        embs = self.embed(list(candidates) + list(references))
-        cands, refs = embs[: len(candidates)], embs[len(candidates):]
-        ps, rs, fs = [], [], []
-        for (ce, cm), (re_, rm) in zip(cands, refs):
-            if not cm.any() or not rm.any():
-                ps.append(0.0), rs.append(0.0), fs.append(0.0)
-                continue
-            p, r = greedy_precision_recall(ce @ re_.T, cm, rm)
-            ps.append(float(p)), rs.append(float(r)), fs.append(float(f1(p, r)))
-        return Scores(ps, rs, fs)
+        return score_pairs(self.embed, candidates, references)
+
+
+def score_pairs(embed, candidates: list[str], references: list[str]) -> Scores:
+    """P, R, F1 of each (candidate, reference) pair from ``embed`` (texts -> (emb, content))."""
+    if len(candidates) != len(references):
+        raise ValueError(f"{len(candidates)} candidates but {len(references)} references")
+    embs = embed(list(candidates) + list(references))
+    cands, refs = embs[: len(candidates)], embs[len(candidates):]
+    ps, rs, fs = [], [], []
+    for (ce, cm), (re_, rm) in zip(cands, refs):
+        if not cm.any() or not rm.any():
+            ps.append(0.0), rs.append(0.0), fs.append(0.0)
+            continue
+        p, r = greedy_precision_recall(ce @ re_.T, cm, rm)
+        ps.append(float(p)), rs.append(float(r)), fs.append(float(f1(p, r)))
+    return Scores(ps, rs, fs)
 
 
 @functools.lru_cache(maxsize=4)

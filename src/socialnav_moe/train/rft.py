@@ -211,20 +211,9 @@ class CachedScorer:
         return out
 
     def score(self, candidates: list[str], references: list[str]):
-        from socialnav_moe.evaluate.bertscore import Scores, f1, greedy_precision_recall
+        from socialnav_moe.evaluate.bertscore import score_pairs
 
-        if len(candidates) != len(references):
-            raise ValueError(f"{len(candidates)} candidates but {len(references)} references")
-        embs = self.embed(list(candidates) + list(references))
-        cands, refs = embs[: len(candidates)], embs[len(candidates):]
-        ps, rs, fs = [], [], []
-        for (ce, cm), (re_, rm) in zip(cands, refs):
-            if not cm.any() or not rm.any():
-                ps.append(0.0), rs.append(0.0), fs.append(0.0)
-                continue
-            p, r = greedy_precision_recall(ce @ re_.T, cm, rm)
-            ps.append(float(p)), rs.append(float(r)), fs.append(float(f1(p, r)))
-        return Scores(ps, rs, fs)
+        return score_pairs(self.embed, candidates, references)
 
 
 def cached_scorer(model: str = "minilm", num_layers: int = 6) -> CachedScorer:
