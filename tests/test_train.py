@@ -265,3 +265,48 @@ def test_bad_data_stops_with_one_line_and_no_output(env, sft_frozen, tmp_path, c
                    "--data", bad, "--seed", 0, "--out", tmp_path / "out")
     assert code == 2 and not (tmp_path / "out").exists()
     assert "train.jsonl" in capsys.readouterr().err
+
+
+def test_clip_tower_loads_strictly_and_mismatch_is_an_input_error(env, tmp_path):
+    from transformers import AutoTokenizer
+
+    from socialnav_moe.errors import InputError
+    from socialnav_moe.train import align
+
+    vcfg = env["settings"]["model"]["vision"]
+    clip = pv.build_tower("clip", vcfg, seed=4)
+    clip.save_pretrained(str(tmp_path / "clip" / "tower"))
+    model, processor = align.build_tiny(env["settings"], "qwen", "clip", env["root"] / "tok",
+                                        tmp_path / "clip", seed=0)
+    got = {k: v for k, v in model.model.vision_tower.state_dict().items()}
+    assert same(got, dict(clip.state_dict()))
+    assert list(processor.image_processor.image_mean) == list(pv.IMAGE_MEAN_STD["clip"][0])
+    from PIL import Image
+
+    images = np.load(env["pretrain"] / "images.npy")[:2]
+    got = processor.image_processor([Image.fromarray(x) for x in images], return_tensors="pt")
+    assert torch.allclose(got["pixel_values"], pv.normalize_images(images, "clip"), atol=1e-5)
+    with pytest.raises(InputError, match="tower is clip"):
+        align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "clip", 0)
+    other = pv.build_tower("siglip", {**vcfg, "hidden": vcfg["hidden"] * 2}, seed=4)
+    other.save_pretrained(str(tmp_path / "wide" / "tower"))
+    with pytest.raises(InputError, match="hidden_size"):
+        align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "wide", 0)
+
+
+def test_llava_format_alignment_corpus(env, tmp_path):
+    from PIL import Image
+
+    (tmp_path / "images").mkdir()
+    recs = []
+    for i in range(3):
+        Image.fromarray(np.full((20, 20, 3), 40 * i, dtype=np.uint8)).save(tmp_path / "images" / f"{i}.png")
+        recs.append({"id": str(i), "image": f"{i}.png", "conversations": [
+            {"from": "human", "value": "<image>\nRender a clear and concise summary of the photo."},
+            {"from": "gpt", "value": f"caption {i}"}]})
+    (tmp_path / "chat.json").write_text(json.dumps(recs))
+    rows = common.caption_rows(tmp_path, max_samples=2)
+    assert len(rows) == 2 and rows[1]["messages"][1]["content"] == "caption 1"
+    assert rows[0]["messages"][0]["content"] == "Render a clear and concise summary of the photo."
+    npy_rows = common.caption_rows(env["pretrain"], max_samples=5)
+    assert len(npy_rows) == 5 and npy_rows[0]["images"][0].size == (32, 32)
