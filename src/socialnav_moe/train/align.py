@@ -105,20 +105,12 @@ def set_trainable(model, train_lm: bool) -> None:
 
 
 def main(args) -> int:
-    from socialnav_moe.train.common import Timer
-
-    timer = Timer()
-    from socialnav_moe import tracking
-    from socialnav_moe.model import save
     from socialnav_moe.train import common
 
-    threads = common.set_threads()
-    common.quiet()
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    settings = config.profile_settings(cfg, profile)
-    stage = common.stage_settings(cfg, profile, "align")
-    seed = int(args.seed)
+    ctx = common.stage_context(args, "align")
+    profile, seed = ctx.profile, ctx.seed
+    settings = config.profile_settings(ctx.cfg, profile)
+    stage = ctx.stage_settings()
     tiny = "text" in settings["model"]
     if tiny and (args.tokenizer is None or args.tower is None):
         raise InputError(args.config, f"profile {profile!r} builds its models here: align needs "
@@ -129,20 +121,15 @@ def main(args) -> int:
         model, processor = build_paper(settings, args.slm, args.vision, seed)
     set_trainable(model, bool(stage["train_lm"]))
     counts = common.trainable_counts(model)
-    timer.mark("start")
+    ctx.timer.mark("start")
     rows = common.caption_rows(args.corpus, stage["max_samples"])
-    timer.mark("data")
+    ctx.timer.mark("data")
     params = {"stage": stage, "slm": args.slm, "vision": args.vision, "seed": seed,
-              "samples": len(rows), "threads": threads, **counts,
+              "samples": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"tower": args.tower, "tokenizer": args.tokenizer, "corpus": args.corpus}}
-    with tracking.run("align", profile, params=params, recipe=f"{args.slm}-{args.vision}",
-                      seed=seed) as ml:
-        timer.mark("start")
-        losses = common.train(model, processor, rows, stage, seed, ml=ml, timer=timer,
-                              max_steps=args.max_steps)
-        save(model, processor, args.out)
-        timer.mark("save")
-        times = timer.report("align", ml)
+    losses, times = ctx.train_and_save(model, processor, rows, stage, params,
+                                       recipe=f"{args.slm}-{args.vision}", out=args.out,
+                                       max_steps=args.max_steps)
     first, last = (losses[0][1], losses[-1][1]) if losses else (float("nan"), float("nan"))
     print(f"align {args.slm}-{args.vision}: {len(rows)} captions, {len(losses)} steps, loss "
           f"{first:.3f} -> {last:.3f}, {counts['trainable']}/{counts['parameters']} trainable; "

@@ -1,16 +1,17 @@
-"""Shared pieces of the training stages (``align``, ``sft``, ``moeft``).
+"""Shared pieces of the training stages (``align``, ``sft``, ``moeft``; ``rft`` uses some).
 
-* **Rows** in TRL's conversational vision format, ``{"messages": [{"role", "content"}...],
-  "images": [PIL image]}``, with the literal ``<image>`` removed from the first user turn
-  (TRL's collator inserts the image placeholder before the first user text itself):
-  :func:`dialogue_rows` (``turns="multi"``: one sample per dialogue, every assistant answer
-  supervised; ``turns="single"``: one sample per question/answer pair, no history, the image
-  with every sample) and :func:`caption_rows` (Step I: instruction + caption).
+* **Stage set-up** (:func:`stage_context`): the preamble every stage handler runs first (the
+  timer, torch threads, no progress bars, the config and profile, the seed), returning a
+  :class:`StageContext` that also opens the stage's MLflow run and, for the SFT-style stages,
+  trains and saves the model in it (:meth:`StageContext.train_and_save`).
+* **Rows**: :mod:`socialnav_moe.train.rows` (TRL's conversational vision rows of dialogues and
+  captions, re-exported here).
 * **Trainer**: TRL's ``SFTTrainer`` with ``assistant_only_loss=True`` (the loss covers the
   assistant answers and their ``</s>`` only, through the chat template's ``{% generation %}``
   marks). TRL 1.20 computes the loss itself from a fused LM head, *not* from the model's
   ``output.loss``, so the MoE load-balancing loss is added in :func:`trainer_class`'s
   ``compute_loss`` override (``sum_layers coef * aux`` of :func:`socialnav_moe.model.collect_aux_loss`).
+  :func:`run_trainer` runs any TRL trainer (SFT, GRPO, DPO) in a scratch folder.
 * **Arguments** (:func:`training_args`): CPU-deterministic defaults — ``seed`` and
   ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16
   on CPU (bf16 on a GPU that supports it), no gradient checkpointing unless the stage config
@@ -19,70 +20,38 @@
   schedule with linear warm-up (``warmup_ratio``, LLaVA's 0.03), AdamW.
 * **Tracking**: :class:`MetricLogger` sends ``loss`` (and grad norm, learning rate, token
   accuracy, aux loss) per step to the MLflow run, batched.
-* **Timing**: :class:`Timer` splits the wall time since the process started into
-  ``start`` (imports, config, model build/load, trainer set-up), ``data``, ``steps`` and
-  ``save``, and prints it to stderr at the end.
+* **Timing**: :class:`Timer` (:mod:`socialnav_moe.train.timing`, re-exported here) splits the
+  wall time since the process started into ``start`` (imports, config, model build/load,
+  trainer set-up), ``data``, ``steps`` and ``save``, and prints it to stderr at the end.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Callable
 
 from socialnav_moe import config
-from socialnav_moe.errors import InputError
+# Re-exported: the rows (socialnav_moe.train.rows) and the timer (socialnav_moe.train.timing).
+from socialnav_moe.train.rows import (IMAGE_TOKEN, caption_rows, dialogue_messages, dialogue_rows,
+                                      load_image, load_split, strip_image_token, to_dataset)
+from socialnav_moe.train.timing import Stopwatch, Timer
 
-IMAGE_TOKEN = "<image>"
+__all__ = [
+    "IMAGE_TOKEN", "STAGE_DEFAULTS", "LOGGED_KEYS", "Timer", "quiet", "set_threads",
+    "stage_settings", "model_sizes", "parse_bool", "freeze", "unfreeze", "trainable_counts",
+    "strip_image_token", "load_image", "dialogue_messages", "dialogue_rows", "load_split",
+    "caption_rows", "to_dataset", "training_args", "trainer_class", "metric_logger",
+    "run_trainer", "train", "image_mean_std", "StageContext", "stage_context",
+]
+
 STAGE_DEFAULTS = {"weight_decay": 0.0, "warmup_ratio": 0.03, "max_samples": None,
                   "aux_loss_coef": 0.01, "renormalize": False, "train_lm": False,
                   "gradient_checkpointing": False}
-
-
-# ----------------------------------------------------------------------------- timing
-def _process_start() -> float:
-    """Wall-clock time this process started (psutil; else now)."""
-    try:
-        import psutil
-
-        return float(psutil.Process(os.getpid()).create_time())
-    except Exception:  # noqa: BLE001 - best effort
-        return time.time()
-
-
-class Timer:
-    """Accumulates wall time per phase; the first phase starts when the process did."""
-
-    ORDER = ("start", "data", "steps", "save")
-
-    def __init__(self, since_process_start: bool = True):
-        self.last = _process_start() if since_process_start else time.time()
-        self.phases: dict[str, float] = {}
-
-    def mark(self, phase: str) -> float:
-        """Charge the time since the previous mark to ``phase``; return it."""
-        now = time.time()
-        dt = max(0.0, now - self.last)
-        self.phases[phase] = self.phases.get(phase, 0.0) + dt
-        self.last = now
-        return dt
-
-    def as_dict(self) -> dict[str, float]:
-        names = [p for p in self.ORDER if p in self.phases] + [p for p in self.phases if p not in self.ORDER]
-        out = {p: round(self.phases[p], 2) for p in names}
-        out["total"] = round(sum(self.phases.values()), 2)
-        return out
-
-    def report(self, stage: str, ml=None) -> dict[str, float]:
-        d = self.as_dict()
-        print(f"timing {stage}: " + ", ".join(f"{k} {v:.1f}s" for k, v in d.items()), file=sys.stderr)
-        if ml is not None:
-            ml.log_metrics({f"time_{k}_s": v for k, v in d.items()})
-        return d
 
 
 def quiet() -> None:
@@ -161,136 +130,6 @@ def trainable_counts(model) -> dict[str, int]:
     total = sum(p.numel() for p in model.parameters())
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
     return {"parameters": total, "trainable": trainable}
-
-
-# ----------------------------------------------------------------------------- rows
-def strip_image_token(text: str) -> str:
-    """The question without the literal ``<image>`` (and the newline after it)."""
-    return text.replace(IMAGE_TOKEN + "\n", "").replace(IMAGE_TOKEN, "").strip()
-
-
-def load_image(images_dir: str | Path, rel: str):
-    """An RGB PIL image, fully loaded (the file is closed)."""
-    from PIL import Image
-
-    with Image.open(Path(images_dir) / rel) as im:
-        return im.convert("RGB")
-
-
-def dialogue_messages(record: dict, turns: str) -> list[list[dict]]:
-    """The chat samples of one record: ``[whole dialogue]`` (multi) or one per pair (single)."""
-    from socialnav_moe.data import snei
-
-    pairs = [(strip_image_token(q), a) for q, a in snei.pairs(record)]
-    if turns == "multi":
-        msgs = []
-        for q, a in pairs:
-            msgs += [{"role": "user", "content": q}, {"role": "assistant", "content": a}]
-        return [msgs]
-    if turns == "single":
-        return [[{"role": "user", "content": q}, {"role": "assistant", "content": a}] for q, a in pairs]
-    raise ValueError(f"turns must be 'multi' or 'single', got {turns!r}")
-
-
-def dialogue_rows(records: Iterable[dict], images_dir: str | Path, turns: str = "multi") -> list[dict]:
-    """TRL rows of validated records (see the module docstring); the image goes with every row."""
-    rows = []
-    for rec in records:
-        image = load_image(images_dir, rec["image"])
-        for msgs in dialogue_messages(rec, turns):
-            rows.append({"messages": msgs, "images": [image]})
-    return rows
-
-
-def load_split(data_dir: str | Path, split: str = "train", cfg: dict | None = None) -> list[dict]:
-    """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``)."""
-    from socialnav_moe.data import snei
-
-    data_dir = Path(data_dir)
-    return snei.load_dataset(data_dir / f"{split}.jsonl", data_dir / "images",
-                             config.action_question_regex(cfg))
-
-
-def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
-    """Step I rows: the first ``max_samples`` corpus images, instruction + caption each.
-
-    ``corpus`` is a pretraining corpus folder (``captions.jsonl`` + ``images.npy``, smoke/tiny)
-    or a LLaVA-format alignment set (a ``.json``/``.jsonl`` of records whose first human turn
-    holds ``<image>`` and whose gpt answer is the caption, images under ``images/``).
-    """
-    import numpy as np
-    from PIL import Image
-
-    from socialnav_moe.train.instructions import caption_instruction
-    from socialnav_moe.train.tokenizer_stage import corpus_captions
-
-    corpus = Path(corpus)
-    if (corpus / "images.npy").is_file():
-        captions = corpus_captions(corpus)
-        images = np.load(corpus / "images.npy", mmap_mode="r")
-        if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
-            raise InputError(corpus / "images.npy", f"expected uint8 N x H x W x 3, got "
-                             f"{images.dtype} {tuple(images.shape)}")
-        if len(images) != len(captions):
-            raise InputError(corpus, f"{len(images)} images but {len(captions)} captions")
-        n = len(captions) if max_samples is None else min(int(max_samples), len(captions))
-        return [{"messages": [{"role": "user", "content": caption_instruction(i)},
-                              {"role": "assistant", "content": captions[i]}],
-                 "images": [Image.fromarray(np.asarray(images[i]))]} for i in range(n)]
-    return _llava_caption_rows(corpus, max_samples)
-
-
-def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
-    """Rows of a LLaVA-format alignment set (e.g. LLaVA-558K's ``blip_laion_cc_sbu_558k.json``)."""
-    from socialnav_moe.data.snei import read_records
-
-    files = sorted([*corpus.glob("*.json"), *corpus.glob("*.jsonl")])
-    if len(files) != 1:
-        raise InputError(corpus, "expected images.npy + captions.jsonl, or exactly one LLaVA-format "
-                         f".json/.jsonl file, found {[f.name for f in files]}")
-    images_dir = corpus / "images"
-    rows = []
-    for i, rec in enumerate(read_records(files[0])):
-        if max_samples is not None and len(rows) >= int(max_samples):
-            break
-        try:
-            conv = rec["conversations"]
-            question, answer = conv[0]["value"], conv[1]["value"]
-            image = rec["image"]
-        except (KeyError, IndexError, TypeError):
-            raise InputError(files[0], "expected 'image' and a human/gpt 'conversations' pair",
-                             record=rec.get("id", f"record {i + 1}") if isinstance(rec, dict)
-                             else f"record {i + 1}") from None
-        try:
-            img = load_image(images_dir, image)
-        except OSError as exc:
-            raise InputError(files[0], f"cannot read image {image!r}: {exc}", record=rec.get("id")) from None
-        rows.append({"messages": [{"role": "user", "content": strip_image_token(question)},
-                                  {"role": "assistant", "content": answer}], "images": [img]})
-    if not rows:
-        raise InputError(files[0], "no records")
-    return rows
-
-
-def to_dataset(rows: list[dict]):
-    """A ``datasets.Dataset`` of the rows' messages; the images stay in memory.
-
-    ``Dataset.from_list`` would PNG-encode every image into Arrow (seconds for thousands of
-    small images); instead the dataset holds the messages and a row index, and a format
-    transform hands each accessed row its PIL images (so the trainer must keep unused columns,
-    see :func:`training_args`).
-    """
-    from datasets import Dataset
-
-    if not rows:
-        raise ValueError("no training rows")
-    images = [r["images"] for r in rows]
-    ds = Dataset.from_dict({"messages": [r["messages"] for r in rows], "row": list(range(len(rows)))})
-
-    def fetch(batch: dict) -> dict:
-        return {"messages": batch["messages"], "images": [images[i] for i in batch["row"]]}
-
-    return ds.with_transform(fetch)
 
 
 # ----------------------------------------------------------------------------- training
@@ -394,38 +233,115 @@ def metric_logger(ml=None, flush_every: int = 100):
     return MetricLogger()
 
 
+def run_trainer(model, seed: int, prefix: str, build: Callable[[str], tuple], *,
+                before: Callable[[], object] | None = None,
+                after: Callable[[], object] | None = None):
+    """Seed, build a TRL trainer in a scratch folder and train it; ``model`` is left in eval mode.
+
+    ``build(work_dir) -> (trainer, logger)``; the trainer's stdout printer is removed (the
+    metrics go to MLflow); ``before()`` runs just before ``trainer.train()``, ``after()`` just
+    after it. The scratch folder is removed however training ends. Returns ``(trainer, logger,
+    stopwatch)``, the stopwatch holding the wall and CPU seconds of ``trainer.train()``.
+    """
+    from transformers import PrinterCallback, set_seed
+
+    set_seed(int(seed))
+    work = tempfile.mkdtemp(prefix=prefix)
+    try:
+        trainer, logger = build(work)
+        trainer.remove_callback(PrinterCallback)  # the loss goes to MLflow, not stdout
+        if before is not None:
+            before()
+        total = Stopwatch()
+        with total:
+            trainer.train()
+        if after is not None:
+            after()
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    model.eval()
+    return trainer, logger, total
+
+
 def train(model, processor, rows: list[dict], settings: dict, seed: int, *, ml=None,
           timer: Timer | None = None, max_steps: int | None = None) -> list[tuple[int, float]]:
     """Train ``model`` in place on ``rows`` with the stage ``settings``; return ``(step, loss)``.
 
     Parameters with ``requires_grad=False`` are left out of the optimiser (bitwise unchanged).
     """
-    from transformers import PrinterCallback, set_seed
-
     quiet()
     timer = timer or Timer(since_process_start=False)
     dataset = to_dataset(rows)
     timer.mark("data")
-    set_seed(int(seed))
-    work = tempfile.mkdtemp(prefix="socialnav-trainer-")
-    try:
+
+    def build(work: str):
         args = training_args(settings, seed, work, max_steps)
         logger = metric_logger(ml)
-        trainer = trainer_class()(model=model, args=args, train_dataset=dataset,
-                                  processing_class=processor, callbacks=[logger])
-        trainer.remove_callback(PrinterCallback)  # the loss goes to MLflow, not stdout
-        timer.mark("start")
-        trainer.train()
-        timer.mark("steps")
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    model.eval()
+        return trainer_class()(model=model, args=args, train_dataset=dataset,
+                               processing_class=processor, callbacks=[logger]), logger
+
+    _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build,
+                               before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
     return logger.losses
 
 
 def image_mean_std(vision: str):
     """The normalisation the tiny towers were pretrained with (shared with the VLM processor)."""
-    from socialnav_moe.train.pretrain_vision import IMAGE_MEAN_STD
+    from socialnav_moe.train.vision_tower import IMAGE_MEAN_STD
 
     mean, std = IMAGE_MEAN_STD[vision]
     return list(mean), list(std)
+
+
+# ----------------------------------------------------------------------------- stage set-up
+@dataclass
+class StageContext:
+    """What a stage handler sets up before its own work (see :func:`stage_context`)."""
+
+    stage: str       # the stage's name: MLflow rule, timing label, ``train.<stage>`` block
+    cfg: dict        # the loaded config
+    profile: str     # ``--profile``, else the config's ``profile``
+    seed: int
+    threads: int     # torch threads (:func:`set_threads`)
+    timer: Timer
+
+    def stage_settings(self) -> dict:
+        """``profiles.<profile>.train.<stage>`` with :data:`STAGE_DEFAULTS` (:func:`stage_settings`)."""
+        return stage_settings(self.cfg, self.profile, self.stage)
+
+    def run(self, params: dict, recipe: str | None):
+        """The stage's MLflow run (rule = the stage), tagged with the recipe and the seed."""
+        from socialnav_moe import tracking
+
+        return tracking.run(self.stage, self.profile, params=params, recipe=recipe, seed=self.seed)
+
+    def train_and_save(self, model, processor, rows: list[dict], settings: dict, params: dict, *,
+                       recipe: str | None, out, max_steps: int | None = None
+                       ) -> tuple[list[tuple[int, float]], dict[str, float]]:
+        """In the stage's MLflow run: :func:`train`, save the model to ``out`` and report the
+        timing; returns ``(losses, times)``."""
+        from socialnav_moe.model import save
+
+        with self.run(params, recipe) as ml:
+            self.timer.mark("start")
+            losses = train(model, processor, rows, settings, self.seed, ml=ml, timer=self.timer,
+                           max_steps=max_steps)
+            save(model, processor, out)
+            self.timer.mark("save")
+            times = self.timer.report(self.stage, ml)
+        return losses, times
+
+
+def stage_context(args, stage: str, timer: Timer | None = None) -> StageContext:
+    """The preamble of the ``align`` / ``sft`` / ``moeft`` / ``rft`` handlers.
+
+    ``timer`` (default: a :class:`Timer` counting from the process start), torch threads from
+    ``$OMP_NUM_THREADS`` (:func:`set_threads`), no progress bars (:func:`quiet`), the config
+    ``args.config``, the profile ``args.profile`` (else the config's) and ``int(args.seed)``.
+    """
+    timer = Timer() if timer is None else timer
+    threads = set_threads()
+    quiet()
+    cfg = config.load(args.config)
+    profile = args.profile or cfg["profile"]
+    return StageContext(stage, cfg, profile, int(args.seed), threads, timer)

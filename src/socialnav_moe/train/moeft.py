@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import sys
 
-from socialnav_moe import config
 from socialnav_moe.errors import InputError
 
 
@@ -34,19 +33,12 @@ def set_trainable(model) -> int:
 
 
 def main(args) -> int:
-    from socialnav_moe.train.common import Timer
-
-    timer = Timer()
-    from socialnav_moe import tracking
-    from socialnav_moe.model import load, param_counts, save, upcycle
+    from socialnav_moe.model import load, param_counts, upcycle
     from socialnav_moe.train import common
 
-    threads = common.set_threads()
-    common.quiet()
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    stage = common.stage_settings(cfg, profile, "moeft")
-    seed = int(args.seed)
+    ctx = common.stage_context(args, "moeft")
+    stage = ctx.stage_settings()
+    seed = ctx.seed
     if not 1 <= args.top_k <= args.experts:
         raise InputError(args.config, f"--top-k {args.top_k} must be in 1..--experts {args.experts}")
     model, processor = load(args.init)
@@ -54,20 +46,15 @@ def main(args) -> int:
             layers="alternate", seed=seed, aux_loss_coef=float(stage["aux_loss_coef"]))
     set_trainable(model)
     counts = {**common.trainable_counts(model), **{f"params_{k}": v for k, v in param_counts(model).items()}}
-    timer.mark("start")
-    records = common.load_split(args.data, "train", cfg)
+    ctx.timer.mark("start")
+    records = common.load_split(args.data, "train", ctx.cfg)
     rows = common.dialogue_rows(records, f"{args.data}/images", args.turns)
-    timer.mark("data")
+    ctx.timer.mark("data")
     params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "experts": args.experts, "top_k": args.top_k,
-              "seed": seed, "records": len(records), "samples": len(rows), "threads": threads,
+              "seed": seed, "records": len(records), "samples": len(rows), "threads": ctx.threads,
               **counts, "inputs": {"init": args.init, "data": args.data}}
-    with tracking.run("moeft", profile, params=params, recipe=args.recipe, seed=seed) as ml:
-        timer.mark("start")
-        losses = common.train(model, processor, rows, stage, seed, ml=ml, timer=timer,
-                              max_steps=args.max_steps)
-        save(model, processor, args.out)
-        timer.mark("save")
-        times = timer.report("moeft", ml)
+    losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
+                                       out=args.out, max_steps=args.max_steps)
     print(f"moeft e{args.experts}k{args.top_k}: {len(rows)} samples, {len(losses)} steps, loss "
           f"{losses[0][1]:.3f} -> {losses[-1][1]:.3f}, {counts['trainable']} trainable of "
           f"{counts['params_total']} ({counts['params_active']} active); {times['total']:.0f}s "

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import sys
 
-from socialnav_moe import config
-
 
 def set_trainable(model, vision_frozen: bool) -> None:
     from socialnav_moe.train.common import freeze, unfreeze
@@ -29,37 +27,24 @@ def set_trainable(model, vision_frozen: bool) -> None:
 
 
 def main(args) -> int:
-    from socialnav_moe.train.common import Timer
-
-    timer = Timer()
-    from socialnav_moe import tracking
-    from socialnav_moe.model import load, save
+    from socialnav_moe.model import load
     from socialnav_moe.train import common
 
-    threads = common.set_threads()
-    common.quiet()
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    stage = common.stage_settings(cfg, profile, "sft")
-    seed = int(args.seed)
+    ctx = common.stage_context(args, "sft")
+    stage = ctx.stage_settings()
     frozen = common.parse_bool(args.vision_frozen)
     model, processor = load(args.init)
     set_trainable(model, frozen)
     counts = common.trainable_counts(model)
-    timer.mark("start")
-    records = common.load_split(args.data, "train", cfg)
+    ctx.timer.mark("start")
+    records = common.load_split(args.data, "train", ctx.cfg)
     rows = common.dialogue_rows(records, f"{args.data}/images", args.turns)
-    timer.mark("data")
-    params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "vision_frozen": frozen, "seed": seed,
-              "records": len(records), "samples": len(rows), "threads": threads, **counts,
+    ctx.timer.mark("data")
+    params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "vision_frozen": frozen, "seed": ctx.seed,
+              "records": len(records), "samples": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
-    with tracking.run("sft", profile, params=params, recipe=args.recipe, seed=seed) as ml:
-        timer.mark("start")
-        losses = common.train(model, processor, rows, stage, seed, ml=ml, timer=timer,
-                              max_steps=args.max_steps)
-        save(model, processor, args.out)
-        timer.mark("save")
-        times = timer.report("sft", ml)
+    losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
+                                       out=args.out, max_steps=args.max_steps)
     print(f"sft: {len(rows)} samples ({args.turns}-turn, vision {'frozen' if frozen else 'trained'}), "
           f"{len(losses)} steps, loss {losses[0][1]:.3f} -> {losses[-1][1]:.3f}; "
           f"{times['total']:.0f}s -> {args.out}", file=sys.stderr)

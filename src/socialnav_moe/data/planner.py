@@ -1,0 +1,154 @@
+"""The rule-based social planner of the synthetic data set.
+
+The planner reads only the scene state. It rolls every moving direction out for a few seconds
+(pedestrians keep their velocity), rules out directions that break a social norm, picks the
+speeds the situation allows, and keeps only the actions that `simulate` finds safe.
+
+Public names are also importable from :mod:`socialnav_moe.data.scenes`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from socialnav_moe.data.scene_model import (DT, LOOKAHEAD_GAP, LOOKAHEAD_S, MOVES, NORMS,
+                                            PERSONAL_SPACE, ROBOT_RADIUS, SAFETY_S, Clearance,
+                                            Pedestrian, Scene, clearances, robot_paths)
+
+
+@dataclass
+class Analysis:
+    acceptable: list[tuple[str, str]]
+    preferred: tuple[str, str]
+    norms: list[str]
+
+
+def _ahead(p: Pedestrian, depth: float, lateral: float) -> bool:
+    return 0 < p.y < depth and abs(p.x) < lateral
+
+
+def _oncoming(scene: Scene) -> bool:
+    return any(p.walking and p.facing == "toward" and _ahead(p, 7.0, 1.0)
+               for p in scene.pedestrians)
+
+
+def _crossing(scene: Scene) -> bool:
+    """Someone walking sideways close ahead who is about to enter (or is in) the robot's lane."""
+    return any(p.walking and p.facing in ("left", "right") and _ahead(p, 4.5, 2.5)
+               and (abs(p.x) < 0.6 or p.x * p.velocity[0] < 0) for p in scene.pedestrians)
+
+
+def _speeds(scene: Scene, crossing: bool, crowd: bool, caution: bool) -> tuple[list[str], str]:
+    """Allowed speeds and the preferred one, from how close people are."""
+    near = min((p.distance for p in scene.pedestrians if p.y > 0), default=np.inf)
+    groups_near = any(m.distance < 2.5 for ms in scene.groups().values() for m in ms)
+    if crossing or crowd or near < 1.8 or groups_near:
+        return ["slow"], "slow"
+    if near < 4.0:
+        return ["slow", "moderate"], "slow" if near < 2.5 else "moderate"
+    return ["moderate", "fast"], "moderate" if caution else "fast"
+
+
+def _direction_score(d: str, c: Clearance, i: int) -> float:
+    """Preference among open directions: more room, smaller turns, keep to the right."""
+    room = min(c.people[i], c.obstacles[i], 0.6)
+    return room - 0.35 * ("turn" in d) + 0.1 * ("right" in d)
+
+
+@lru_cache(maxsize=1)
+def _lateral_reach() -> np.ndarray:
+    """How far sideways each move takes the robot within SAFETY_S at moderate speed."""
+    return np.abs(robot_paths([(d, "moderate") for d in MOVES], SAFETY_S, DT)[..., 0]).max(axis=1)
+
+
+def _lookahead(scene: Scene) -> tuple[Clearance, np.ndarray]:
+    """Rollouts of every move, and which moves keep clear of people, obstacles, groups, walls."""
+    look = clearances(scene, [(d, "moderate") for d in MOVES], LOOKAHEAD_S)
+    open_ = ((look.people >= LOOKAHEAD_GAP) & (look.obstacles >= 0.3) & ~look.group_cut
+             & (scene.half_width - _lateral_reach() >= ROBOT_RADIUS))
+    return look, open_
+
+
+def free_space(scene: Scene) -> dict[str, bool]:
+    """Whether there is room to move to the "left", "ahead" and to the "right"."""
+    ok = dict(zip(MOVES, _lookahead(scene)[1]))
+    return {"left": bool(ok["slight left"] or ok["turn left"]), "ahead": bool(ok["move forward"]),
+            "right": bool(ok["slight right"] or ok["turn right"])}
+
+
+def _norms(scene: Scene, look: Clearance, open_: np.ndarray) -> list[str]:
+    """The social norms that shape the decision, in NORMS order."""
+    oncoming, crossing = _oncoming(scene), _crossing(scene)
+    applies = {
+        "proxemics": bool((look.people < LOOKAHEAD_GAP).any())
+        or any(p.distance < 2.0 for p in scene.pedestrians),
+        "pass_right": oncoming,
+        "group_no_cut": bool(look.group_cut.any()) or any(
+            _ahead(m, 5.0, 1.2) for ms in scene.groups().values() for m in ms),
+        "yield_crossing": crossing,
+        "slow_near_crowd": sum(_ahead(p, 5.5, 2.5) for p in scene.pedestrians) >= 3,
+        "obstacle_avoid": bool(look.obstacles[0] < 0.3),
+    }
+    avoiding = oncoming or crossing or applies["group_no_cut"]
+    applies["clear_path"] = bool(open_[0]) and not avoiding
+    return [n for n in NORMS if applies[n]]
+
+
+def _directions(open_: np.ndarray, norms: list[str]) -> list[str]:
+    """Moves that break no norm: keep right of oncoming people, don't swerve on a free path."""
+    ok = dict(zip(MOVES, open_))
+    if "pass_right" in norms:
+        ok.update({"slight left": False, "turn left": False})
+    if ok["move forward"] and "yield_crossing" not in norms:
+        keep = {"move forward", "slight right"} if "pass_right" in norms else {"move forward"}
+        ok = {d: ok[d] and d in keep for d in MOVES}
+    return [d for d in MOVES if ok[d]]
+
+
+def _safe(scene: Scene, candidates: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The candidates that `simulate` finds free of intrusion, contact and group cuts."""
+    if not candidates:
+        return []
+    c = clearances(scene, candidates, SAFETY_S)
+    ok = ((c.people >= PERSONAL_SPACE) & (c.obstacles >= 0.1) & (c.walls >= 0) & ~c.group_cut)
+    return [a for a, good in zip(candidates, ok) if good]
+
+
+def analyse(scene: Scene) -> Analysis:
+    """The norms that apply, the acceptable actions and the planner's preferred one."""
+    look, open_ = _lookahead(scene)
+    norms = _norms(scene, look, open_)
+    crossing = "yield_crossing" in norms
+    caution = norms != ["clear_path"]
+    speeds, speed = _speeds(scene, crossing, "slow_near_crowd" in norms, caution)
+    safe = _safe(scene, [(d, s) for d in _directions(open_, norms) for s in speeds])
+    moves = list(dict.fromkeys(d for d, _ in safe))
+    near_front = any(_ahead(p, 3.0, 1.5) for p in scene.pedestrians)
+    stop_ok = crossing or not moves or near_front or not open_[0]
+    acceptable = safe + ([("stop", "slow")] if stop_ok else [])
+    if crossing or not moves:
+        return Analysis(acceptable, ("stop", "slow"), norms)
+    best = max(moves, key=lambda d: _direction_score(d, look, MOVES.index(d)))
+    preferred = (best, speed) if (best, speed) in safe else next(a for a in safe if a[0] == best)
+    return Analysis(acceptable, preferred, norms)
+
+
+def acceptable_actions(scene: Scene) -> list[tuple[str, str]]:
+    """Every (direction, speed) a socially compliant annotator would accept here."""
+    return analyse(scene).acceptable
+
+
+def annotate(a: Analysis, rng: np.random.Generator) -> tuple[str, str]:
+    """Draw an acceptable action as a human annotator would: mostly the preferred one."""
+    weights = np.cumsum([1.0 if act == a.preferred else 0.3 if a.preferred[0] == act[0] else 0.1
+                         for act in a.acceptable])
+    return a.acceptable[int(np.searchsorted(weights, rng.random() * weights[-1], side="right"))]
+
+
+def plan(scene: Scene, rng: np.random.Generator) -> tuple[tuple[str, str], list[str]]:
+    """The annotated action and the norms that applied."""
+    a = analyse(scene)
+    return annotate(a, rng), a.norms

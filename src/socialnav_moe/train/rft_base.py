@@ -1,0 +1,137 @@
+"""Settings, prompts and shared trainer arguments of the RFT stage (:mod:`socialnav_moe.train.rft`).
+
+* :func:`rft_settings` / :func:`metric_settings`: ``profiles.<p>.train.rft`` and
+  ``profiles.<p>.metrics`` with their defaults.
+* **Prompts** (:func:`rft_prompts`, :func:`select_prompts`, :func:`to_dataset`): the image and
+  the dialogue up to the action question (or the action question alone), with the annotated
+  action answer as ``reference``.
+* The ``TrainingArguments`` both RFT trainers share (:func:`_common_kwargs`) and the per-step
+  log forwarding (:func:`_logger`).
+
+The public names are also importable from :mod:`socialnav_moe.train.rft`.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+from typing import Sequence
+
+from socialnav_moe import config
+
+METHODS = ("dpo", "grpo", "gspo")
+IMPORTANCE_LEVEL = {"grpo": "token", "gspo": "sequence"}
+RFT_DEFAULTS = {"steps_per_generation": 1, "max_prompts": None, "eval_samples": 4,
+                "eval_prompts": None, "dpo_batch_size": 4, "weight_decay": 0.0,
+                "epsilon_grpo": 0.2, "epsilon_gspo": 3.0e-4, "epsilon_high_gspo": 4.0e-4,
+                "temperature": 1.0, "beta": 0.04, "dpo_beta": 0.1, "num_generations": 8,
+                "max_completion_length": 64}
+METRIC_DEFAULTS = {"ssr_model": "minilm", "ssr_layers": 6}
+# TRL's per-step log keys forwarded to MLflow (others, e.g. profiling, are left out).
+LOGGED_KEYS = (
+    "loss", "grad_norm", "learning_rate", "reward", "reward_std", "kl", "entropy",
+    "frac_reward_zero_std", "completions/mean_length", "completions/min_length",
+    "completions/max_length", "completions/clipped_ratio", "clip_ratio/low_mean",
+    "clip_ratio/high_mean", "clip_ratio/region_mean", "step_time", "policy_loss",
+    "rewards/chosen", "rewards/rejected", "rewards/accuracies", "rewards/margins",
+    "logps/chosen", "logps/rejected", "mean_token_accuracy",
+)
+
+
+# ----------------------------------------------------------------------------- settings
+def rft_settings(cfg: dict, profile: str) -> dict:
+    """``profiles.<profile>.train.rft`` with :data:`RFT_DEFAULTS` filled in."""
+    return {**RFT_DEFAULTS, **config.profile_settings(cfg, profile)["train"]["rft"]}
+
+
+def metric_settings(cfg: dict, profile: str) -> dict:
+    """``profiles.<profile>.metrics`` (the SSR scorer) with :data:`METRIC_DEFAULTS` filled in."""
+    return {**METRIC_DEFAULTS, **(config.profile_settings(cfg, profile).get("metrics") or {})}
+
+
+# ----------------------------------------------------------------------------- prompts
+def rft_prompts(records: Sequence[dict], turns: str, images_dir: str | Path | None = None) -> list[dict]:
+    """One RFT row per record: ``{"id", "prompt", "reference"[, "images"]}``.
+
+    ``prompt`` is the chat up to and including the action question, string contents, no
+    ``<image>`` (TRL inserts the image part before the first user text): the ground-truth
+    earlier turns for ``turns="multi"``, the action question alone for ``"single"``.
+    ``reference`` is the annotated action answer. With ``images_dir`` each row also carries
+    ``images: [PIL image]`` (TRL's vision column).
+    """
+    from socialnav_moe.data import snei
+    from socialnav_moe.evaluate.quick import action_prompt
+    from socialnav_moe.train.common import load_image
+
+    if turns not in ("multi", "single"):
+        raise ValueError(f"turns must be 'multi' or 'single', got {turns!r}")
+    rows = []
+    for rec in records:
+        row = {"id": rec.get("id"), "prompt": action_prompt(rec, turns),
+               "reference": snei.action_turn(rec)[1]}
+        if images_dir is not None:
+            row["images"] = [load_image(images_dir, rec["image"])]
+        rows.append(row)
+    return rows
+
+
+def select_prompts(rows: list[dict], max_prompts: int | None, seed: int = 0) -> list[dict]:
+    """A fixed random subset of ``max_prompts`` rows (all rows when None), in file order.
+
+    The subset depends on ``seed`` only (not on the method), so every RFT recipe of a seed sees
+    the same prompts.
+    """
+    if max_prompts is None or max_prompts >= len(rows):
+        return list(rows)
+    keep = sorted(random.Random(int(seed)).sample(range(len(rows)), int(max_prompts)))
+    return [rows[i] for i in keep]
+
+
+def to_dataset(rows: list[dict], columns: Sequence[str] = ("prompt", "reference")):
+    """A ``datasets.Dataset`` of ``columns`` plus the PIL ``images`` (stored as an Image feature)."""
+    from datasets import Dataset
+
+    if not rows:
+        raise ValueError("no RFT prompts")
+    data = {c: [r[c] for r in rows] for c in columns}
+    if "images" in rows[0]:
+        data["images"] = [r["images"] for r in rows]
+    return Dataset.from_dict(data)
+
+
+# ----------------------------------------------------------------------------- trainers
+def _device_kwargs() -> dict:
+    import torch
+
+    cuda = torch.cuda.is_available()
+    return {"bf16": bool(cuda and torch.cuda.is_bf16_supported()), "fp16": False, "use_cpu": not cuda}
+
+
+def _common_kwargs(settings: dict, seed: int, output_dir, max_steps: int | None) -> dict:
+    kw = dict(output_dir=str(output_dir), num_train_epochs=float(settings["epochs"]),
+              learning_rate=float(settings["lr"]), gradient_accumulation_steps=1,
+              weight_decay=float(settings.get("weight_decay") or 0.0), lr_scheduler_type="constant",
+              optim="adamw_torch", max_grad_norm=1.0, logging_strategy="steps", logging_steps=1,
+              logging_first_step=True, save_strategy="no", eval_strategy="no", report_to=[],
+              disable_tqdm=True, seed=int(seed), data_seed=int(seed), dataloader_num_workers=0,
+              dataloader_pin_memory=False, push_to_hub=False, remove_unused_columns=False,
+              **_device_kwargs())
+    if max_steps is not None:
+        kw["max_steps"] = int(max_steps)
+    return kw
+
+
+def _logger(base):
+    """``common.metric_logger`` forwarding the RFT keys, also keeping every log dict."""
+    base.KEYS = LOGGED_KEYS
+    base.history = []
+    on_log = base.on_log
+
+    def on_log_all(args, state, control, logs=None, **kwargs):
+        if logs:
+            base.history.append({"step": int(state.global_step),
+                                 **{k: v for k, v in logs.items() if isinstance(v, (int, float))}})
+        return on_log(args, state, control, logs=logs, **kwargs)
+
+    base.on_log = on_log_all
+    return base

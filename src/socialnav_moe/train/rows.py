@@ -1,0 +1,151 @@
+"""Training rows of the SFT-style stages (``align``, ``sft``, ``moeft``).
+
+**Rows** in TRL's conversational vision format, ``{"messages": [{"role", "content"}...],
+"images": [PIL image]}``, with the literal ``<image>`` removed from the first user turn
+(TRL's collator inserts the image placeholder before the first user text itself):
+:func:`dialogue_rows` (``turns="multi"``: one sample per dialogue, every assistant answer
+supervised; ``turns="single"``: one sample per question/answer pair, no history, the image
+with every sample) and :func:`caption_rows` (Step I: instruction + caption); :func:`to_dataset`
+turns them into the trainer's dataset.
+
+The public names are also importable from :mod:`socialnav_moe.train.common`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable
+
+from socialnav_moe import config
+from socialnav_moe.errors import InputError
+
+IMAGE_TOKEN = "<image>"
+
+
+def strip_image_token(text: str) -> str:
+    """The question without the literal ``<image>`` (and the newline after it)."""
+    return text.replace(IMAGE_TOKEN + "\n", "").replace(IMAGE_TOKEN, "").strip()
+
+
+def load_image(images_dir: str | Path, rel: str):
+    """An RGB PIL image, fully loaded (the file is closed)."""
+    from PIL import Image
+
+    with Image.open(Path(images_dir) / rel) as im:
+        return im.convert("RGB")
+
+
+def dialogue_messages(record: dict, turns: str) -> list[list[dict]]:
+    """The chat samples of one record: ``[whole dialogue]`` (multi) or one per pair (single)."""
+    from socialnav_moe.data import snei
+
+    pairs = [(strip_image_token(q), a) for q, a in snei.pairs(record)]
+    if turns == "multi":
+        msgs = []
+        for q, a in pairs:
+            msgs += [{"role": "user", "content": q}, {"role": "assistant", "content": a}]
+        return [msgs]
+    if turns == "single":
+        return [[{"role": "user", "content": q}, {"role": "assistant", "content": a}] for q, a in pairs]
+    raise ValueError(f"turns must be 'multi' or 'single', got {turns!r}")
+
+
+def dialogue_rows(records: Iterable[dict], images_dir: str | Path, turns: str = "multi") -> list[dict]:
+    """TRL rows of validated records (see the module docstring); the image goes with every row."""
+    rows = []
+    for rec in records:
+        image = load_image(images_dir, rec["image"])
+        for msgs in dialogue_messages(rec, turns):
+            rows.append({"messages": msgs, "images": [image]})
+    return rows
+
+
+def load_split(data_dir: str | Path, split: str = "train", cfg: dict | None = None) -> list[dict]:
+    """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``)."""
+    from socialnav_moe.data import snei
+
+    data_dir = Path(data_dir)
+    return snei.load_dataset(data_dir / f"{split}.jsonl", data_dir / "images",
+                             config.action_question_regex(cfg))
+
+
+def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
+    """Step I rows: the first ``max_samples`` corpus images, instruction + caption each.
+
+    ``corpus`` is a pretraining corpus folder (``captions.jsonl`` + ``images.npy``, smoke/tiny)
+    or a LLaVA-format alignment set (a ``.json``/``.jsonl`` of records whose first human turn
+    holds ``<image>`` and whose gpt answer is the caption, images under ``images/``).
+    """
+    import numpy as np
+    from PIL import Image
+
+    from socialnav_moe.train.instructions import caption_instruction
+    from socialnav_moe.train.tokenizer_stage import corpus_captions
+
+    corpus = Path(corpus)
+    if (corpus / "images.npy").is_file():
+        captions = corpus_captions(corpus)
+        images = np.load(corpus / "images.npy", mmap_mode="r")
+        if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
+            raise InputError(corpus / "images.npy", f"expected uint8 N x H x W x 3, got "
+                             f"{images.dtype} {tuple(images.shape)}")
+        if len(images) != len(captions):
+            raise InputError(corpus, f"{len(images)} images but {len(captions)} captions")
+        n = len(captions) if max_samples is None else min(int(max_samples), len(captions))
+        return [{"messages": [{"role": "user", "content": caption_instruction(i)},
+                              {"role": "assistant", "content": captions[i]}],
+                 "images": [Image.fromarray(np.asarray(images[i]))]} for i in range(n)]
+    return _llava_caption_rows(corpus, max_samples)
+
+
+def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
+    """Rows of a LLaVA-format alignment set (e.g. LLaVA-558K's ``blip_laion_cc_sbu_558k.json``)."""
+    from socialnav_moe.data.snei import read_records
+
+    files = sorted([*corpus.glob("*.json"), *corpus.glob("*.jsonl")])
+    if len(files) != 1:
+        raise InputError(corpus, "expected images.npy + captions.jsonl, or exactly one LLaVA-format "
+                         f".json/.jsonl file, found {[f.name for f in files]}")
+    images_dir = corpus / "images"
+    rows = []
+    for i, rec in enumerate(read_records(files[0])):
+        if max_samples is not None and len(rows) >= int(max_samples):
+            break
+        try:
+            conv = rec["conversations"]
+            question, answer = conv[0]["value"], conv[1]["value"]
+            image = rec["image"]
+        except (KeyError, IndexError, TypeError):
+            raise InputError(files[0], "expected 'image' and a human/gpt 'conversations' pair",
+                             record=rec.get("id", f"record {i + 1}") if isinstance(rec, dict)
+                             else f"record {i + 1}") from None
+        try:
+            img = load_image(images_dir, image)
+        except OSError as exc:
+            raise InputError(files[0], f"cannot read image {image!r}: {exc}", record=rec.get("id")) from None
+        rows.append({"messages": [{"role": "user", "content": strip_image_token(question)},
+                                  {"role": "assistant", "content": answer}], "images": [img]})
+    if not rows:
+        raise InputError(files[0], "no records")
+    return rows
+
+
+def to_dataset(rows: list[dict]):
+    """A ``datasets.Dataset`` of the rows' messages; the images stay in memory.
+
+    ``Dataset.from_list`` would PNG-encode every image into Arrow (seconds for thousands of
+    small images); instead the dataset holds the messages and a row index, and a format
+    transform hands each accessed row its PIL images (so the trainer must keep unused columns,
+    see :func:`training_args`).
+    """
+    from datasets import Dataset
+
+    if not rows:
+        raise ValueError("no training rows")
+    images = [r["images"] for r in rows]
+    ds = Dataset.from_dict({"messages": [r["messages"] for r in rows], "row": list(range(len(rows)))})
+
+    def fetch(batch: dict) -> dict:
+        return {"messages": batch["messages"], "images": [images[i] for i in batch["row"]]}
+
+    return ds.with_transform(fetch)

@@ -1,0 +1,113 @@
+"""Wall and CPU time of the training stages.
+
+* :class:`Timer` splits the wall time since the process started into ``start`` (imports,
+  config, model build/load, trainer set-up), ``data``, ``steps`` and ``save``, and prints it to
+  stderr at the end.
+* :class:`PhaseTimer` is a :class:`Timer` that also keeps the process CPU seconds of every
+  phase (RFT's ``rft.json``).
+* :class:`Stopwatch` accumulates the wall and CPU seconds of a repeated phase (RFT's
+  generation, reward, update).
+
+``Timer`` is also importable from :mod:`socialnav_moe.train.common`, ``Stopwatch`` from
+:mod:`socialnav_moe.train.rft`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+
+def _process_start() -> float:
+    """Wall-clock time this process started (psutil; else now)."""
+    try:
+        import psutil
+
+        return float(psutil.Process(os.getpid()).create_time())
+    except Exception:  # noqa: BLE001 - best effort
+        return time.time()
+
+
+class Timer:
+    """Accumulates wall time per phase; the first phase starts when the process did."""
+
+    ORDER = ("start", "data", "steps", "save")
+
+    def __init__(self, since_process_start: bool = True):
+        self.last = _process_start() if since_process_start else time.time()
+        self.phases: dict[str, float] = {}
+
+    def mark(self, phase: str) -> float:
+        """Charge the time since the previous mark to ``phase``; return it."""
+        now = time.time()
+        dt = max(0.0, now - self.last)
+        self.phases[phase] = self.phases.get(phase, 0.0) + dt
+        self.last = now
+        return dt
+
+    def as_dict(self) -> dict[str, float]:
+        names = [p for p in self.ORDER if p in self.phases] + [p for p in self.phases if p not in self.ORDER]
+        out = {p: round(self.phases[p], 2) for p in names}
+        out["total"] = round(sum(self.phases.values()), 2)
+        return out
+
+    def report(self, stage: str, ml=None) -> dict[str, float]:
+        d = self.as_dict()
+        print(f"timing {stage}: " + ", ".join(f"{k} {v:.1f}s" for k, v in d.items()), file=sys.stderr)
+        if ml is not None:
+            ml.log_metrics({f"time_{k}_s": v for k, v in d.items()})
+        return d
+
+
+class Stopwatch:
+    """Accumulated wall and CPU seconds of a repeated phase (``with sw: ...``). CPU time is
+    the process's (all threads): on a shared machine it shows the work apart from waiting."""
+
+    def __init__(self):
+        self.wall = self.cpu = 0.0
+        self.count = 0
+
+    def __enter__(self):
+        self._t = (time.perf_counter(), time.process_time())
+        return self
+
+    def __exit__(self, *exc):
+        self.wall += time.perf_counter() - self._t[0]
+        self.cpu += time.process_time() - self._t[1]
+        self.count += 1
+        return False
+
+    def reset(self):
+        self.wall = self.cpu = 0.0
+        self.count = 0
+
+
+class PhaseTimer(Timer):
+    """:class:`Timer` that also keeps the process CPU seconds of every phase (RFT)."""
+
+    def __init__(self):
+        super().__init__()
+        self.cpu_last, self.cpu = 0.0, {}  # process CPU time is 0 when the process starts
+
+    def mark(self, phase: str) -> float:
+        now = time.process_time()
+        self.cpu[phase] = self.cpu.get(phase, 0.0) + now - self.cpu_last
+        self.cpu_last = now
+        return super().mark(phase)
+
+    def split(self, wall: dict, cpu: dict, rest: str) -> None:
+        """Charge the time since the last mark to the measured parts and the rest to ``rest``."""
+        now, now_cpu = time.time(), time.process_time()
+        dt, dc = max(0.0, now - self.last), now_cpu - self.cpu_last
+        self.last, self.cpu_last = now, now_cpu
+        for k in wall:
+            self.phases[k] = self.phases.get(k, 0.0) + wall[k]
+            self.cpu[k] = self.cpu.get(k, 0.0) + cpu.get(k, 0.0)
+        self.phases[rest] = self.phases.get(rest, 0.0) + max(0.0, dt - sum(wall.values()))
+        self.cpu[rest] = self.cpu.get(rest, 0.0) + max(0.0, dc - sum(cpu.values()))
+
+    def cpu_dict(self) -> dict:
+        out = {k: round(v, 2) for k, v in self.cpu.items()}
+        out["total"] = round(time.process_time(), 2)
+        return out

@@ -1,0 +1,98 @@
+"""The tiny vision towers (SigLIP / CLIP) of the smoke/tiny profiles and their image preprocessing.
+
+:data:`IMAGE_MEAN_STD` / :func:`normalize_images` are the one image preprocessing the VLM must
+share with the tower's pretraining; :func:`build_tower`, :func:`load_tower`,
+:func:`pooled_embedding` and :func:`tower_features` (frozen features for the linear probe).
+The public names are also importable from :mod:`socialnav_moe.train.pretrain_vision`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+VISIONS = ("siglip", "clip")
+
+# The image normalisation of each encoder family: uint8 -> [0, 1] -> (x - mean) / std.
+# SigLIP's processor uses 0.5/0.5 (pixels in [-1, 1]); CLIP's the OpenAI dataset constants.
+IMAGE_MEAN_STD: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "siglip": ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5)),
+    "clip": ((0.48145466, 0.4578275, 0.40821073), (0.26862954, 0.26130258, 0.27577711)),
+}
+
+
+# ----------------------------------------------------------------------------- images
+def normalize_images(images, vision: str) -> torch.Tensor:
+    """uint8 images ``N x H x W x 3`` (numpy or torch) -> float32 ``N x 3 x H x W`` pixel
+    values, normalised with ``IMAGE_MEAN_STD[vision]``. The VLM's image processor uses this."""
+    mean, std = IMAGE_MEAN_STD[vision]
+    x = torch.as_tensor(np.ascontiguousarray(images) if isinstance(images, np.ndarray) else images)
+    if x.dtype != torch.uint8 or x.ndim != 4 or x.shape[-1] != 3:
+        raise ValueError(f"expected uint8 N x H x W x 3 images, got {tuple(x.shape)} {x.dtype}")
+    x = x.permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
+    m = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
+    s = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+    return (x - m) / s
+
+
+# ----------------------------------------------------------------------------- tower
+def tower_config(vision: str, vcfg: dict):
+    """transformers vision config of the tiny tower from the profile's ``model.vision``."""
+    from transformers import CLIPVisionConfig, SiglipVisionConfig
+
+    kw = dict(hidden_size=int(vcfg["hidden"]), intermediate_size=int(vcfg["intermediate"]),
+              num_hidden_layers=int(vcfg["layers"]), num_attention_heads=int(vcfg["heads"]),
+              num_channels=3, image_size=int(vcfg["image_size"]), patch_size=int(vcfg["patch"]))
+    if vision == "siglip":
+        return SiglipVisionConfig(**kw)
+    if vision == "clip":
+        return CLIPVisionConfig(projection_dim=int(vcfg["hidden"]), **kw)
+    raise ValueError(f"unknown vision tower {vision!r}; expected one of {VISIONS}")
+
+
+def _tower_class(vision: str):
+    from transformers import CLIPVisionModel, SiglipVisionModel
+
+    return {"siglip": SiglipVisionModel, "clip": CLIPVisionModel}[vision]
+
+
+def build_tower(vision: str, vcfg: dict, seed: int) -> nn.Module:
+    """A freshly initialised tower; the same ``seed`` gives the same weights."""
+    torch.manual_seed(seed)
+    return _tower_class(vision)(tower_config(vision, vcfg))
+
+
+def load_tower(path: str | Path, vision: str) -> nn.Module:
+    """Load a saved tower folder (``<out>/tower``) in eval mode."""
+    return _tower_class(vision).from_pretrained(str(path)).eval()
+
+
+def pooled_embedding(tower: nn.Module, pixel_values: torch.Tensor) -> torch.Tensor:
+    """The tower's pooled image vector: SigLIP's attention-pooling head / CLIP's normed CLS."""
+    return tower(pixel_values=pixel_values).pooler_output
+
+
+@torch.no_grad()
+def tower_features(tower: nn.Module, images: np.ndarray, vision: str, *,
+                   kind: str = "pooled", batch_size: int = 256) -> torch.Tensor:
+    """Frozen features of uint8 images: ``"pooled"`` (pooler_output), ``"mean"`` (mean of the
+    last hidden state over tokens) or ``"tokens"`` (every token of the last hidden state,
+    flattened: what LLaVA's projector sees)."""
+    was_training = tower.training
+    tower.eval()
+    out = []
+    for i in range(0, len(images), batch_size):
+        o = tower(pixel_values=normalize_images(images[i:i + batch_size], vision))
+        if kind == "pooled":
+            out.append(o.pooler_output)
+        elif kind == "mean":
+            out.append(o.last_hidden_state.mean(dim=1))
+        elif kind == "tokens":
+            out.append(o.last_hidden_state.flatten(1))
+        else:
+            raise ValueError(f"unknown feature kind {kind!r}")
+    tower.train(was_training)
+    return torch.cat(out).to(torch.float32)
