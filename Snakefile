@@ -20,6 +20,7 @@ CONFIGFILE = workflow.configfiles[-1] if workflow.configfiles else "config.yaml"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
 include: "workflow/rules/train.smk"
+include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
 

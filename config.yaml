@@ -21,6 +21,7 @@ profiles:
       image_size: 32
       pretrain_scenes: 400
       seed: 1009
+      annotator: preferred   # the planner's action (one consistent annotator); or sampled
     augment: {seed: 17, copies: 1}
     model:
       vision: {image_size: 32, patch: 8, hidden: 32, layers: 2, heads: 2, intermediate: 128}
@@ -44,15 +45,16 @@ profiles:
       image_size: 64
       pretrain_scenes: 20000
       seed: 2026
+      annotator: preferred
     augment: {seed: 17, copies: 1}
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
-      text: {hidden: 128, layers: 4, heads: 4, intermediate: 512, vocab_size: 1024, max_positions: 512}
-    pretrain_vision: {steps: 1000, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
-    train:
-      align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: 8000, train_lm: true}
-      sft: {epochs: 10, lr: 2.0e-3, batch_size: 16}
-      moeft: {epochs: 3, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
+      text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
+    pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    train:             # sized for the 45-minute budget of the whole paper on 2 cores (README)
+      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 4000, train_lm: true}
+      sft: {epochs: 2, lr: 3.0e-3, batch_size: 16}
+      moeft: {epochs: 1, lr: 2.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
             max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
@@ -77,7 +79,8 @@ profiles:
         qwen: Qwen/Qwen1.5-1.8B
         stablelm: stabilityai/stablelm-2-1_6b
     train:                     # Section IV-A
-      align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false}
+      align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false,
+              corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json}   # LLaVA-558K
       sft: {epochs: 20, lr: 2.0e-5, batch_size: 4}
       moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false}
       # RFT: 3 epochs, lr 2e-6, group size 8 (Sec. IV-A); beta, clip, temperature: GRPO/GSPO papers
@@ -85,6 +88,16 @@ profiles:
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
             max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
     metrics: {ssr_model: bert-base-uncased, ssr_layers: 9}   # SSR: "a pretrained BERT encoder" (bert_score's layer for it)
+    eval: {bertscore_model: roberta-large, bertscore_layers: 17, rescale_with_baseline: true}  # bert_score's English default
+
+# Off-the-shelf API baselines of Table I/II (`python -m socialnav_moe baseline --name ...`): any
+# OpenAI-compatible chat-completions endpoint; the key is read from the variable api_key_env only.
+# params_total: the estimates the paper cites.
+baselines:
+  - {name: gpt-4o, base_url: "https://api.openai.com/v1", model: gpt-4o, api_key_env: OPENAI_API_KEY,
+     params_total: 2.0e+11}
+  - {name: claude, base_url: "https://api.anthropic.com/v1/", model: claude-sonnet-4-5,
+     api_key_env: ANTHROPIC_API_KEY, params_total: 1.75e+11}
 
 # The paper's final SocialNav-MoE (Sections IV-A, IV-C).
 final:

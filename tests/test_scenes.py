@@ -179,3 +179,19 @@ def test_wording_varies_and_caption_is_shorter(sampled):
     for sc, action, norms, rng in sampled[:50]:
         turns, _ = C.dialogue(sc, action, norms, rng)
         assert len(C.caption(sc, rng)) < sum(len(t["value"]) for t in turns)
+
+
+def test_preferred_annotator_is_the_planners_choice_and_keeps_the_wording():
+    sc = GROUP_AHEAD
+    a = S.analyse(sc)
+    assert len(a.acceptable) > 1  # so the sampled annotator has a choice to make
+    picks = {S.annotate(a, np.random.default_rng(i), "preferred") for i in range(30)}
+    assert picks == {a.preferred}
+    sampled = {S.annotate(a, np.random.default_rng(i), "sampled") for i in range(200)}
+    assert a.preferred in sampled and len(sampled) > 1
+    # both draw one number, so whatever is drawn next is the same
+    r1, r2 = np.random.default_rng(7), np.random.default_rng(7)
+    S.annotate(a, r1, "preferred"), S.annotate(a, r2, "sampled")
+    assert r1.random() == r2.random()
+    with pytest.raises(ValueError):
+        S.annotate(a, r1, "majority")

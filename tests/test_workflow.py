@@ -1,5 +1,6 @@
 """The Snakemake DAG: config validation at load, the dry-run DAG, and the smoke data report."""
 
+import json
 import shutil
 import subprocess
 import sys
@@ -35,19 +36,47 @@ def test_dry_run_builds_the_dag(profile):
     assert rule in res.stdout and "augment" in res.stdout and "report_data" in res.stdout
 
 
+def job_counts(stdout: str) -> dict[str, int]:
+    """Snakemake's "Job stats" table: rule -> number of jobs."""
+    lines = stdout.split("Job stats:")[1].splitlines()
+    counts = {}
+    for line in lines[3:]:
+        parts = line.split()
+        if len(parts) != 2 or parts[0] == "total":
+            break
+        counts[parts[0]] = int(parts[1])
+    return counts
+
+
 @pytest.mark.slow
-def test_smoke_data_report_end_to_end(tmp_path):
+def test_smoke_table1_end_to_end_with_one_mlflow_run_per_job(tmp_path):
+    """Every stage of the final recipe, on the smoke profile: data, foundation, SFT, RFT, MoEFT,
+    evaluation and Table I, plus the dataset report; then a no-op rerun."""
     for name in ("Snakefile", "config.yaml", "workflow"):
         src = ROOT / name
         (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / name)
-    res = snakemake("--cores", "2", "--config", "profile=smoke", "--", "reports/all", cwd=tmp_path)
+    targets = ["table1", "reports/smoke/tables/dataset_stats.csv"]
+    res = snakemake("--cores", "2", "--config", "profile=smoke", "--", *targets, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
-    listed = (tmp_path / "reports" / "all").read_text().split()
-    assert len(listed) == 4 and all((tmp_path / p).stat().st_size > 0 for p in listed)
     stats = (tmp_path / "reports/smoke/tables/dataset_stats.csv").read_text().splitlines()
     assert stats[0] == "section,key,train,train_augmented,test"
     assert "size,samples,24,48,8" in stats
+    run = tmp_path / "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft/gspo-ssr/moe-e4k1"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert {"bertscore_f1", "sms", "action_accuracy", "params_active", "fps"} <= set(metrics)
+    table = (tmp_path / "reports/smoke/tables/table1_efficiency.md").read_text()
+    assert "SocialNav-MoE" in table and "1.709" in table  # the paper's FPS beside ours
+    # one MLflow run per job that ran a stage (mlflow_store creates the store, table1 is a target)
+    counts = job_counts(res.stdout + res.stderr)
+    expected = sum(n for rule, n in counts.items() if rule not in ("mlflow_store", "table1"))
+    import mlflow
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'results/mlflow.db'}")
+    runs = mlflow.search_runs(experiment_names=["socialnav-moe-smoke"])
+    assert len(runs) == expected, (counts, sorted(runs["tags.rule"]))
+    # the evaluate_<stage> rules all run the `evaluate` stage
+    rules = {r.split("_")[0] if r.startswith("evaluate_") else r for r in counts}
+    assert set(runs["tags.rule"]) == rules - {"mlflow_store", "table1"}
+    assert (runs["status"] == "FINISHED").all() and runs["tags.git_commit"].notna().all()
     # a second run has nothing to do
-    res = snakemake("--cores", "2", "--config", "profile=smoke", "-n", "--", "reports/all",
-                    cwd=tmp_path)
+    res = snakemake("--cores", "2", "--config", "profile=smoke", "-n", "--", *targets, cwd=tmp_path)
     assert "Nothing to be done" in res.stdout + res.stderr

@@ -16,12 +16,20 @@ from socialnav_moe.errors import InputError
 
 Adder = Callable[[argparse.ArgumentParser], None]
 COMMANDS: dict[str, tuple[str, str, Adder]] = {}
+TRACKED: set[str] = set()  # subcommands the dispatcher wraps in one MLflow run
 
 
-def command(name: str, handler: str, help: str):
-    """Register a subcommand: ``handler`` is ``'module:function'``."""
+def command(name: str, handler: str, help: str, track: bool = False):
+    """Register a subcommand: ``handler`` is ``'module:function'``.
+
+    ``track=True``: the handler logs nothing itself, so the dispatcher records the job as one
+    MLflow run (rule = the subcommand, params = its arguments); the training, evaluation and
+    report stages open their own runs with their metrics.
+    """
     def deco(add: Adder) -> Adder:
         COMMANDS[name] = (handler, help, add)
+        if track:
+            TRACKED.add(name)
         return add
     return deco
 
@@ -32,7 +40,7 @@ def _profile_args(p: argparse.ArgumentParser) -> None:
 
 
 @command("synth", "socialnav_moe.data.synth:main",
-         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)")
+         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True)
 def _synth(p):
     _profile_args(p)
     p.add_argument("--out", required=True, help="dataset folder: train.jsonl, test.jsonl, images/")
@@ -40,7 +48,7 @@ def _synth(p):
 
 
 @command("import-snei", "socialnav_moe.data.snei:import_main",
-         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it")
+         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True)
 def _import(p):
     _profile_args(p)
     p.add_argument("--out", required=True, help="dataset folder to write")
@@ -57,7 +65,7 @@ def _validate(p):
 
 
 @command("augment", "socialnav_moe.data.augment:main",
-         "photometric weather and lighting augmentation of the training set")
+         "photometric weather and lighting augmentation of the training set", track=True)
 def _augment(p):
     _profile_args(p)
     p.add_argument("--src", required=True, help="original dataset folder")
@@ -107,9 +115,18 @@ def _align(p):
     _max_steps_arg(p)
 
 
+def _split_args(p):
+    """The test records and how they are asked: data, split, turns, blank images."""
+    p.add_argument("--data", required=True, help="dataset folder (<split>.jsonl, images/)")
+    p.add_argument("--split", default="test")
+    _turns_arg(p)
+    p.add_argument("--blank-images", action="store_true", help="feed a constant grey image")
+
+
 def _turns_arg(p):
     p.add_argument("--turns", default="multi", choices=["multi", "single"],
-                   help="multi: one sample per dialogue; single: one per question/answer pair")
+                   help="multi: the whole dialogue (training: one sample; inference: every question "
+                        "in order, own answers as history); single: each question/answer pair alone")
 
 
 @command("sft", "socialnav_moe.train.sft:main",
@@ -164,22 +181,105 @@ def _moeft(p):
          "quick action accuracy of a model on a split (greedy action answers, parsed)")
 def _quick_eval(p):
     p.add_argument("--model", required=True, help="model folder")
-    p.add_argument("--data", required=True, help="dataset folder")
-    p.add_argument("--split", default="test")
-    _turns_arg(p)
-    p.add_argument("--blank-images", action="store_true", help="feed a constant grey image")
+    _split_args(p)
     p.add_argument("--history", default="truth", choices=["truth", "generated"],
                    help="earlier answers: ground truth (default) or the model's own")
     p.add_argument("--out", default=None, help="write the result as JSON here")
 
 
+def _eval_config_args(p):
+    p.add_argument("--config", default=None,
+                   help="config file (default: ./config.yaml if present); given: log to MLflow")
+    p.add_argument("--profile", default=None,
+                   help="profile of the metric settings (default: the config's); given: log to MLflow")
+
+
+def _predict_args(p):
+    p.add_argument("--model", required=True, help="model folder")
+    _split_args(p)
+    p.add_argument("--no-cache", action="store_true",
+                   help="re-encode the whole context every turn (no key/value cache reuse)")
+    p.add_argument("--batch-size", type=int, default=60, help="dialogues generated together (default: 60)")
+    p.add_argument("--max-new-tokens", type=int, default=64, help="cap of the action answer (default: 64)")
+    p.add_argument("--history-max-new-tokens", type=int, default=128,
+                   help="cap of every other answer (default: 128)")
+
+
+@command("predict", "socialnav_moe.evaluate.predict:main",
+         "multi-turn greedy inference on a split: predictions.jsonl (action-turn timing, routing)")
+def _predict(p):
+    _predict_args(p)
+    p.add_argument("--out", required=True, help="predictions.jsonl to write")
+    p.add_argument("--config", default=None,
+                   help="config whose action_question phrases to use (default: ./config.yaml if present)")
+
+
+def _run_args(p):
+    p.add_argument("--recipe", default=None, help="recipe slug (metrics.json, MLflow tag)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the run (metrics.json, MLflow tag)")
+
+
+@command("score", "socialnav_moe.evaluate.score:main",
+         "metrics of a predictions.jsonl: BERTScore, SBERT-cos, SMS, FPS, action and safety scores")
+def _score(p):
+    p.add_argument("--predictions", required=True, help="predictions.jsonl (predict or baseline)")
+    p.add_argument("--out", required=True, help="metrics.json to write")
+    _run_args(p)
+    _eval_config_args(p)
+
+
+@command("evaluate", "socialnav_moe.evaluate.score:evaluate_main",
+         "predict then score in one process: OUT/predictions.jsonl and OUT/metrics.json")
+def _evaluate(p):
+    _predict_args(p)
+    _run_args(p)
+    p.add_argument("--out", required=True, help="folder for predictions.jsonl and metrics.json")
+    _eval_config_args(p)
+
+
+@command("baseline", "socialnav_moe.evaluate.baselines:main",
+         "an OpenAI-compatible API model on the multi-turn protocol: predictions.jsonl")
+def _baseline(p):
+    p.add_argument("--name", required=True, help="a `baselines:` entry of the config")
+    _split_args(p)
+    p.add_argument("--limit", type=int, default=None, help="only the first N records")
+    p.add_argument("--out", required=True, help="predictions.jsonl to write")
+    p.add_argument("--config", default=None, help="config file (default: ./config.yaml if present)")
+    p.add_argument("--base-url", default=None, help="override the entry's base_url")
+    p.add_argument("--api-model", default=None, help="override the entry's model")
+    p.add_argument("--api-key-env", default=None, help="override the entry's api_key_env")
+    p.add_argument("--max-tokens", type=int, default=None, help="override the entry's max_tokens")
+
+
 @command("report-data", "socialnav_moe.report.dataset:main",
-         "dataset report: example-scenes figure, augmentation figure, statistics table")
+         "dataset report: example-scenes figure, augmentation figure, statistics table", track=True)
 def _report_data(p):
     _profile_args(p)
     p.add_argument("--original", required=True, help="original dataset folder")
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
     p.add_argument("--out", required=True, help="report folder to write")
+
+
+@command("report", "socialnav_moe.report.build:main",
+         "the paper's tables (paper vs reproduced), its claims checked, figures and index.html")
+def _report(p):
+    _profile_args(p)
+    p.add_argument("--out", required=True, help="report folder (reports/<profile>)")
+    p.add_argument("--tables", nargs="+", default=None, metavar="TABLE",
+                   help="build only these tables (e.g. table4_topk; `claims` for the claims table): "
+                        "no figures or page; one MLflow run, rule report_table")
+    p.add_argument("--baseline", action="append", default=None, metavar="LABEL=PATH",
+                   help="metrics.json of an outside model (e.g. GPT-4o=results/tiny/baselines/gpt-4o/metrics.json;"
+                        " {seed} and {profile} expand); repeatable")
+
+
+def _tracked(args, handler):
+    from socialnav_moe import config, tracking
+
+    profile = args.profile or config.load(args.config)["profile"]
+    params = {k: v for k, v in vars(args).items() if k != "command"}
+    with tracking.run(args.command.replace("-", "_"), profile, params=params):
+        return handler(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -194,7 +294,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module, func = COMMANDS[args.command][0].split(":")
     try:
-        result = getattr(importlib.import_module(module), func)(args)
+        handler = getattr(importlib.import_module(module), func)
+        if args.command in TRACKED:
+            result = _tracked(args, handler)
+        else:
+            result = handler(args)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -20,6 +20,20 @@ properties:
       tiny: {$ref: "#/$defs/profile"}
       paper: {$ref: "#/$defs/profile"}
   final: {$ref: "#/$defs/recipe"}
+  baselines:                   # off-the-shelf API models (evaluate/baselines.py, `baseline`)
+    type: array
+    items:
+      type: object
+      additionalProperties: false
+      required: [name, base_url, model, api_key_env]
+      properties:
+        name: {type: string, minLength: 1}
+        base_url: {type: string, minLength: 1}          # an OpenAI-compatible chat-completions API
+        model: {type: string, minLength: 1}
+        api_key_env: {type: string, pattern: "^[A-Za-z_][A-Za-z0-9_]*$"}  # the key's variable
+        max_tokens: {type: integer, minimum: 1}
+        timeout_s: {type: number, exclusiveMinimum: 0}
+        params_total: {type: [number, "null"], minimum: 0}  # an estimate, for the efficiency table
   ablations:
     type: object
     additionalProperties: false
@@ -91,6 +105,7 @@ $defs:
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}
       train: {$ref: "#/$defs/train"}
       metrics: {$ref: "#/$defs/metrics"}
+      eval: {$ref: "#/$defs/eval"}
       augment:
         type: object
         additionalProperties: false
@@ -112,6 +127,7 @@ $defs:
           image_size: {type: integer, minimum: 16, maximum: 1024}
           pretrain_scenes: {type: integer, minimum: 0}
           seed: {type: integer, minimum: 0}
+          annotator: {enum: [preferred, sampled]}
       - additionalProperties: false
         required: [source, snei]
         properties:
@@ -192,6 +208,7 @@ $defs:
       aux_loss_coef: {type: number, minimum: 0}
       renormalize: {type: boolean}
       train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
+      corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
 
   train:
@@ -233,3 +250,14 @@ $defs:
     properties:
       ssr_model: {type: string, minLength: 1}          # "minilm" = the bundled all-MiniLM-L6-v2
       ssr_layers: {type: integer, minimum: 1}
+
+  eval:                        # evaluation metrics (evaluate/score.py); defaults in the comments
+    type: object
+    additionalProperties: false
+    properties:
+      bertscore_model: {type: string, minLength: 1}    # default: metrics.ssr_model
+      bertscore_layers: {type: integer, minimum: 1}    # default: metrics.ssr_layers, or bert_score's layer of the model
+      rescale_with_baseline: {type: boolean}           # default true: bert_score's baseline file, else the project's
+      baseline_pairs: {type: integer, minimum: 10}     # project baseline: unrelated pairs (default 2000)
+      sbert_model: {type: string, minLength: 1}        # SBERT-cos and SMS word vectors (default minilm)
+      horizon_s: {type: number, exclusiveMinimum: 0}   # closed-loop check (default 2.0)

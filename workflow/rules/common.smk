@@ -4,6 +4,9 @@ import os
 
 # The interpreter that runs Snakemake has the package (make installs both in .venv); a cluster
 # job with its own environment sets SOCIALNAV_PYTHON=python.
+# The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
+STORE = "results/mlflow.db"
+
 PY = f"{os.environ.get('SOCIALNAV_PYTHON', sys.executable)} -m socialnav_moe"
 
 

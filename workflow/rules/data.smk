@@ -6,6 +6,7 @@ DATA = "results/{profile}/data"
 if settings(PROFILE)["data"]["source"] == "synthetic":
 
     rule synth:
+        input: ancient(STORE),
         output:
             data=directory(f"{DATA}/original"),
             pretrain=directory(f"{DATA}/pretrain"),
@@ -15,13 +16,16 @@ if settings(PROFILE)["data"]["source"] == "synthetic":
 else:
 
     rule import_snei:
+        input: ancient(STORE),
         output: data=directory(f"{DATA}/original"),
         log: "results/{profile}/logs/import_snei.log",
         shell: cli("import-snei") + " --out {output.data} 2> {log}"
 
 
 rule augment:
-    input: f"{DATA}/original",
+    input:
+        src=f"{DATA}/original",
+        store=ancient(STORE),
     output: directory(f"{DATA}/augmented"),
     log: "results/{profile}/logs/augment.log",
-    shell: cli("augment") + " --src {input} --out {output} 2> {log}"
+    shell: cli("augment") + " --src {input.src} --out {output} 2> {log}"

@@ -1,4 +1,7 @@
-# Reports: the dataset report now; later issues add every table and figure of the paper.
+# Reports: the dataset report, one rule per paper table, the claims, the figures and the page,
+# then reports/all listing every artifact.  `snakemake --cores 2 table4` builds Table IV alone.
+
+from socialnav_moe.report import inputs as R
 
 REPORT = "reports/{profile}"
 DATASET_REPORT = [
@@ -7,20 +10,78 @@ DATASET_REPORT = [
     f"{REPORT}/tables/dataset_stats.md",
     f"{REPORT}/tables/dataset_stats.csv",
 ]
+TABLES = list(C.table_recipes(config)) + ["claims"]
+TABLE_FORMATS = ("md", "csv", "tex")
+FIGURES = ["outputs", "rft", "failures", "routing", "training_curves"]
+
+
+def table_files(profile, table):
+    return [f"reports/{profile}/tables/{table}.{ext}" for ext in TABLE_FORMATS]
+
+
+def page_files(profile):
+    figures = FIGURES if C.final_recipe(config).rft_method != "none" else [
+        f for f in FIGURES if f != "rft"]
+    return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png" for f in figures]
+
+
+def report_inputs(wildcards, tables=None):
+    """The metrics (and predictions) the report reads, from report.inputs.required_inputs."""
+    out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
+    # a file inside the data folder (a directory output) is required as that folder
+    paths = [data if str(p).startswith(data + "/") else str(p)
+             for p in R.required_inputs(config, wildcards.profile, out, tables)]
+    return list(dict.fromkeys(paths))
 
 
 rule report_data:
     input:
         original="results/{profile}/data/original",
         augmented="results/{profile}/data/augmented",
+        store=ancient(STORE),
     output: DATASET_REPORT,
     log: "results/{profile}/logs/report_data.log",
     shell: cli("report-data") + " --original {input.original} --augmented {input.augmented}"
            " --out reports/{wildcards.profile} 2> {log}"
 
 
+rule report_table:
+    input:
+        runs=lambda w: report_inputs(w, [w.table]),
+        store=ancient(STORE),
+    output: [f"{REPORT}/tables/{{table}}.{ext}" for ext in TABLE_FORMATS],
+    wildcard_constraints: table="|".join(TABLES),
+    log: "results/{profile}/logs/report_table-{table}.log",
+    shell: cli("report") + " --out reports/{wildcards.profile} --tables {wildcards.table} 2> {log}"
+
+
+rule report_page:
+    input:
+        runs=report_inputs,
+        stages=lambda w: stage_metrics(w.profile),
+        tables=lambda w: [f for t in TABLES for f in table_files(w.profile, t)],
+        store=ancient(STORE),
+    output: page_files("{profile}"),
+    log: "results/{profile}/logs/report.log",
+    shell: cli("report") + " --out reports/{wildcards.profile} 2> {log}"
+
+
+# One target per paper table: `snakemake --cores 2 table4` (or its output path).
+for _table in C.table_recipes(config):
+    rule:
+        name: _table.split("_")[0]
+        input: table_files(PROFILE, _table)
+
+
+rule claims:
+    input: table_files(PROFILE, "claims"),
+
+
 rule reports_all:
-    input: expand(DATASET_REPORT, profile=PROFILE),
+    input:
+        dataset=expand(DATASET_REPORT, profile=PROFILE),
+        tables=[f for t in TABLES for f in table_files(PROFILE, t)],
+        page=page_files(PROFILE),
     output: "reports/all",
     run:
         from socialnav_moe.io import atomic_path

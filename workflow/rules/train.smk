@@ -1,7 +1,6 @@
 # Training: foundation stages once per profile (tokenizer, vision pretraining, Step I
 # alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (DESIGN.md).
 
-STORE = "results/mlflow.db"
 RUN = "results/{profile}/{slm}-{vision}/{frozen}-{turns}-{dataset}/seed{seed}/sft"
 
 wildcard_constraints:
@@ -21,15 +20,20 @@ def synthetic(wildcards):
 
 
 def foundation_inputs(wildcards):
-    """Step I's inputs: the corpus, plus (smoke/tiny) the tokenizer and the pretrained tower."""
+    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer and the pretrained tower.
+    The paper profile reads the published checkpoints and ``train.align.corpus`` (LLaVA-558K),
+    outside the DAG like the SNEI files."""
     if not synthetic(wildcards):
         return {}
-    return {"tower": f"results/{wildcards.profile}/{wildcards.vision}/pretrain_vision",
+    return {"corpus": f"results/{wildcards.profile}/data/pretrain",
+            "tower": f"results/{wildcards.profile}/{wildcards.vision}/pretrain_vision",
             "tokenizer": f"results/{wildcards.profile}/tokenizer"}
 
 
 def foundation_args(wildcards, input):
-    return f"--tower {input.tower} --tokenizer {input.tokenizer}" if synthetic(wildcards) else ""
+    if synthetic(wildcards):
+        return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}"
+    return f"--corpus {settings(wildcards.profile)['train']['align']['corpus']}"
 
 
 def recipe_slug(w):
@@ -73,13 +77,12 @@ rule pretrain_vision:
 rule align:
     input:
         unpack(foundation_inputs),
-        corpus=f"{DATA}/pretrain",
         store=ancient(STORE),
     output: directory("results/{profile}/{slm}-{vision}/align/model"),
     params: foundation=foundation_args,
     log: "results/{profile}/logs/align-{slm}-{vision}.log",
     shell: cli("align") + " --slm {wildcards.slm} --vision {wildcards.vision} {params.foundation}"
-           " --corpus {input.corpus} --out {output} 2> {log}"
+           " --out {output} 2> {log}"
 
 
 rule sft:

@@ -141,11 +141,26 @@ def acceptable_actions(scene: Scene) -> list[tuple[str, str]]:
     return analyse(scene).acceptable
 
 
-def annotate(a: Analysis, rng: np.random.Generator) -> tuple[str, str]:
-    """Draw an acceptable action as a human annotator would: mostly the preferred one."""
+ANNOTATORS = ("preferred", "sampled")
+
+
+def annotate(a: Analysis, rng: np.random.Generator, annotator: str = "sampled") -> tuple[str, str]:
+    """The annotated action of a scene.
+
+    ``"sampled"``: drawn among the acceptable actions as a varying human annotator would,
+    mostly the preferred one (weight 1; the preferred direction at another speed 0.3; any other
+    acceptable action 0.1). ``"preferred"``: always the planner's preferred action, as one
+    consistent annotator would (labels a deterministic function of the scene). Both draw one
+    number from ``rng``, so the rest of the sample (dialogue wording) is the same either way.
+    """
+    if annotator not in ANNOTATORS:
+        raise ValueError(f"annotator must be one of {ANNOTATORS}, got {annotator!r}")
+    u = rng.random()
+    if annotator == "preferred":
+        return a.preferred
     weights = np.cumsum([1.0 if act == a.preferred else 0.3 if a.preferred[0] == act[0] else 0.1
                          for act in a.acceptable])
-    return a.acceptable[int(np.searchsorted(weights, rng.random() * weights[-1], side="right"))]
+    return a.acceptable[int(np.searchsorted(weights, u * weights[-1], side="right"))]
 
 
 def plan(scene: Scene, rng: np.random.Generator) -> tuple[tuple[str, str], list[str]]:

@@ -8,7 +8,9 @@ A pretraining scene equal to a fine-tuning scene is redrawn (spawn key ``(1, ind
 Outputs, each written whole or not at all:
 
 * ``OUT/{train,test}.jsonl`` + ``OUT/images/<id>.png``: LLaVA-layout records with ``meta``
-  (turn kinds, annotated and acceptable actions, norms, the scene).
+  (turn kinds, annotated and acceptable actions, norms, the scene). ``data.annotator`` chooses
+  the annotated action: ``preferred`` (the planner's choice, one consistent annotator) or
+  ``sampled`` (varying among the acceptable actions; :func:`planner.annotate`).
 * ``PRE/captions.jsonl`` + ``PRE/images.npy`` (N x H x W x 3 uint8, same order).
 """
 
@@ -51,14 +53,20 @@ def draw_scene(seed: int, stream: int, index: int,
             return scene, rng
 
 
+def annotator(data: dict) -> str:
+    """``data.annotator`` of a profile (see :func:`socialnav_moe.data.planner.annotate`)."""
+    return data.get("annotator", "sampled")
+
+
 def _action(a: tuple[str, str]) -> dict:
     return {"direction": a[0], "speed": a[1]}
 
 
-def finetune_record(scene: scenes.Scene, rng: np.random.Generator, rid: str) -> dict:
+def finetune_record(scene: scenes.Scene, rng: np.random.Generator, rid: str,
+                    annotator: str = "sampled") -> dict:
     """One LLaVA-layout record with its meta (the scene state is never shown to the model)."""
     analysis = scenes.analyse(scene)
-    action = scenes.annotate(analysis, rng)
+    action = scenes.annotate(analysis, rng, annotator)
     turns, kinds = conversations.dialogue(scene, action, analysis.norms, rng)
     return {"id": rid, "image": f"{rid}.png", "conversations": turns,
             "meta": {"turn_kinds": kinds, "action": _action(action),
@@ -78,7 +86,7 @@ def write_finetune(data: dict, out: Path) -> set[str]:
     for i, rid in enumerate(split_ids(data["n_train"], data["n_test"])):
         scene, rng = draw_scene(data["seed"], FINETUNE, i, taken)
         taken.add(scene_key(scene))
-        records[rid.split("-")[0]].append(finetune_record(scene, rng, rid))
+        records[rid.split("-")[0]].append(finetune_record(scene, rng, rid, annotator(data)))
         img = render.render(scene, data["image_size"])
         Image.fromarray(img).save(out / "images" / f"{rid}.png", format="PNG")
     for split, recs in records.items():
@@ -88,7 +96,7 @@ def write_finetune(data: dict, out: Path) -> set[str]:
 
 def pretrain_chunk(job: tuple) -> list[dict]:
     """Scenes ``start:stop`` of the corpus: fill their rows of the image file, return captions."""
-    seed, start, stop, size, npy, taken = job
+    seed, start, stop, size, npy, taken, who = job
     images = np.load(npy, mmap_mode="r+")
     width = max(5, len(str(images.shape[0] - 1)))
     captions = []
@@ -97,7 +105,7 @@ def pretrain_chunk(job: tuple) -> list[dict]:
         analysis = scenes.analyse(scene)
         captions.append({"id": f"pre-{i:0{width}d}",
                          "caption": conversations.caption(scene, rng),
-                         "action": _action(scenes.annotate(analysis, rng)),
+                         "action": _action(scenes.annotate(analysis, rng, who)),
                          "acceptable": [list(a) for a in analysis.acceptable]})
         images[i] = render.render(scene, size)
     images.flush()
@@ -110,8 +118,8 @@ def write_pretrain(data: dict, out: Path, taken: set[str], workers: int) -> None
     out.mkdir(parents=True, exist_ok=True)
     npy = out / "images.npy"
     np.lib.format.open_memmap(npy, mode="w+", dtype=np.uint8, shape=(n, size, size, 3)).flush()
-    jobs = [(data["seed"], s, min(s + CHUNK, n), size, str(npy), frozenset(taken))
-            for s in range(0, n, CHUNK)]
+    jobs = [(data["seed"], s, min(s + CHUNK, n), size, str(npy), frozenset(taken),
+             annotator(data)) for s in range(0, n, CHUNK)]
     captions: list[dict] = []
     with _pool(workers if len(jobs) > 1 else 1) as pool:
         for chunk in pool.imap(pretrain_chunk, jobs):

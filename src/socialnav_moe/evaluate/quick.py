@@ -7,8 +7,9 @@ alone, as a single-turn model was trained), then the greedy answer is generated,
 exact (direction and speed), direction and speed accuracy. ``blank_images=True`` feeds a
 constant grey image instead of the scene (does the model use the image?).
 :func:`constant_answer_accuracy` scores the majority action of the training set on the test set.
-Generation is batched with left padding. ``history="generated"`` replaces the ground-truth earlier
-answers by the model's own (true multi-turn inference): with ground-truth history the earlier
+Generation is batched with left padding (:func:`socialnav_moe.evaluate.predict.generate_batch`;
+the full evaluation stage is ``predict`` / ``score`` / ``evaluate``). ``history="generated"``
+replaces the ground-truth earlier answers by the model's own (true multi-turn inference): with ground-truth history the earlier
 answers already describe the scene in words, so a model can answer the action question from the
 text alone, and the blank-image check then measures little; with generated history the
 description itself must come from the image.
@@ -17,12 +18,12 @@ description itself must come from the image.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from socialnav_moe.evaluate.actions import majority_action, parse_action, score
-
-GREY = 128
+# Generation lives in predict; _with_image is re-exported (train/rft.py imports it from here).
+from socialnav_moe.evaluate.predict import (_with_image, generate_batch, load_images,  # noqa: F401
+                                            predict_records)
 
 
 def _truth(record: dict) -> tuple[str, str]:
@@ -32,7 +33,7 @@ def _truth(record: dict) -> tuple[str, str]:
 
 def action_prompt(record: dict, turns: str = "multi") -> list[dict]:
     """Chat messages up to (and including) the action question, without ``<image>``,
-    the earlier answers being the ground truth."""
+    the earlier answers being the ground truth (teacher forcing)."""
     from socialnav_moe.data import snei
     from socialnav_moe.train.common import strip_image_token
 
@@ -47,58 +48,6 @@ def action_prompt(record: dict, turns: str = "multi") -> list[dict]:
     return msgs
 
 
-def _with_image(messages: list[dict], image) -> list[dict]:
-    """TRL's structured form: the image part before the first user text."""
-    out = [dict(m) for m in messages]
-    out[0] = {"role": "user", "content": [{"type": "image", "image": image},
-                                          {"type": "text", "text": out[0]["content"]}]}
-    for m in out[1:]:
-        m["content"] = [{"type": "text", "text": m["content"]}]
-    return out
-
-
-def _generate(model, processor, conversations: list[list[dict]], images: list, max_new_tokens: int,
-              batch_size: int) -> list[str]:
-    """Greedy next assistant turn of each conversation (batched, left padding)."""
-    import torch
-
-    tok = processor.tokenizer
-    old_side = tok.padding_side
-    answers: list[str] = []
-    try:
-        tok.padding_side = "left"
-        for i in range(0, len(conversations), batch_size):
-            batch = [_with_image(c, img) for c, img in zip(conversations[i:i + batch_size],
-                                                         images[i:i + batch_size])]
-            inputs = processor.apply_chat_template(
-                batch, add_generation_prompt=True, tokenize=True, return_dict=True,
-                return_tensors="pt", processor_kwargs={"padding": True, "padding_side": "left"})
-            inputs = {k: v.to(model.device) for k, v in inputs.items()}
-            with torch.no_grad():
-                out = model.generate(**inputs, do_sample=False, max_new_tokens=max_new_tokens,
-                                     pad_token_id=tok.pad_token_id, eos_token_id=tok.eos_token_id)
-            new = out[:, inputs["input_ids"].shape[1]:]
-            answers += [t.strip() for t in tok.batch_decode(new, skip_special_tokens=True)]
-    finally:
-        tok.padding_side = old_side
-    return answers
-
-
-def _images(records: list[dict], images_dir: str | Path, blank_images: bool) -> list:
-    import numpy as np
-    from PIL import Image
-
-    from socialnav_moe.train.common import load_image
-
-    out = []
-    for rec in records:
-        img = load_image(images_dir, rec["image"])
-        if blank_images:
-            img = Image.fromarray(np.full((img.height, img.width, 3), GREY, dtype=np.uint8))
-        out.append(img)
-    return out
-
-
 def generate_answers(model, processor, records: list[dict], images_dir: str | Path, *,
                      turns: str = "multi", blank_images: bool = False, max_new_tokens: int = 40,
                      batch_size: int = 16, history: str = "truth",
@@ -107,31 +56,20 @@ def generate_answers(model, processor, records: list[dict], images_dir: str | Pa
 
     ``history="truth"``: the earlier answers are the ground truth (teacher forcing);
     ``"generated"``: the model answers every earlier question itself, turn by turn (true
-    multi-turn inference, as the paper evaluates), and the action question follows its own
-    answers. Ignored with ``turns="single"``.
+    multi-turn inference, as the paper evaluates, with :mod:`socialnav_moe.evaluate.predict`),
+    and the action question follows its own answers. Ignored with ``turns="single"``.
     """
-    from socialnav_moe.data import snei
-    from socialnav_moe.train.common import strip_image_token
-
-    images = _images(records, images_dir, blank_images)
     if turns == "single" or history == "truth":
         convs = [action_prompt(rec, turns) for rec in records]
-        return _generate(model, processor, convs, images, max_new_tokens, batch_size)
+        images = load_images(records, images_dir, blank_images)
+        return generate_batch(model, processor, convs, images, max_new_tokens, batch_size)
     if history != "generated":
         raise ValueError(f"history must be 'truth' or 'generated', got {history!r}")
-    convs = [[] for _ in records]
-    ks = [snei.action_pair_index(rec) for rec in records]
-    for t in range(max(ks) + 1):
-        idx = [i for i, k in enumerate(ks) if t <= k]
-        for i in idx:
-            convs[i].append({"role": "user", "content": strip_image_token(snei.pairs(records[i])[t][0])})
-        todo = [i for i in idx if t < ks[i]]
-        if todo:
-            said = _generate(model, processor, [convs[i] for i in todo], [images[i] for i in todo],
-                             history_max_new_tokens, batch_size)
-            for i, a in zip(todo, said):
-                convs[i].append({"role": "assistant", "content": a})
-    return _generate(model, processor, convs, images, max_new_tokens, batch_size)
+    rows = predict_records(model, processor, records, images_dir, turns=turns,
+                           blank_images=blank_images, batch_size=batch_size,
+                           max_new_tokens=max_new_tokens,
+                           history_max_new_tokens=history_max_new_tokens, up_to_action=True)
+    return [r["prediction"] for r in rows]
 
 
 def action_accuracy(model_dir: str | Path, data_dir: str | Path, split: str = "test",

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -192,8 +193,12 @@ def trainer_class():
 LOGGED_KEYS = ("loss", "grad_norm", "learning_rate", "mean_token_accuracy", "aux_loss")
 
 
-def metric_logger(ml=None, flush_every: int = 100):
-    """A ``TrainerCallback`` keeping ``(step, loss)`` and sending per-step metrics to MLflow."""
+def metric_logger(ml=None, flush_every: int = 100, progress=sys.stderr):
+    """A ``TrainerCallback`` keeping ``(step, loss)`` and sending per-step metrics to MLflow.
+
+    Every tenth of the run (and at the last step) one progress line goes to ``progress``
+    (``None``: silent): ``step i/n loss x elapsed ys``.
+    """
     from transformers import TrainerCallback
 
     class MetricLogger(TrainerCallback):
@@ -201,12 +206,17 @@ def metric_logger(ml=None, flush_every: int = 100):
 
         def __init__(self):
             self.ml, self.losses, self.pending = ml, [], []
+            self.t0 = time.perf_counter()
 
         def on_log(self, args, state, control, logs=None, **kwargs):
             if not logs or "loss" not in logs:
                 return
             step = int(state.global_step)
             self.losses.append((step, float(logs["loss"])))
+            total = int(state.max_steps or 0)
+            if progress is not None and total and (step % max(1, total // 10) == 0 or step == total):
+                print(f"step {step}/{total} loss {float(logs['loss']):.4f} "
+                      f"elapsed {time.perf_counter() - self.t0:.1f}s", file=progress, flush=True)
             ts = int(time.time() * 1000)
             for k in self.KEYS:
                 if k in logs and logs[k] is not None:

@@ -264,6 +264,17 @@ def write_outputs(out: str | Path, result: PretrainResult, probe: dict) -> dict:
     return report
 
 
+def log_losses(ml, losses, every: int = 1) -> None:
+    """The (step, loss) curve as the MLflow metric ``loss``, in batches."""
+    from mlflow.entities import Metric
+
+    ts = int(time.time() * 1000)
+    metrics = [Metric("loss", float(l), ts, int(s)) for s, l in losses[::every]]
+    client, run = ml.tracking.MlflowClient(), ml.active_run()
+    for i in range(0, len(metrics), 1000):
+        client.log_batch(run.info.run_id, metrics=metrics[i:i + 1000])
+
+
 def main(args) -> int:
     cfg = config.load(args.config)
     s = config.profile_settings(cfg, args.profile)
@@ -283,6 +294,13 @@ def main(args) -> int:
                          corpus=corpus_probe_splits(corpus))
     probe["probe_seconds"] = round(time.perf_counter() - t0, 2)
     report = write_outputs(args.out, result, probe)
+    from socialnav_moe import tracking
+
+    with tracking.run("pretrain_vision", args.profile or cfg["profile"], params={**pv, "vision": args.vision},
+                      recipe=args.vision) as ml:
+        ml.log_metrics({k: float(v) for k, v in report.items()
+                        if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        log_losses(ml, result.losses)
     print(f"pretrain-vision {args.vision}: {report['steps']} steps in {report['seconds']}s, "
           f"final loss {report['final_loss']:.4f}; probe action accuracy "
           f"{report['probe_action_accuracy']:.3f} (random tower "

@@ -1,0 +1,127 @@
+"""The whole DAG: ``snakemake --cores 2 reports/all`` from a clean ``results/``, then a no-op rerun.
+
+    python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep]
+
+Removes ``results/<profile>``, ``reports/<profile>`` (except nothing else) and the MLflow store
+unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
+own ``timing <stage>: ...`` line (written by every training and evaluation stage into its log)
+gives its start-up / data / steps split; Snakemake's per-job start and end lines give the wall
+time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
+wall time in all, per rule (jobs, summed job seconds, summed start-up seconds), the foundation
+stages (tokenizer, pretrain_vision, align) vs the per-seed stages, and the no-op rerun.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FOUNDATION = {"synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "align"}
+STAMP = re.compile(r"^\[(\w{3} \w{3} +\d+ [\d:]+ \d{4})\]$")
+TIMING = re.compile(r"^timing (\S+): (.*)$")
+
+
+def parse_jobs(log: str) -> list[dict]:
+    """(rule, jobid, start, end) of every finished job, from Snakemake's log text."""
+    jobs, started, stamp = [], {}, None
+    lines = log.splitlines()
+    for i, line in enumerate(lines):
+        m = STAMP.match(line.strip())
+        if m:
+            stamp = datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp()
+            continue
+        s = line.strip()
+        if s.startswith(("rule ", "localrule ")) and s.endswith(":"):
+            rule = s.split()[1].rstrip(":")
+            jobid = next((l.split(":")[1].strip() for l in lines[i + 1:i + 12]
+                          if l.strip().startswith("jobid:")), None)
+            started[jobid] = (rule, stamp)
+        elif s.startswith("Finished jobid:"):
+            jobid = s.split(":")[1].split()[0]
+            if jobid in started:
+                rule, t0 = started.pop(jobid)
+                jobs.append({"rule": rule, "jobid": jobid, "seconds": stamp - t0})
+    return jobs
+
+
+def stage_timings(results: Path) -> dict[str, list[dict]]:
+    """Every ``timing <stage>: phase Xs, ...`` line under ``results`` (the jobs' logs)."""
+    out = collections.defaultdict(list)
+    for log in results.rglob("*.log"):
+        for line in log.read_text(errors="replace").splitlines():
+            m = TIMING.match(line)
+            if m:
+                phases = dict(p.strip().rsplit(" ", 1) for p in m.group(2).split(","))
+                out[m.group(1)].append({k: float(v.rstrip("s")) for k, v in phases.items()})
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="tiny")
+    ap.add_argument("--cores", type=int, default=2)
+    ap.add_argument("--keep", action="store_true", help="do not clean results/ first")
+    args = ap.parse_args()
+    results = ROOT / "results" / args.profile
+    if not args.keep:
+        for path in (results, ROOT / "reports" / args.profile / "index.html"):
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+        (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
+    cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
+           f"profile={args.profile}", "--", "reports/all"]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
+    (ROOT / "benchmarks" / "results" / f"dag_{args.profile}.log").write_text(res.stdout + res.stderr)
+    if res.returncode != 0:
+        print(res.stderr[-3000:], file=sys.stderr)
+        return res.returncode
+    t1 = time.perf_counter()
+    noop = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    noop_wall = time.perf_counter() - t1
+
+    jobs = parse_jobs(res.stdout + res.stderr)
+    per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
+    for j in jobs:
+        per_rule[j["rule"]]["jobs"] += 1
+        per_rule[j["rule"]]["job_seconds"] += j["seconds"]
+    timings = stage_timings(results)
+    for stage, rows in timings.items():
+        rule = per_rule.get(stage) or per_rule.get(f"evaluate_moe" if stage == "evaluate" else stage)
+        if rule is not None:
+            rule["startup_seconds"] = round(sum(r.get("start", 0.0) for r in rows), 1)
+    found = sum(v["job_seconds"] for k, v in per_rule.items() if k in FOUNDATION)
+    rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
+    summary = {
+        "profile": args.profile, "cores": args.cores, "wall_seconds": round(wall, 1),
+        "noop_rerun_seconds": round(noop_wall, 1),
+        "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr,
+        "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
+        "per_seed_and_report_job_seconds": round(rest, 1),
+        "per_rule": {k: {**v, "job_seconds": round(v["job_seconds"], 1)}
+                     for k, v in sorted(per_rule.items())},
+        "stage_timing_means": {s: {k: round(sum(r.get(k, 0) for r in rows) / len(rows), 1)
+                                   for k in rows[0]} for s, rows in timings.items()},
+        "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
+    }
+    out = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
+    out.write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "per_rule"}, indent=2))
+    for rule, v in summary["per_rule"].items():
+        print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s"
+              + (f" (start-up {v['startup_seconds']} s)" if "startup_seconds" in v else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,366 @@
+"""Metrics of one run's predictions (``predictions.jsonl`` -> ``metrics.json``), Sec. IV-A.
+
+Text similarity of the predicted and the annotated action answer, averaged over records:
+BERTScore P/R/F1 (rescaled with a baseline), SBERT cosine and SMS
+(:mod:`socialnav_moe.evaluate.metrics`). Efficiency: parameters total and active (recorded by
+``predict``), FPS = 1 / mean seconds of the action turn. Action scores (the action parser of
+:mod:`socialnav_moe.evaluate.actions`): exact-action, direction and speed accuracy, and the share
+of answers that name no complete action (``unparseable_rate``). On synthetic data (records with
+``meta.scene``): the share of predicted actions the social planner accepts (``acceptable_rate``)
+and a closed-loop check: the action is executed for ``horizon_s`` seconds in the scene model
+(:func:`socialnav_moe.data.scenes.simulate`), giving collision, personal-space intrusion and
+group-cut rates, beside the same rates of the annotated action (``annotated_*``) and of always
+moving forward at a moderate speed (``forward_*``). An answer without a direction is executed as
+``stop`` (a controller given no usable command stays still) and one without a speed at
+``moderate``; unparseable answers are never acceptable.
+
+BERTScore settings come from ``profiles.<p>.eval`` (defaults: the SSR scorer of
+``profiles.<p>.metrics``, i.e. the bundled MiniLM at ``ssr_layers``). The rescaling baseline is
+``bert_score``'s own file for models it ships one for (roberta-large, the paper profile), else
+the project's: the mean raw P/R/F of unrelated sentence pairs drawn with a fixed seed from the
+dialogues of generated scenes (:func:`project_baseline_texts`), so that every run of a profile
+shares one baseline whatever its data.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+from pathlib import Path
+
+from socialnav_moe.errors import InputError
+
+REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
+                 "params_active", "fps", "action_accuracy", "direction_accuracy", "speed_accuracy",
+                 "unparseable_rate", "recipe", "seed", "profile", "n")
+SAFETY = ("collision", "intrusion", "group_cut")
+SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
+                                       for k in SAFETY), "forward_acceptable_rate")
+EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system")
+FORWARD = ("move forward", "moderate")
+EVAL_DEFAULTS = {"sbert_model": "minilm", "rescale_with_baseline": True, "horizon_s": 2.0,
+                 "baseline_pairs": 2000}
+
+
+# ----------------------------------------------------------------------------- settings
+def eval_settings(cfg: dict | None, profile: str | None) -> dict:
+    """``profiles.<profile>.eval`` with defaults: BERTScore model/layer of the SSR scorer."""
+    p = cfg["profiles"][profile] if cfg and profile else {}
+    metrics, ev = p.get("metrics") or {}, p.get("eval") or {}
+    out = {**EVAL_DEFAULTS, **ev}
+    if "bertscore_model" not in ev:
+        out["bertscore_model"] = metrics.get("ssr_model", "minilm")
+        out.setdefault("bertscore_layers", metrics.get("ssr_layers", 6))
+    elif "bertscore_layers" not in ev:
+        from bert_score.utils import model2layers
+
+        if ev["bertscore_model"] not in model2layers:
+            raise InputError("config", f"no default layer for {ev['bertscore_model']!r}: set "
+                             "bertscore_layers", record=f"profiles.{profile}.eval")
+        out["bertscore_layers"] = model2layers[ev["bertscore_model"]]
+    return out
+
+
+# ----------------------------------------------------------------------------- predictions
+def read_predictions(path: str | Path) -> list[dict]:
+    """Rows of a ``predictions.jsonl``, checked: one ``InputError`` naming the bad record."""
+    from socialnav_moe.data.snei import read_records
+
+    rows = read_records(path)
+    if not rows:
+        raise InputError(path, "no predictions")
+    seen = set()
+    for n, row in enumerate(rows, start=1):
+        label = row["id"] if isinstance(row, dict) and isinstance(row.get("id"), str) else f"record {n}"
+        problem = _row_problem(row, seen)
+        if problem:
+            raise InputError(path, problem, record=label)
+        seen.add(row["id"])
+    return rows
+
+
+def _row_problem(row: dict, seen: set) -> str | None:
+    if not isinstance(row, dict):
+        return "a prediction must be an object"
+    for key, kind in (("id", str), ("prediction", str), ("reference", str), ("turns", list)):
+        if not isinstance(row.get(key), kind):
+            return f"field {key!r} missing or not a {'string' if kind is str else 'list'}"
+    if row["id"] in seen:
+        return "duplicate id"
+    sec = row.get("seconds")
+    if isinstance(sec, bool) or not isinstance(sec, (int, float)) or not math.isfinite(sec) or sec < 0:
+        return "field 'seconds' missing or not a non-negative number"
+    meta = row.get("meta")
+    if meta is not None and not isinstance(meta, dict):
+        return "field 'meta' must be an object"
+    if meta and "scene" in meta:
+        try:
+            _scene(meta)
+            [tuple(a) for a in meta["acceptable"]]
+            meta["action"]["direction"], meta["action"]["speed"]
+        except (KeyError, TypeError, ValueError) as exc:
+            return f"bad meta (scene, acceptable, action): {exc!r}"
+    return None
+
+
+def _scene(meta: dict):
+    from socialnav_moe.data.scenes import Scene
+
+    return Scene.from_dict(meta["scene"])
+
+
+def synthetic(rows: list[dict]) -> bool:
+    """Whether every row carries the scene state (closed-loop and acceptability scores)."""
+    return all((r.get("meta") or {}).get("scene") is not None for r in rows)
+
+
+# ----------------------------------------------------------------------------- text metrics
+@functools.lru_cache(maxsize=1)
+def project_baseline_texts(n_scenes: int = 30, seed: int = 4242) -> tuple[str, ...]:
+    """Sentences of the dialogues of ``n_scenes`` generated scenes (a fixed seed)."""
+    import numpy as np
+
+    from socialnav_moe.data import conversations, scenes
+    from socialnav_moe.evaluate.metrics import _SENTENCE
+
+    rng = np.random.default_rng(seed)
+    out: list[str] = []
+    for _ in range(n_scenes):
+        scene = scenes.sample_scene(rng)
+        action, norms = scenes.plan(scene, rng)
+        turns, _ = conversations.dialogue(scene, action, norms, rng)
+        for turn in turns[1::2]:
+            out += [s.strip() for s in _SENTENCE.findall(turn["value"]) if s.strip()]
+    return tuple(dict.fromkeys(out))
+
+
+def bert_score_file_baseline(model: str, layers: int) -> dict[str, float] | None:
+    """``bert_score``'s shipped English baseline (P, R, F) of a model's layer, if it has one."""
+    import csv
+    from importlib import resources
+
+    f = resources.files("bert_score").joinpath("rescale_baseline", "en", f"{model}.tsv")
+    if not f.is_file():
+        return None
+    with f.open(encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            if int(row["LAYER"]) == int(layers):
+                return {"p": float(row["P"]), "r": float(row["R"]), "f": float(row["F"])}
+    return None
+
+
+def project_baseline(model: str, layers: int, pairs: int = 2000, seed: int = 0) -> dict[str, float]:
+    """Mean raw P, R, F1 of ``pairs`` unrelated pairs of :func:`project_baseline_texts`: the
+    value of :func:`socialnav_moe.evaluate.metrics.bertscore_baseline`, each sentence embedded
+    once (the pool is small, the pairs many)."""
+    from socialnav_moe.evaluate.bertscore import get_scorer, score_pairs
+    from socialnav_moe.evaluate.metrics import unrelated_pairs
+
+    texts = sorted(project_baseline_texts(), key=len)      # little padding per batch
+    a, b = unrelated_pairs(list(project_baseline_texts()), pairs, seed)
+    table = dict(zip(texts, get_scorer(model, layers).embed(texts)))
+    s = score_pairs(lambda xs: [table[x] for x in xs], a, b)
+    return {"p": _mean(s.precision), "r": _mean(s.recall), "f": _mean(s.f1)}
+
+
+@functools.lru_cache(maxsize=4)
+def rescale_baseline(model: str, layers: int, pairs: int = 2000) -> dict:
+    """The rescaling baseline of a BERTScore model and layer, with its ``source``."""
+    base = bert_score_file_baseline(model, layers)
+    if base is not None:
+        return {"source": "bert_score", **base}
+    return {"source": "project", **project_baseline(model, layers, pairs)}
+
+
+def _mean(values) -> float:
+    values = list(values)
+    return float(sum(values) / len(values)) if values else float("nan")
+
+
+def bertscore_metrics(preds: list[str], refs: list[str], settings: dict) -> dict:
+    """Mean BERTScore P, R, F1 (rescaled when configured) and the settings used."""
+    from socialnav_moe.evaluate.metrics import bertscore
+
+    model, layers = settings["bertscore_model"], int(settings["bertscore_layers"])
+    base = rescale_baseline(model, layers, int(settings["baseline_pairs"])) \
+        if settings["rescale_with_baseline"] else None
+    s = bertscore(preds, refs, model, layers, base)
+    return {"bertscore_p": _mean(s["p"]), "bertscore_r": _mean(s["r"]), "bertscore_f1": _mean(s["f"]),
+            "bertscore": {"model": model, "num_layers": layers, "baseline": base}}
+
+
+def sbert_metric(preds: list[str], refs: list[str], settings: dict) -> dict:
+    from socialnav_moe.evaluate.metrics import sbert_cos
+
+    return {"sbert_cos": _mean(sbert_cos(preds, refs, settings["sbert_model"]))}
+
+
+def sms_metric(preds: list[str], refs: list[str], settings: dict) -> dict:
+    from socialnav_moe.evaluate.metrics import sms
+
+    return {"sms": _mean(sms(preds, refs, settings["sbert_model"]))}
+
+
+# ----------------------------------------------------------------------------- actions
+def truth_action(row: dict) -> tuple[str | None, str | None]:
+    """The annotated action: ``meta.action`` when present, else the parsed reference."""
+    from socialnav_moe.evaluate.actions import parse_action
+
+    a = (row.get("meta") or {}).get("action")
+    return (a["direction"], a["speed"]) if a else parse_action(row["reference"])
+
+
+def action_metrics(parsed: list[tuple], truth: list[tuple]) -> dict:
+    """Exact-action, direction and speed accuracy; share of answers without a full action."""
+    from socialnav_moe.evaluate.actions import score
+
+    s = score(parsed, truth)
+    return {"action_accuracy": s["exact"], "direction_accuracy": s["direction"],
+            "speed_accuracy": s["speed"],
+            "unparseable_rate": _mean(d is None or v is None for d, v in parsed)}
+
+
+def executed(parsed: tuple) -> tuple[str, str]:
+    """The action a robot executes for a parsed answer (see the module docstring)."""
+    d, s = parsed
+    return ("stop", "slow") if d is None else (d, s or "moderate")
+
+
+def acceptable_rate(parsed: list[tuple], rows: list[dict]) -> float:
+    """Share of answers whose (direction, speed) is among the planner's acceptable actions."""
+    return _mean(tuple(p) in {tuple(a) for a in r["meta"]["acceptable"]} for p, r in zip(parsed, rows))
+
+
+def safety_rates(actions: list[tuple[str, str]], rows: list[dict], horizon_s: float,
+                 prefix: str = "") -> dict:
+    """Collision, intrusion and group-cut rates of executing ``actions`` in the rows' scenes."""
+    from socialnav_moe.data.scenes import simulate
+
+    outcomes = [simulate(_scene(r["meta"]), a, horizon_s=horizon_s) for a, r in zip(actions, rows)]
+    return {f"{prefix}{k}_rate": _mean(o[k] for o in outcomes) for k in SAFETY}
+
+
+def closed_loop_metrics(parsed: list[tuple], rows: list[dict], horizon_s: float) -> dict:
+    """Acceptability and safety of the predictions, the annotation and always-forward."""
+    annotated = [truth_action(r) for r in rows]
+    out = {"acceptable_rate": acceptable_rate(parsed, rows),
+           "forward_acceptable_rate": acceptable_rate([FORWARD] * len(rows), rows)}
+    out.update(safety_rates([executed(p) for p in parsed], rows, horizon_s))
+    out.update(safety_rates(annotated, rows, horizon_s, "annotated_"))
+    out.update(safety_rates([FORWARD] * len(rows), rows, horizon_s, "forward_"))
+    return out
+
+
+# ----------------------------------------------------------------------------- efficiency
+def fps(rows: list[dict]) -> float | None:
+    """1 / mean seconds of generating the action answer (None when no time was recorded)."""
+    mean = _mean(r["seconds"] for r in rows)
+    return 1.0 / mean if mean > 0 else None
+
+
+def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
+    """Mean expert shares per turn kind over the records that carry ``routing``."""
+    per_kind: dict[str, list[list[float]]] = {}
+    for r in rows:
+        for kind, shares in (r.get("routing") or {}).items():
+            per_kind.setdefault(kind, []).append(shares)
+    if not per_kind:
+        return None
+    return {k: [round(_mean(col), 6) for col in zip(*v)] for k, v in per_kind.items()}
+
+
+# ----------------------------------------------------------------------------- all together
+def score_rows(rows: list[dict], settings: dict, *, recipe: str | None = None,
+               seed: int | None = None, profile: str | None = None) -> dict:
+    """``metrics.json`` of prediction rows (see the module docstring for the keys)."""
+    from socialnav_moe.evaluate.actions import parse_action
+
+    preds, refs = [r["prediction"] for r in rows], [r["reference"] for r in rows]
+    system = rows[0].get("system") or {}
+    parsed = [parse_action(p) for p in preds]
+    out = {"recipe": recipe, "seed": seed, "profile": profile, "n": len(rows),
+           "params_total": system.get("params_total"), "params_active": system.get("params_active"),
+           "fps": fps(rows), "seconds_mean": _mean(r["seconds"] for r in rows),
+           "routing": routing_summary(rows), "system": system}
+    for metric in (bertscore_metrics, sbert_metric, sms_metric):
+        out.update(metric(preds, refs, settings))
+    out.update(action_metrics(parsed, [truth_action(r) for r in rows]))
+    if synthetic(rows):
+        out.update(closed_loop_metrics(parsed, rows, float(settings["horizon_s"])))
+    return out
+
+
+def config_and_profile(args) -> tuple[dict | None, str, bool]:
+    """``(cfg, profile, track)``: the config (``--config``, else ./config.yaml if present), the
+    profile, and whether to log to MLflow (``--config`` or ``--profile`` given)."""
+    from socialnav_moe.evaluate.predict import load_config
+
+    cfg = load_config(args.config)
+    profile = args.profile or (cfg["profile"] if cfg else "tiny")
+    return cfg, profile, args.config is not None or args.profile is not None
+
+
+def log_metrics(metrics: dict, profile: str, params: dict) -> None:
+    """One MLflow run (rule ``evaluate``) with the numeric metrics."""
+    from socialnav_moe import tracking
+
+    with tracking.run("evaluate", profile, params=params, recipe=metrics.get("recipe"),
+                      seed=metrics.get("seed")) as ml:
+        ml.log_metrics({k: float(v) for k, v in metrics.items()
+                        if isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and v is not None and math.isfinite(v) and k != "seed"})
+
+
+def _summary(m: dict) -> str:
+    keys = ("n", "action_accuracy", "bertscore_f1", "sbert_cos", "sms", "fps", "acceptable_rate",
+            "collision_rate")
+    return ", ".join(f"{k} {m[k]:.3f}" if isinstance(m.get(k), float) else f"{k} {m.get(k)}"
+                     for k in keys if k in m)
+
+
+def main(args) -> int:
+    """``score``: predictions.jsonl -> metrics.json."""
+    from socialnav_moe.io import write_json
+    from socialnav_moe.train.common import quiet, set_threads
+
+    set_threads()
+    quiet()
+    cfg, profile, track = config_and_profile(args)
+    rows = read_predictions(args.predictions)
+    metrics = score_rows(rows, eval_settings(cfg, profile), recipe=args.recipe, seed=args.seed,
+                         profile=profile)
+    write_json(args.out, metrics)
+    if track:
+        log_metrics(metrics, profile, {"predictions": args.predictions, "rule": "score"})
+    print(f"score: {_summary(metrics)} -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def evaluate_main(args) -> int:
+    """``evaluate``: predict then score in one process; DIR/predictions.jsonl, DIR/metrics.json."""
+    from socialnav_moe.evaluate import predict
+    from socialnav_moe.io import write_json, write_jsonl
+    from socialnav_moe.train.common import Timer, quiet, set_threads
+
+    timer = Timer()
+    set_threads()
+    quiet()
+    cfg, profile, track = config_and_profile(args)
+    settings = eval_settings(cfg, profile)
+    timer.mark("start")
+    rows = predict.run(args.model, args.data, cfg=cfg, **predict.predict_args(args))
+    timer.mark("predict")
+    metrics = score_rows(rows, settings, recipe=args.recipe, seed=args.seed, profile=profile)
+    timer.mark("score")
+    out = Path(args.out)
+    write_jsonl(out / "predictions.jsonl", rows)
+    write_json(out / "metrics.json", metrics)
+    timer.mark("save")
+    if track:
+        log_metrics(metrics, profile, {"model": args.model, "data": args.data, "turns": args.turns,
+                                       "cache": not args.no_cache, "eval": settings,
+                                       "blank_images": args.blank_images})
+    timer.report("evaluate")
+    print(f"evaluate: {_summary(metrics)} -> {out}", file=sys.stderr)
+    return 0

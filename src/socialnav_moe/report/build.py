@@ -1,0 +1,169 @@
+"""``python -m socialnav_moe report``: the paper's tables, the claims, the figures and one page.
+
+Reads the results tree of a profile (:mod:`socialnav_moe.report.inputs` lists the files),
+writes ``OUT/tables/<table>.{md,csv,tex}`` (the nine tables and ``claims``), ``OUT/figures/*.png``
+and ``OUT/index.html``, and logs ``OUT`` as the artifacts of one MLflow run (rule ``report``).
+``--tables T [T ...]`` builds only those tables (``claims``: the claims table, which needs them
+all), without figures, page or MLflow run. A missing input stops it with one line naming the
+file (exit 2) before anything is written.
+"""
+
+from __future__ import annotations
+
+import datetime
+import sys
+from pathlib import Path
+
+from socialnav_moe import config
+from socialnav_moe.report import inputs
+from socialnav_moe.report.tables import MAIN_METRIC, SPECS, Table, summarize_metric
+
+FIGURE_METRICS = ("sms", "sbert_cos", "bertscore_f1", "action_accuracy", "acceptable_rate")
+
+
+def build_tables(cfg: dict, profile: str, keys: list[str], baselines: list[inputs.Baseline]) -> dict[str, Table]:
+    from socialnav_moe.report.tables import build_all
+
+    recipes = config.table_recipes(cfg)
+    runs = inputs.load_runs(cfg, profile, [r for k in keys for r in recipes[k]])
+    extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(cfg, profile)
+    paper = inputs.paper_results()
+    return build_all(paper, recipes, runs, profile, len(inputs.seeds(cfg, profile)), keys,
+                     {"table1_efficiency": extra, "table2_accuracy": extra})
+
+
+def _summaries(runs: list[dict], keys=FIGURE_METRICS) -> dict:
+    from socialnav_moe.report.tables import ACCURACY
+    metrics = {m.key: m for m in ACCURACY}
+    return {k: summarize_metric(runs, metrics[k]) for k in keys}
+
+
+def _rewards(summaries: dict[int, dict]) -> dict | None:
+    """Mean greedy reward before and after RFT over the seeds (every reward in ``rft.json``)."""
+    from socialnav_moe.report.stats import summarize
+
+    if not summaries:
+        return None
+    out = {}
+    for when in ("before", "after"):
+        greedy = [d.get(f"reward_{when}", {}).get("greedy", {}) for d in summaries.values()]
+        names = list(dict.fromkeys(k for g in greedy for k in g))
+        out[f"{when} RFT"] = {n: summarize(g.get(n) for g in greedy) for n in names}
+    return out
+
+
+def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Baseline]) -> tuple[list, list[str]]:
+    """Every figure; returns ``([page.Figure], notes)``."""
+    from socialnav_moe.report import figures as F
+    from socialnav_moe.report.curves import read_curves
+    from socialnav_moe.report.page import Figure
+
+    fig_dir, notes, made = out / "figures", [], []
+    seeds = inputs.seeds(cfg, profile)
+    final = config.final_recipe(cfg)
+    test, images = inputs.load_test(profile), inputs.images_dir(profile)
+    preds = inputs.load_predictions(cfg, profile, final)
+    first = preds[seeds[0]]
+    models = {F.OURS: first} | {b.label: b.predictions for b in baselines if b.predictions}
+    items = F.samples(models, test, images)
+    F.outputs_figure(fig_dir / "outputs.png", items, list(models))
+    made.append(Figure("figures/outputs.png", f"Model outputs on test images (seed {seeds[0]}): blue the "
+                       "annotated action, red ours" + (", other colours: " + ", ".join(list(models)[1:])
+                                                       if len(models) > 1 else "") + "; one image per annotated direction."))
+    if final.rft != "none":
+        base = inputs.no_rft(final)
+        runs = inputs.load_runs(cfg, profile, [final, base])
+        pairs = F.samples({"with RFT": first, "without RFT": inputs.load_predictions(cfg, profile, base)[seeds[0]]},
+                          test, images)
+        differ = [s for s in pairs if s.action("with RFT") != s.action("without RFT")]
+        rewards = _rewards(inputs.rft_summaries(cfg, profile, final))
+        if rewards is None:
+            notes.append(f"no rft.json for {final.slug}: the RFT figure shows no reward panel")
+        F.rft_figure(fig_dir / "rft.png", {"with RFT": _summaries(runs[final]), "without RFT": _summaries(runs[base])},
+                     rewards, (differ or pairs)[:2])
+        made.append(Figure("figures/rft.png", f"With RFT ({final.rft}) vs without, otherwise the final recipe: "
+                           "test metrics (95% CI over seeds), reward before/after RFT, example answers."))
+    else:
+        notes.append("the final recipe has no RFT: no RFT figure")
+    cases = F.failure_cases(F.samples({F.OURS: first}, test, images), 4)
+    F.failures_figure(fig_dir / "failures.png", cases)
+    made.append(Figure("figures/failures.png", "Failure cases: the test images where our action is farthest "
+                       "from the annotated one, and whether it is still one of the scene's acceptable actions."))
+    kinds, shares = F.routing_shares([r for rows in preds.values() for r in rows])
+    F.routing_figure(fig_dir / "routing.png", kinds, shares,
+                     f"Expert routing, {final.experts} experts top-{final.top_k} (mean over test dialogues and seeds)")
+    made.append(Figure("figures/routing.png", "Share of tokens per expert for each dialogue turn kind "
+                       "(MoE layers averaged); dashed: a uniform split."))
+    curves, note = read_curves(profile, final, seeds)
+    if note:
+        notes.append(f"training curves: {note}")
+    F.curves_figure(fig_dir / "training_curves.png", curves, note)
+    made.append(Figure("figures/training_curves.png", "Training loss per stage of the final recipe "
+                       "(align, SFT, RFT, MoE fine-tuning), one line per seed, from the MLflow store."))
+    return made, notes
+
+
+def write_report(cfg: dict, profile: str, out: Path, baselines: list[inputs.Baseline],
+                 commit: str, date: str) -> dict:
+    from socialnav_moe.report import claims as C
+    from socialnav_moe.report import page
+    from socialnav_moe.report.render import write_table
+
+    keys = inputs.selected_tables(cfg, None)
+    tables = build_tables(cfg, profile, keys, baselines)
+    results = C.evaluate_all(inputs.paper_results()["claims"], tables)
+    grid = C.claims_grid(results)
+    for t in [*tables.values(), grid]:
+        write_table(t, out / "tables")
+    figs, notes = build_figures(cfg, profile, out, baselines)
+    if not any(b.label in ("GPT-4o", "Claude") for b in baselines):
+        notes.insert(0, "GPT-4o and Claude: the paper's reported values only (no baseline metrics given)")
+    dataset = [page.Figure(inputs.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),
+               page.Figure(inputs.DATASET_FIGURES[1], "One training image under each augmentation.")]
+    text = page.render(profile, commit, date, inputs.seeds(cfg, profile), MAIN_METRIC, grid, tables, figs,
+                       dataset, (out / inputs.DATASET_TABLE).read_text(encoding="utf-8"), notes)
+    page.write(out / "index.html", text)
+    return {v: sum(r.verdict == v for r in results) for v in (C.AGREES, C.DISAGREES, C.INCONCLUSIVE)}
+
+
+def main(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")
+    from socialnav_moe import tracking
+
+    cfg = config.load(args.config)
+    profile = args.profile or cfg["profile"]
+    out = Path(args.out)
+    wanted = [t for spec in (args.tables or []) for t in spec.split(",") if t]
+    inputs.selected_tables(cfg, wanted)  # unknown names fail here
+    inputs.check_exists(inputs.required_inputs(cfg, profile, out, wanted or None))
+    known = [r["model"] for k in SPECS for r in inputs.paper_results().get(k, {}).get("rows", []) if "model" in r]
+    baselines = inputs.discover_baselines(profile, known) + [inputs.parse_baseline(b, cfg, profile)
+                                                             for b in args.baseline or []]
+    if wanted:
+        with tracking.run("report_table", profile, params={"tables": wanted, "out": str(out)}):
+            return _partial(cfg, profile, out, wanted, baselines)
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    verdicts = write_report(cfg, profile, out, baselines, tracking.git_commit(), date)
+    params = {"seeds": inputs.seeds(cfg, profile), "out": str(out), "baselines": [b.label for b in baselines],
+              "final": config.final_recipe(cfg).slug}
+    with tracking.run("report", profile, params=params) as ml:
+        ml.log_metrics({f"claims_{k}": v for k, v in verdicts.items()})
+        ml.log_artifacts(str(out), artifact_path="report")
+    print(f"report {profile}: claims {verdicts} -> {out / 'index.html'}", file=sys.stderr)
+    return 0
+
+
+def _partial(cfg: dict, profile: str, out: Path, wanted: list[str], baselines: list) -> int:
+    from socialnav_moe.report import claims as C
+    from socialnav_moe.report.render import write_table
+
+    keys = inputs.selected_tables(cfg, wanted)
+    tables = build_tables(cfg, profile, keys, baselines)
+    for k in dict.fromkeys(wanted):
+        if k == inputs.CLAIMS:
+            write_table(C.claims_grid(C.evaluate_all(inputs.paper_results()["claims"], tables)), out / "tables")
+        else:
+            write_table(tables[k], out / "tables")
+    print(f"report {profile}: {', '.join(dict.fromkeys(wanted))} -> {out / 'tables'}", file=sys.stderr)
+    return 0

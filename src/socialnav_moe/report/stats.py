@@ -1,0 +1,84 @@
+"""Across-seed summaries: the mean and a 95 % Student-t confidence interval, interval overlap,
+and the best value of a table column.
+
+A reproduced cell is the mean over the seeds that ran, with the two-sided 95 % t-interval
+``mean +- t(0.975, n-1) * s / sqrt(n)`` (``s``: the sample standard deviation, ``ddof=1``).
+With one seed there is no interval (``lo``/``hi`` are None): the cell shows the mean and
+``CI n/a``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable, Sequence
+
+# t(0.975, df) for df = 1..30; used only when scipy is not installed.
+_T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851,
+         2.364624252, 2.306004135, 2.262157163, 2.228138852, 2.200985160, 2.178812830,
+         2.160368656, 2.144786688, 2.131449546, 2.119905299, 2.109815578, 2.100922040,
+         2.093024054, 2.085963447, 2.079613845, 2.073873068, 2.068657610, 2.063898562,
+         2.059538553, 2.055529439, 2.051830516, 2.048407142, 2.045229642, 2.042272456)
+
+
+def t_quantile(df: int, confidence: float = 0.95) -> float:
+    """Two-sided Student-t critical value for ``df`` degrees of freedom."""
+    try:
+        from scipy import stats
+        return float(stats.t.ppf(0.5 + confidence / 2, df))
+    except ImportError:
+        if confidence != 0.95:
+            raise
+        return _T975[df - 1] if df <= len(_T975) else 1.959963985
+
+
+@dataclasses.dataclass(frozen=True)
+class Summary:
+    """Mean of ``n`` seeds and its 95 % interval (None with fewer than two seeds)."""
+
+    mean: float
+    lo: float | None
+    hi: float | None
+    n: int
+
+    @property
+    def half(self) -> float | None:
+        return None if self.hi is None else self.hi - self.mean
+
+    @property
+    def has_ci(self) -> bool:
+        return self.lo is not None
+
+
+def summarize(values: Iterable[float | None], confidence: float = 0.95) -> Summary | None:
+    """Summary of the finite values; None when there are none."""
+    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not xs:
+        return None
+    n = len(xs)
+    mean = sum(xs) / n
+    if n < 2:
+        return Summary(mean, None, None, n)
+    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1))
+    half = t_quantile(n - 1, confidence) * sd / math.sqrt(n)
+    return Summary(mean, mean - half, mean + half, n)
+
+
+def overlap(a: Summary, b: Summary) -> bool:
+    """Whether the two intervals share a point (a single-seed summary is its mean)."""
+    a_lo, a_hi = (a.lo, a.hi) if a.has_ci else (a.mean, a.mean)
+    b_lo, b_hi = (b.lo, b.hi) if b.has_ci else (b.mean, b.mean)
+    return a_lo <= b_hi and b_lo <= a_hi
+
+
+def best_rows(values: Sequence[float | None], better: str | None, fmt: str = ".3f") -> set[int]:
+    """Indices of the best value(s) of a column: ``better`` is ``"high"``, ``"low"`` or None
+    (no best). Values are compared as displayed (``format(v, fmt)``), so shown ties all win."""
+    if better not in ("high", "low"):
+        return set()
+    shown = {i: float(format(v, fmt)) for i, v in enumerate(values)
+             if v is not None and math.isfinite(v)}
+    if not shown:
+        return set()
+    target = max(shown.values()) if better == "high" else min(shown.values())
+    return {i for i, v in shown.items() if v == target}

@@ -1,0 +1,100 @@
+"""Verdict logic of the claims table on crafted numbers."""
+
+import pytest
+
+from socialnav_moe.config import Recipe
+from socialnav_moe.report import claims as C
+from socialnav_moe.report import inputs
+from socialnav_moe.report.stats import Summary
+from socialnav_moe.report.tables import SPECS, build_table
+
+
+def S(mean, half, n=3):
+    return Summary(mean, mean - half, mean + half, n)
+
+
+def test_compare_agrees_disagrees_inconclusive():
+    assert C.compare(S(0.60, 0.01), S(0.50, 0.01)) == C.AGREES
+    assert C.compare(S(0.50, 0.01), S(0.60, 0.01)) == C.DISAGREES
+    assert C.compare(S(0.55, 0.03), S(0.52, 0.03)) == C.INCONCLUSIVE   # intervals overlap
+    assert C.compare(S(0.52, 0.03), S(0.55, 0.03)) == C.INCONCLUSIVE   # reversed but overlapping
+    one = Summary(0.9, None, None, 1)
+    assert C.compare(one, S(0.1, 0.01)) == C.INCONCLUSIVE               # one seed: no CI
+    assert C.compare(S(0.5, 0.01), None) == C.INCONCLUSIVE              # not run
+
+
+def test_touching_intervals_overlap():
+    # [0.625, 0.875] meets [0.375, 0.625] (exact in binary)
+    assert C.compare(S(0.75, 0.125), S(0.5, 0.125)) == C.INCONCLUSIVE
+
+
+def test_combine():
+    assert C.combine([C.AGREES, C.AGREES]) == C.AGREES
+    assert C.combine([C.AGREES, C.INCONCLUSIVE]) == C.INCONCLUSIVE
+    assert C.combine([C.AGREES, C.DISAGREES, C.INCONCLUSIVE]) == C.DISAGREES
+    assert C.combine([]) == C.INCONCLUSIVE
+
+
+def test_every_claim_of_the_paper_has_a_rule_on_a_known_table():
+    for claim in inputs.paper_results()["claims"]:
+        rules = C.RULES[claim["id"]]
+        assert rules and all(r.table == claim["table"] and r.table in SPECS for r in rules)
+
+
+def _recipe(**kw):
+    base = dict(slm="phi", vision="siglip", vision_frozen=True, turns="multi", dataset="augmented",
+                rft="none", experts=4, top_k=1)
+    return Recipe(**{**base, **kw})
+
+
+def _tables(sms: dict, seeds=3, spread=0.01):
+    """table9 with crafted SMS per (rft, turns)."""
+    paper = inputs.paper_results()["table9_turns"]
+    recipes = [_recipe(rft=r, turns=t) for r, t in sms]
+    runs = {rec: [{"sms": sms[(rec.rft, rec.turns)] + spread * (s - (seeds - 1) / 2)} for s in range(seeds)]
+            for rec in recipes}
+    return {"table9_turns": build_table(SPECS["table9_turns"], paper, recipes, runs, "smoke", seeds)}
+
+
+CLAIMS = {c["id"]: c for c in inputs.paper_results()["claims"]}
+
+
+@pytest.mark.parametrize("sms, multi, rft", [
+    ({("none", "multi"): 0.50, ("none", "single"): 0.40, ("gspo-ssr", "multi"): 0.60, ("gspo-ssr", "single"): 0.45},
+     C.AGREES, C.AGREES),
+    ({("none", "multi"): 0.50, ("none", "single"): 0.60, ("gspo-ssr", "multi"): 0.60, ("gspo-ssr", "single"): 0.45},
+     C.DISAGREES, C.AGREES),
+    ({("none", "multi"): 0.50, ("none", "single"): 0.505, ("gspo-ssr", "multi"): 0.40, ("gspo-ssr", "single"): 0.30},
+     C.INCONCLUSIVE, C.DISAGREES),
+])
+def test_claims_on_crafted_tables(sms, multi, rft):
+    tables = _tables(sms)
+    assert C.evaluate(CLAIMS["multi_beats_single"], tables).verdict == multi
+    assert C.evaluate(CLAIMS["rft_helps"], tables).verdict == rft
+
+
+def test_one_seed_is_inconclusive_and_grid_shows_numbers():
+    sms = {("none", "multi"): 0.50, ("none", "single"): 0.40, ("gspo-ssr", "multi"): 0.60, ("gspo-ssr", "single"): 0.45}
+    res = C.evaluate(CLAIMS["rft_helps"], _tables(sms, seeds=1))
+    assert res.verdict == C.INCONCLUSIVE and "one seed" in res.outcomes[0].why
+    grid = C.claims_grid([res, C.evaluate(CLAIMS["phi_best_slm"], _tables(sms))])
+    row = grid.rows[0]
+    assert row[0] == "rft_helps" and row[-1] == C.INCONCLUSIVE
+    assert "0.551 vs 0.523 (+5.4%)" in row[3]                 # the paper's numbers, from its table
+    assert "0.600 (CI n/a) vs 0.500 (CI n/a)" in row[4]
+    assert grid.rows[1][-1] == C.INCONCLUSIVE and "row not in the table" in grid.rows[1][4]
+    assert "SMS" in grid.caption and r"\toprule" in grid.latex()
+
+
+def test_outside_models_without_metrics_are_inconclusive():
+    paper = inputs.paper_results()["table2_accuracy"]
+    r = _recipe(rft="gspo-ssr")
+    runs = {r: [{"sms": 0.9 + 0.001 * s} for s in range(3)]}
+    t = {"table2_accuracy": build_table(SPECS["table2_accuracy"], paper, [r], runs, "smoke", 3)}
+    res = C.evaluate(CLAIMS["beats_large_vlms"], t)
+    assert res.verdict == C.INCONCLUSIVE and "no reproduced result" in res.outcomes[0].why
+    t2 = {"table2_accuracy": build_table(SPECS["table2_accuracy"], paper, [r], runs, "smoke", 3,
+                                         extra={"GPT-4o": [{"sms": 0.3 + 0.001 * s} for s in range(3)],
+                                                "Claude": [{"sms": 0.95 + 0.001 * s} for s in range(3)]})}
+    res2 = C.evaluate(CLAIMS["beats_large_vlms"], t2)
+    assert [o.verdict for o in res2.outcomes] == [C.AGREES, C.DISAGREES] and res2.verdict == C.DISAGREES

@@ -1,0 +1,262 @@
+"""Metrics of predictions (evaluate/score.py): BERTScore against bert_score itself (raw and
+rescaled), the baselines' sources, the action scores and closed-loop safety by hand, FPS, the
+exact keys of metrics.json, bad predictions files, and the ``evaluate`` subcommand end to end.
+SBERT-cos and SMS are checked against their definitions in test_metrics.py; the parser's main
+table is in test_actions.py (here: answers in the style of API models)."""
+
+import copy
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from socialnav_moe import cli, config  # noqa: E402
+from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.data.scenes import Pedestrian, Scene  # noqa: E402
+from socialnav_moe.evaluate import score as S  # noqa: E402
+from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
+from socialnav_moe.train import common  # noqa: E402
+
+CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
+PREDS = ["The robot should make a slight right turn at a slow speed.", "Stop and wait.",
+         "Move forward at a fast pace.", "Turn left slowly to pass the group."]
+REFS = ["The robot should make a slight right turn at a moderate speed.", "The robot should stop.",
+        "The robot should move forward at a fast speed.", "The robot needs to turn right slowly."]
+SETTINGS = {**S.EVAL_DEFAULTS, "bertscore_model": "minilm", "bertscore_layers": 6}
+
+
+# ----------------------------------------------------------------------------- BERTScore
+def _bert_score_means(tmp_path, rescale: dict | None):
+    import bert_score
+
+    from socialnav_moe.evaluate.bertscore import resolve_model
+
+    kw = {}
+    if rescale:
+        path = tmp_path / "baseline.tsv"
+        rows = [f"{i},{rescale['p']},{rescale['r']},{rescale['f']}" for i in range(7)]
+        path.write_text("LAYER,P,R,F\n" + "\n".join(rows) + "\n")
+        kw = {"rescale_with_baseline": True, "baseline_path": str(path), "lang": "en"}
+    ref = bert_score.BERTScorer(model_type=resolve_model("minilm"), num_layers=6, batch_size=64, **kw)
+    return [float(x.mean()) for x in ref.score(PREDS, REFS)]
+
+
+def test_bertscore_means_equal_bert_score(tmp_path):
+    raw = S.bertscore_metrics(PREDS, REFS, {**SETTINGS, "rescale_with_baseline": False})
+    assert raw["bertscore"]["baseline"] is None
+    want = _bert_score_means(tmp_path, None)
+    assert [raw["bertscore_p"], raw["bertscore_r"], raw["bertscore_f1"]] == pytest.approx(want, abs=1e-5)
+
+
+@pytest.mark.filterwarnings("ignore:The given NumPy array is not writable")
+def test_rescaled_bertscore_equals_bert_score_with_the_same_baseline(tmp_path):
+    got = S.bertscore_metrics(PREDS, REFS, SETTINGS)
+    base = got["bertscore"]["baseline"]
+    assert base["source"] == "project" and 0 < base["f"] < 1
+    want = _bert_score_means(tmp_path, base)
+    assert [got["bertscore_p"], got["bertscore_r"], got["bertscore_f1"]] == pytest.approx(want, abs=1e-5)
+
+
+def test_project_baseline_is_metrics_bertscore_baseline():
+    from socialnav_moe.evaluate.metrics import bertscore_baseline
+
+    texts = list(S.project_baseline_texts())
+    assert len(texts) > 100 and len(set(texts)) == len(texts)
+    fast = S.project_baseline("minilm", 6, pairs=100)
+    assert fast == pytest.approx(bertscore_baseline(texts, "minilm", 6, n=100, seed=0), abs=1e-5)
+
+
+def test_paper_profile_uses_bert_scores_roberta_large_baseline():
+    import pandas as pd
+
+    cfg = config.load(CONFIG)
+    paper = S.eval_settings(cfg, "paper")
+    assert (paper["bertscore_model"], paper["bertscore_layers"], paper["rescale_with_baseline"]) == \
+        ("roberta-large", 17, True)
+    from importlib import resources
+
+    tsv = resources.files("bert_score").joinpath("rescale_baseline", "en", "roberta-large.tsv")
+    want = pd.read_csv(str(tsv)).iloc[17].to_numpy()[1:]          # as bert_score reads it
+    base = S.rescale_baseline("roberta-large", 17)
+    assert base["source"] == "bert_score"
+    assert [base["p"], base["r"], base["f"]] == pytest.approx(list(want), abs=1e-7)
+    tiny = S.eval_settings(cfg, "tiny")
+    assert (tiny["bertscore_model"], tiny["bertscore_layers"]) == ("minilm", 6)
+    assert S.bert_score_file_baseline("minilm", 6) is None
+
+
+# ----------------------------------------------------------------------------- actions
+API_STYLE = [
+    ("**Action:** Move forward slowly.", ("move forward", "slow")),
+    ("Next action: slight right turn at moderate speed.", ("slight right", "moderate")),
+    ("The robot should come to a halt and wait for the group to disperse.", ("stop", "slow")),
+    ("Slow down and veer left to avoid the bench.", ("slight left", "slow")),
+    ("Turn left. Speed: slow.", ("turn left", "slow")),
+    ("Given the crowd, the robot should maintain a steady pace straight ahead.", ("move forward", "moderate")),
+    ("The robot should keep moving at its current speed.", ("move forward", None)),
+    ("As an AI, I cannot see the image.", (None, None)),
+]
+
+
+@pytest.mark.parametrize("text,expected", API_STYLE)
+def test_parser_on_api_style_answers(text, expected):
+    assert parse_action(text) == expected
+
+
+def test_action_metrics_by_hand():
+    parsed = [("stop", "slow"), ("turn left", "fast"), (None, None), ("move forward", None)]
+    truth = [("stop", "slow"), ("turn left", "slow"), ("stop", "slow"), ("move forward", "slow")]
+    m = S.action_metrics(parsed, truth)
+    assert m == {"action_accuracy": 0.25, "direction_accuracy": 0.75, "speed_accuracy": 0.25,
+                 "unparseable_rate": 0.5}
+    assert S.executed((None, None)) == ("stop", "slow") and S.executed(("turn left", None)) == \
+        ("turn left", "moderate")
+
+
+def _scene_rows():
+    """A person standing 1.5 m ahead (moving forward at 0.9 m/s for 2 s reaches 1.8 m: contact),
+    and an empty walkway."""
+    blocked = Scene("walkway", 2.5, "day", pedestrians=(Pedestrian(0.0, 1.5, "toward"),))
+    clear = Scene("walkway", 2.5, "day")
+    meta = [{"scene": blocked.to_dict(), "acceptable": [["stop", "slow"]],
+             "action": {"direction": "stop", "speed": "slow"}},
+            {"scene": clear.to_dict(), "acceptable": [["move forward", "fast"], ["move forward", "moderate"]],
+             "action": {"direction": "move forward", "speed": "fast"}}]
+    preds = ["The robot should stop.", "I am not sure."]
+    return [{"id": f"r{i}", "prediction": p, "reference": "x", "turns": [], "seconds": 0.5, "meta": m}
+            for i, (p, m) in enumerate(zip(preds, meta))]
+
+
+def test_closed_loop_and_acceptable_rates_by_hand():
+    rows = _scene_rows()
+    m = S.closed_loop_metrics([parse_action(r["prediction"]) for r in rows], rows, 2.0)
+    assert m["acceptable_rate"] == 0.5 and m["forward_acceptable_rate"] == 0.5
+    assert (m["collision_rate"], m["intrusion_rate"], m["group_cut_rate"]) == (0.0, 0.0, 0.0)
+    assert (m["annotated_collision_rate"], m["annotated_intrusion_rate"]) == (0.0, 0.0)
+    assert (m["forward_collision_rate"], m["forward_intrusion_rate"]) == (0.5, 0.5)
+
+
+def test_fps_is_one_over_the_mean_action_seconds():
+    rows = [{"seconds": 0.5}, {"seconds": 1.5}]
+    assert S.fps(rows) == pytest.approx(1.0)
+    assert S.fps([{"seconds": 0.0}]) is None
+
+
+# ----------------------------------------------------------------------------- metrics.json
+@pytest.fixture(scope="module")
+def data(smoke_data):
+    return smoke_data
+
+
+def _prediction_rows(data):
+    rows = []
+    for rec in common.load_split(data, "test"):
+        q, a = snei.action_turn(rec)
+        rows.append({"id": rec["id"], "image": rec["image"], "question": q, "reference": a,
+                     "prediction": "The robot should move forward at a moderate speed.",
+                     "turns": [{"kind": "action", "question": q, "answer": "x", "reference": a}],
+                     "seconds": 0.02, "meta": rec["meta"],
+                     "system": {"params_total": 10, "params_active": 6}})
+    return rows
+
+
+def write_rows(path, rows):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return path
+
+
+EXPECTED = set(S.REQUIRED_KEYS) | set(S.SYNTHETIC_KEYS) | set(S.EXTRA_KEYS)
+
+
+def test_metrics_json_has_exactly_the_documented_keys(data, tmp_path):
+    rows = _prediction_rows(data)
+    pred = write_rows(tmp_path / "predictions.jsonl", rows)
+    out = tmp_path / "metrics.json"
+    assert cli.main(["score", "--predictions", str(pred), "--out", str(out), "--recipe", "r/x",
+                     "--seed", "3"]) == 0
+    m = json.loads(out.read_text())
+    assert set(m) == EXPECTED
+    assert {"bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
+            "params_active", "fps", "action_accuracy", "direction_accuracy", "speed_accuracy",
+            "unparseable_rate", "acceptable_rate", "collision_rate", "intrusion_rate",
+            "group_cut_rate", "recipe", "seed", "profile", "n"} <= set(m)
+    assert (m["recipe"], m["seed"], m["n"], m["params_total"]) == ("r/x", 3, len(rows), 10)
+    assert m["fps"] == pytest.approx(50.0)
+    for r in rows:                                            # real SNEI: no scene state
+        del r["meta"]
+    write_rows(pred, rows)
+    assert cli.main(["score", "--predictions", str(pred), "--out", str(out)]) == 0
+    assert set(json.loads(out.read_text())) == EXPECTED - set(S.SYNTHETIC_KEYS)
+
+
+BAD = [
+    ("not json\n", "malformed JSON"),
+    ("", "no predictions"),
+    ('{"id": "a", "prediction": 3, "reference": "x", "turns": [], "seconds": 1}\n', "'prediction'"),
+    ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": -1}\n', "'seconds'"),
+    ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": 1}\n' * 2, "duplicate"),
+    ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": 1, '
+     '"meta": {"scene": {"bad": 1}}}\n', "bad meta"),
+]
+
+
+@pytest.mark.parametrize("text,problem", BAD)
+def test_bad_predictions_are_one_error_line_and_no_output(tmp_path, capsys, text, problem):
+    pred = tmp_path / "predictions.jsonl"
+    pred.write_text(text)
+    out = tmp_path / "metrics.json"
+    assert cli.main(["score", "--predictions", str(pred), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {pred}") and problem in err[0]
+    assert not out.exists() and not list(tmp_path.glob(".metrics*"))
+
+
+# ----------------------------------------------------------------------------- evaluate
+@pytest.fixture(scope="module")
+def model_dir(data, tmp_path_factory):
+    from socialnav_moe.model import build, make_processor, save, train_tokenizer, upcycle
+
+    settings = config.profile_settings(config.load(CONFIG), "smoke")
+    records = common.load_split(data, "train")
+    tok = train_tokenizer([c["value"] for r in records for c in r["conversations"]],
+                          settings["model"]["text"]["vocab_size"])
+    model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
+    upcycle(model, experts=2, top_k=1, seed=0)
+    out = tmp_path_factory.mktemp("model") / "model"
+    save(model, make_processor(tok, model.config), out)
+    return out
+
+
+def test_evaluate_writes_both_files_and_logs_to_mlflow(data, model_dir, tmp_path, monkeypatch):
+    import mlflow
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    out = tmp_path / "run"
+    args = ["evaluate", "--model", str(model_dir), "--data", str(data), "--recipe", "a/b", "--seed", "1",
+            "--max-new-tokens", "4", "--history-max-new-tokens", "4", "--out", str(out),
+            "--config", CONFIG, "--profile", "smoke"]
+    assert cli.main(args) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    rows = [json.loads(line) for line in (out / "predictions.jsonl").read_text().splitlines()]
+    assert set(m) == EXPECTED and m["profile"] == "smoke" and m["n"] == len(rows) == 8
+    assert m["params_active"] < m["params_total"] and set(m["routing"]) >= {"action", "perception"}
+    again = S.score_rows(rows, S.eval_settings(config.load(CONFIG), "smoke"), recipe="a/b", seed=1,
+                         profile="smoke")
+    for k in S.REQUIRED_KEYS + S.SYNTHETIC_KEYS:              # score of the file = evaluate's
+        assert again[k] == (pytest.approx(m[k]) if isinstance(m[k], float) else m[k]), k
+    mlflow.set_tracking_uri(os.environ["MLFLOW_TRACKING_URI"])
+    runs = mlflow.search_runs(experiment_names=["socialnav-moe-smoke"])
+    run = runs[runs["tags.rule"] == "evaluate"].iloc[-1]
+    assert run["tags.recipe"] == "a/b" and run["tags.seed"] == "1"
+    assert run["metrics.action_accuracy"] == pytest.approx(m["action_accuracy"])
+
+
+def test_evaluate_bad_model_is_one_error_line_and_no_output(data, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli.main(["evaluate", "--model", str(tmp_path / "nope"), "--data", str(data / "missing"),
+                     "--out", str(out)])
+    assert code == 2 and not out.exists()
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
