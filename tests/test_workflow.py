@@ -30,7 +30,7 @@ def test_bad_config_stops_with_one_line(override, expected):
 
 @pytest.mark.parametrize("profile", ["smoke", "tiny", "paper"])
 def test_dry_run_builds_the_dag(profile):
-    res = snakemake("-n", "--config", f"profile={profile}", "--", "reports/all")
+    res = snakemake("-n", "--forceall", "--config", f"profile={profile}", "--", "reports/all")
     assert res.returncode == 0, res.stderr[-2000:]
     rule = "synth" if profile != "paper" else "import_snei"
     assert rule in res.stdout and "augment" in res.stdout and "report_data" in res.stdout

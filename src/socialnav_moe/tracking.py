@@ -20,7 +20,9 @@ ARTIFACTS = Path("results") / "mlartifacts"
 
 
 def tracking_uri() -> str:
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{DEFAULT_DB}"
+    """``MLFLOW_TRACKING_URI``, else the SQLite store under the working directory (absolute:
+    MLflow caches one store per URI, so a relative one would follow the first directory used)."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{DEFAULT_DB.resolve()}"
 
 
 def experiment_name(profile: str) -> str:
