@@ -1,6 +1,7 @@
 """The Snakemake DAG: config validation at load, the dry-run DAG, and the smoke data report."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -13,8 +14,10 @@ SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
 
 def snakemake(*args, cwd=ROOT):
+    # the workflow's own store (results/mlflow.db), whatever another test left in the environment
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     return subprocess.run([*SNAKEMAKE, "--nolock", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=600)
+                          text=True, timeout=600, env=env)
 
 
 @pytest.mark.parametrize("override, expected", [

@@ -49,8 +49,10 @@ def moeft_init(w):
 rule mlflow_store:
     output: STORE,
     run:
+        from pathlib import Path
         from socialnav_moe import tracking
         tracking.init_store(list(config["profiles"]))
+        Path(output[0]).touch()  # with MLFLOW_TRACKING_URI (a server) this file is only a marker
 
 
 rule tokenizer:
