@@ -59,7 +59,7 @@ def hf_generate_dialogue(model, processor, record, image, caps):
     conv, out = [], []
     for kind, question, _ in P.dialogue_questions(record):
         conv.append({"role": "user", "content": question})
-        inputs = processor.apply_chat_template([P._with_image(conv, image)], add_generation_prompt=True,
+        inputs = processor.apply_chat_template([P.with_image(conv, image)], add_generation_prompt=True,
                                                tokenize=True, return_dict=True, return_tensors="pt")
         cap = caps["max_new_tokens"] if kind == "action" else caps["history_max_new_tokens"]
         with torch.no_grad():
@@ -115,12 +115,12 @@ def test_llava_rejects_pixel_values_on_a_cache_continuation(env, moe):
     rec = env["test"][0]
     (img,) = P.load_images([rec], env["data"] / "images")
     conv = [{"role": "user", "content": P.dialogue_questions(rec)[0][1]}]
-    inputs = processor.apply_chat_template([P._with_image(conv, img)], add_generation_prompt=True,
+    inputs = processor.apply_chat_template([P.with_image(conv, img)], add_generation_prompt=True,
                                            tokenize=True, return_dict=True, return_tensors="pt")
     with torch.no_grad():
         out = model.generate(**inputs, do_sample=False, max_new_tokens=3, return_dict_in_generate=True)
     conv += [{"role": "assistant", "content": "x"}, {"role": "user", "content": "y"}]
-    again = processor.apply_chat_template([P._with_image(conv, img)], add_generation_prompt=True,
+    again = processor.apply_chat_template([P.with_image(conv, img)], add_generation_prompt=True,
                                           tokenize=True, return_dict=True, return_tensors="pt")
     with pytest.raises(ValueError, match="Image features and image tokens do not match"), torch.no_grad():
         model.generate(**again, cache=out.cache, do_sample=False, max_new_tokens=2)
@@ -217,4 +217,3 @@ def test_quick_eval_runs_on_the_shared_generation(env, moe):
     rows = P.predict_records(model, processor, recs, env["data"] / "images", max_new_tokens=4,
                              history_max_new_tokens=4)
     assert len(truth) == 3 and own == [r["prediction"] for r in rows]
-    assert quick._with_image is P._with_image

@@ -60,13 +60,14 @@ def test_rescaled_bertscore_equals_bert_score_with_the_same_baseline(tmp_path):
     assert [got["bertscore_p"], got["bertscore_r"], got["bertscore_f1"]] == pytest.approx(want, abs=1e-5)
 
 
-def test_project_baseline_is_metrics_bertscore_baseline():
-    from socialnav_moe.evaluate.metrics import bertscore_baseline
+def test_project_baseline_is_the_mean_bertscore_of_unrelated_pairs():
+    from socialnav_moe.evaluate.metrics import bertscore, unrelated_pairs
 
     texts = list(S.project_baseline_texts())
     assert len(texts) > 100 and len(set(texts)) == len(texts)
     fast = S.project_baseline("minilm", 6, pairs=100)
-    assert fast == pytest.approx(bertscore_baseline(texts, "minilm", 6, n=100, seed=0), abs=1e-5)
+    raw = bertscore(*unrelated_pairs(texts, 100, 0), "minilm", 6)  # every pair embedded anew
+    assert fast == pytest.approx({k: sum(v) / len(v) for k, v in raw.items()}, abs=1e-5)
 
 
 def test_paper_profile_uses_bert_scores_roberta_large_baseline():

@@ -11,7 +11,7 @@ import re
 
 import numpy as np
 
-from socialnav_moe.evaluate.bertscore import get_scorer, resolve_model
+from socialnav_moe.evaluate.bertscore import get_scorer, resolve_model, score_pairs
 
 _SENTENCE = re.compile(r"[^.!?]+[.!?]*")
 _WORD = re.compile(r"[a-z0-9]+(?:'[a-z]+)?")
@@ -44,10 +44,13 @@ def unrelated_pairs(texts: list[str], n: int, seed: int = 0) -> tuple[list[str],
 def bertscore_baseline(texts: list[str], model: str, num_layers: int, n: int = 2000,
                        seed: int = 0) -> dict[str, float]:
     """Mean raw P, R, F1 over unrelated pairs of ``texts`` (bert_score ships such baselines,
-    computed on Common Crawl, for its hub models; a local model needs its own)."""
+    computed on Common Crawl, for its hub models; a local model needs its own). Each distinct
+    text is embedded once (the pool is small, the pairs many), shortest first (little padding)."""
     a, b = unrelated_pairs(texts, n, seed)
-    raw = bertscore(a, b, model, num_layers)
-    return {k: float(np.mean(v)) for k, v in raw.items()}
+    pool = sorted(set(texts), key=len)
+    table = dict(zip(pool, get_scorer(model, num_layers).embed(pool)))
+    s = score_pairs(lambda xs: [table[x] for x in xs], a, b)
+    return {"p": float(np.mean(s.precision)), "r": float(np.mean(s.recall)), "f": float(np.mean(s.f1))}
 
 
 # ----------------------------------------------------------------------------- SBERT-cos

@@ -36,7 +36,7 @@ GREY = 128
 
 
 # ----------------------------------------------------------------------------- prompts
-def _with_image(messages: list[dict], image) -> list[dict]:
+def with_image(messages: list[dict], image) -> list[dict]:
     """TRL's structured form: the image part before the first user text."""
     out = [dict(m) for m in messages]
     out[0] = {"role": "user", "content": [{"type": "image", "image": image},
@@ -149,7 +149,7 @@ def new_cache():
 
 def _encode(processor, conversations: list[list[dict]], images: list):
     """Unpadded token ids of each conversation (with the generation prompt) and pixel values."""
-    batch = [_with_image(c, img) for c, img in zip(conversations, images)]
+    batch = [with_image(c, img) for c, img in zip(conversations, images)]
     inputs = processor.apply_chat_template(
         batch, add_generation_prompt=True, tokenize=True, return_dict=True, return_tensors="pt",
         processor_kwargs={"padding": True, "padding_side": "left"})

@@ -1,4 +1,4 @@
-"""Quick action accuracy: a check used until the full evaluation stage exists.
+"""Quick action accuracy: a diagnostic beside the evaluation stage (``evaluate``).
 
 For every record of a split, the prompt is the image and the dialogue up to the action question,
 with the *ground-truth* earlier answers (multi-turn; ``turns="single"``: the action question
@@ -21,9 +21,7 @@ import json
 from pathlib import Path
 
 from socialnav_moe.evaluate.actions import majority_action, parse_action, score
-# Generation lives in predict; _with_image is re-exported (train/rft.py imports it from here).
-from socialnav_moe.evaluate.predict import (_with_image, generate_batch, load_images,  # noqa: F401
-                                            predict_records)
+from socialnav_moe.evaluate.predict import generate_batch, load_images, predict_records
 
 
 def _truth(record: dict) -> tuple[str, str]:

@@ -151,17 +151,10 @@ def bert_score_file_baseline(model: str, layers: int) -> dict[str, float] | None
 
 
 def project_baseline(model: str, layers: int, pairs: int = 2000, seed: int = 0) -> dict[str, float]:
-    """Mean raw P, R, F1 of ``pairs`` unrelated pairs of :func:`project_baseline_texts`: the
-    value of :func:`socialnav_moe.evaluate.metrics.bertscore_baseline`, each sentence embedded
-    once (the pool is small, the pairs many)."""
-    from socialnav_moe.evaluate.bertscore import get_scorer, score_pairs
-    from socialnav_moe.evaluate.metrics import unrelated_pairs
+    """Mean raw P, R, F1 of ``pairs`` unrelated pairs of :func:`project_baseline_texts`."""
+    from socialnav_moe.evaluate.metrics import bertscore_baseline
 
-    texts = sorted(project_baseline_texts(), key=len)      # little padding per batch
-    a, b = unrelated_pairs(list(project_baseline_texts()), pairs, seed)
-    table = dict(zip(texts, get_scorer(model, layers).embed(texts)))
-    s = score_pairs(lambda xs: [table[x] for x in xs], a, b)
-    return {"p": _mean(s.precision), "r": _mean(s.recall), "f": _mean(s.f1)}
+    return bertscore_baseline(list(project_baseline_texts()), model, layers, pairs, seed)
 
 
 @functools.lru_cache(maxsize=4)

@@ -8,12 +8,6 @@ from __future__ import annotations
 from socialnav_moe.train.rft_rewards import RewardAdapter
 
 
-def _structured(messages: list[dict], image) -> list[dict]:
-    from socialnav_moe.evaluate.quick import _with_image
-
-    return _with_image(messages, image)
-
-
 def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool = False,
              temperature: float = 1.0, max_new_tokens: int = 64, batch_size: int = 32,
              seed: int = 0) -> list[list[str]]:
@@ -23,6 +17,8 @@ def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool 
     same model, rows and seed give the same answers.
     """
     import torch
+
+    from socialnav_moe.evaluate.predict import with_image
 
     tok = processor.tokenizer
     per_batch = max(1, batch_size // max(1, n))
@@ -36,7 +32,7 @@ def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool 
         tok.padding_side = "left"
         for i in range(0, len(rows), per_batch):
             chunk = rows[i:i + per_batch]
-            batch = [_structured(r["prompt"], r["images"][0]) for r in chunk]
+            batch = [with_image(r["prompt"], r["images"][0]) for r in chunk]
             inputs = processor.apply_chat_template(
                 batch, add_generation_prompt=True, tokenize=True, return_dict=True,
                 return_tensors="pt", processor_kwargs={"padding": True, "padding_side": "left"})
