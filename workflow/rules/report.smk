@@ -12,7 +12,6 @@ DATASET_REPORT = [
 ]
 TABLES = list(C.table_recipes(config)) + ["claims"]
 TABLE_FORMATS = ("md", "csv", "tex")
-FIGURES = ["outputs", "rft", "failures", "routing", "training_curves"]
 
 
 def table_files(profile, table):
@@ -20,9 +19,8 @@ def table_files(profile, table):
 
 
 def page_files(profile):
-    figures = FIGURES if C.final_recipe(config).rft_method != "none" else [
-        f for f in FIGURES if f != "rft"]
-    return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png" for f in figures]
+    return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
+                                                for f in R.figure_names(config)]
 
 
 def report_inputs(wildcards, tables=None):

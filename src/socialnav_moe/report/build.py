@@ -70,7 +70,7 @@ def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Bas
     made.append(Figure("figures/outputs.png", f"Model outputs on test images (seed {seeds[0]}): blue the "
                        "annotated action, red ours" + (", other colours: " + ", ".join(list(models)[1:])
                                                        if len(models) > 1 else "") + "; one image per annotated direction."))
-    if final.rft != "none":
+    if "rft" in inputs.figure_names(cfg):
         base = inputs.no_rft(final)
         runs = inputs.load_runs(cfg, profile, [final, base])
         pairs = F.samples({"with RFT": first, "without RFT": inputs.load_predictions(cfg, profile, base)[seeds[0]]},

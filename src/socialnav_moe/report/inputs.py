@@ -53,6 +53,13 @@ def figure_recipes(cfg: dict) -> list[Recipe]:
     return list(dict.fromkeys([final, no_rft(final)]))
 
 
+def figure_names(cfg: dict) -> list[str]:
+    """The figures the full report draws (``figures/<name>.png``): the RFT figure only when the
+    final recipe has RFT."""
+    names = ["outputs", "rft", "failures", "routing", "training_curves"]
+    return names if config.final_recipe(cfg).rft != "none" else [n for n in names if n != "rft"]
+
+
 def selected_tables(cfg: dict, tables: Iterable[str] | None) -> list[str]:
     """Table keys to build (``claims`` stands for every table); all of them by default."""
     known = list(config.table_recipes(cfg))
