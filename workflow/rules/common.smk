@@ -1,13 +1,24 @@
 # Shared helpers of the rules: the CLI call, and the profile each output path names.
 
 import os
+from pathlib import Path
 
-# The interpreter that runs Snakemake has the package (make installs both in .venv); a cluster
-# job with its own environment sets SOCIALNAV_PYTHON=python.
 # The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
 STORE = "results/mlflow.db"
 
-PY = f"{os.environ.get('SOCIALNAV_PYTHON', sys.executable)} -m socialnav_moe"
+
+def _python():
+    """The interpreter of the environment that runs Snakemake (make installs the package there),
+    spelled one way: `snakemake` (python3 shebang) and `python -m snakemake` must give the same
+    shell commands, or Snakemake sees changed code and reruns everything. A cluster job with an
+    environment of its own sets SOCIALNAV_PYTHON=python."""
+    if "SOCIALNAV_PYTHON" in os.environ:
+        return os.environ["SOCIALNAV_PYTHON"]
+    env_python = Path(sys.prefix) / "bin" / "python"
+    return str(env_python) if env_python.exists() else sys.executable
+
+
+PY = f"{_python()} -m socialnav_moe"
 
 
 def cli(stage):
