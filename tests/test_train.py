@@ -121,6 +121,28 @@ def test_loss_mask_covers_assistant_answers_only(env):
     assert batch["pixel_values"].shape[0] == 2
 
 
+def test_cpu_loss_equals_trl_fused_head_and_a_hand_computation(env, tmp_path):
+    model, processor = load(env["align"])
+    rows = common.dialogue_rows(records(env)[:3], env["data"] / "images", "multi")
+    batch = collate(processor, rows)
+    args = common.training_args(common.stage_settings(config.load(CONFIG), "smoke", "sft"), 0,
+                                tmp_path, max_steps=1)
+    trainer = common.trainer_class()(model=model, args=args, train_dataset=common.to_dataset(rows),
+                                     processing_class=processor)
+    model.eval()
+    with torch.no_grad():
+        plain = common.plain_causal_lm_loss(trainer, model, dict(batch))
+        fused = super(type(trainer), trainer).compute_loss(model, dict(batch))
+        logits = model(**{k: v for k, v in batch.items() if k != "labels"}).logits
+    labels = batch["labels"][:, 1:]
+    keep = labels != -100
+    logp = torch.log_softmax(logits[:, :-1].double(), -1).gather(-1, labels.clamp(min=0)[..., None])[..., 0]
+    hand = -(logp * keep).sum() / keep.sum()
+    assert float(plain) == pytest.approx(float(hand), rel=1e-5)
+    assert float(plain) == pytest.approx(float(fused), rel=1e-4)
+    assert 0.0 <= trainer._metrics["eval"]["mean_token_accuracy"][-1] <= 1.0
+
+
 def test_single_turn_samples_carry_no_history(env):
     recs = records(env)[:3]
     rows = common.dialogue_rows(recs, env["data"] / "images", "single")

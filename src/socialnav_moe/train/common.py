@@ -176,8 +176,11 @@ def trainer_class():
 
         class VLMTrainer(SFTTrainer):
             def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
-                result = super().compute_loss(model, inputs, return_outputs=return_outputs,
-                                              num_items_in_batch=num_items_in_batch)
+                if model.device.type == "cpu":
+                    result = plain_causal_lm_loss(self, model, inputs, return_outputs)
+                else:
+                    result = super().compute_loss(model, inputs, return_outputs=return_outputs,
+                                                  num_items_in_batch=num_items_in_batch)
                 loss, outputs = result if return_outputs else (result, None)
                 if model.training:
                     aux = collect_aux_loss(model)
@@ -188,6 +191,26 @@ def trainer_class():
 
         _TRAINER = VLMTrainer
     return _TRAINER
+
+
+def plain_causal_lm_loss(trainer, model, inputs: dict, return_outputs: bool = False):
+    """The SFT loss from the model's own logits: mean next-token cross-entropy over the labelled
+    (assistant) tokens, plus TRL's ``mean_token_accuracy`` metric.
+
+    The same number as TRL's fused, chunked LM head (tested), which saves memory on a GPU but costs
+    about a third of a tiny model's step on a CPU, where the full logits are small.
+    """
+    import torch
+
+    outputs = model(**{**inputs, "use_cache": False})
+    labels = inputs["labels"][:, 1:]
+    keep = labels != -100
+    with torch.no_grad():
+        hit = (outputs.logits[:, :-1].argmax(-1) == labels) & keep
+        mode = "train" if model.training else "eval"
+        trainer._metrics[mode]["mean_token_accuracy"].append(
+            float(hit.sum()) / max(1, int(keep.sum())))
+    return (outputs.loss, outputs) if return_outputs else outputs.loss
 
 
 LOGGED_KEYS = ("loss", "grad_norm", "learning_rate", "mean_token_accuracy", "aux_loss")
