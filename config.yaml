@@ -53,7 +53,7 @@ profiles:
     pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for the 45-minute budget of the whole paper on 2 cores (README)
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 4000, train_lm: true}
-      sft: {epochs: 2, lr: 3.0e-3, batch_size: 16}
+      sft: {epochs: 6, lr: 3.0e-3, batch_size: 16}      # ~200 steps: the answer format needs them (issue 3)
       moeft: {epochs: 1, lr: 2.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,

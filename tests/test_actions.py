@@ -37,6 +37,10 @@ TABLE = [
     ("Steer to the left quickly.", ("turn left", "fast")),
     ("Turn to the right at medium speed.", ("turn right", "moderate")),
     ("A right turn at a high speed is best.", ("turn right", "fast")),
+    # third-person verbs, as a model may answer
+    ("The robot proceeds forward at a moderate speed.", ("move forward", "moderate")),
+    ("It continues straight ahead slowly.", ("move forward", "slow")),
+    ("The robot advances quickly.", ("move forward", "fast")),
     # synonyms: stop
     ("Halt.", ("stop", "slow")),
     ("Wait for the person to cross.", ("stop", "slow")),

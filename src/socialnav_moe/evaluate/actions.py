@@ -11,7 +11,7 @@ words; ``X`` stands for ``left`` or ``right``, optionally written ``to the X``):
   still | put | in place | stationary, hold (its) position, do not move / don't move.
 * ``move forward``: move / go / walk / head / drive / continue / proceed / keep going ...
   forward | straight | ahead, go straight, straight ahead, continue (on | along), keep going,
-  keep moving, proceed, advance, carry on.
+  keep moving, proceed(s), advance(s), carry on.
 * ``slight X``: slight(ly) X, a slight X (turn), veer / bear / drift / edge / shift / nudge /
   angle X, keep / stay / move (over) X, a bit / a little / gently / somewhat X, X slightly,
   forward and (slightly) X.
@@ -60,9 +60,10 @@ _PATTERNS: list[tuple[str, re.Pattern]] = [
         r"|(?:do not|don't|not) move)\b")),
     ("forward", re.compile(
         r"\b(?:(?:move|moving|moves|go|going|goes|walk|walking|head|heading|drive|driving|continue"
-        r"|continuing|proceed|proceeding|keep going|keep moving|carry on)(?: [a-z']+){0,3}? "
+        r"|continues|continuing|proceed|proceeds|proceeding|keep going|keep moving|carry on)"
+        r"(?: [a-z']+){0,3}? "
         r"(?:forward|forwards|straight|ahead)|straight ahead|go straight|continue (?:on|along)"
-        r"|keep (?:going|moving)|proceed|advance|carry on)\b")),
+        r"|keep (?:going|moving)|proceed(?:s|ing)?|advanc(?:e|es|ing)|carry on)\b")),
     ("slight", re.compile(
         r"\b(?:slight(?:ly)?|a bit|a little|gently|gentle|somewhat|mildly|veer(?:s|ing)?|bear(?:s|ing)?"
         r"|drift(?:s|ing)?|edge|shift(?:s|ing)?|nudge|angle|keep(?:ing)?|stay(?:ing)?"
