@@ -133,6 +133,10 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
     for seed in seeds:  # the SFT-only evaluation of the final recipe (optional input)
         sft = root / config.run_dir(PROFILE, final, seed).parent.parent / "metrics.json"
         sft.write_text(json.dumps({**metrics_for(final, seed, len(TEST)), "sms": 0.3 + 0.001 * seed}))
+        blank = root / config.run_dir(PROFILE, final, seed) / "blank_images"  # the same, blank images
+        blank.mkdir()
+        (blank / "metrics.json").write_text(json.dumps({**metrics_for(final, seed, len(TEST)),
+                                                        "action_accuracy": 0.125}))
     claude = root / config.results_root(PROFILE) / "baselines" / "claude"  # an outside model, one run
     claude.mkdir(parents=True)
     (claude / "metrics.json").write_text(json.dumps({"sms": 0.2, "bertscore_p": -0.1, "fps": 0.1}))

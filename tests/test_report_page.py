@@ -42,6 +42,8 @@ def test_report_writes_every_table_figure_and_the_page(built):
     assert "GPT-4o (reported by the paper)" in html and "Claude (reported by the paper)" not in html
     t2 = (out / "tables" / "table2_accuracy.md").read_text()
     assert "| SFT only (no RFT, no MoE) | - |" in t2 and "| Claude | - | -0.233 |" in t2
+    blank = next(line for line in t2.splitlines() if line.startswith("| SocialNav-MoE fed blank images |"))
+    assert "0.125 ± 0.000" in blank
     for key in RF.ABLATIONS:
         assert f'id="{key}"' in html
     assert not list(out.rglob(".*.tmp"))

@@ -1,7 +1,7 @@
 # Evaluation: multi-turn greedy inference on the test split and its metrics, in one job
 # (`evaluate` = predict + score; one process start per model). Every MoEFT model of every
 # recipe and seed is evaluated; so are the final recipe's SFT-only and alignment-only models
-# (the "SFT only" and "untrained" rows beside SocialNav-MoE).
+# (the "SFT only" and "untrained" rows beside SocialNav-MoE), and its models fed blank images.
 
 MOE_RUN = f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}"
 ALIGN = "results/{profile}/{slm}-{vision}/align"
@@ -13,11 +13,18 @@ def eval_recipe(kind):
         if kind == "align":
             return f"{w.slm}-{w.vision}/align"
         sft = f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}"
-        return sft if kind == "sft" else recipe_slug(w)
+        if kind == "sft":
+            return sft
+        return recipe_slug(w) + ("/blank_images" if kind == "blank" else "")
     return slug
 
 
-for _kind, _stage in {"moe": MOE_RUN, "sft": RUN, "align": ALIGN}.items():
+# kind: (model's stage folder, output folder, extra flags). "blank": the MoEFT model fed a constant
+# grey image instead of each scene (does it use the image? issue 3), beside its own evaluation.
+EVALUATIONS = {"moe": (MOE_RUN, MOE_RUN, ""), "sft": (RUN, RUN, ""), "align": (ALIGN, ALIGN, ""),
+               "blank": (MOE_RUN, f"{MOE_RUN}/blank_images", " --blank-images")}
+
+for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
     rule:
         name: f"evaluate_{_kind}"
         input:
@@ -25,22 +32,25 @@ for _kind, _stage in {"moe": MOE_RUN, "sft": RUN, "align": ALIGN}.items():
             data="results/{profile}/data/original",
             store=ancient(STORE),
         output:
-            metrics=f"{_stage}/metrics.json",
-            predictions=f"{_stage}/predictions.jsonl",
+            metrics=f"{_out}/metrics.json",
+            predictions=f"{_out}/predictions.jsonl",
         params:
             recipe=eval_recipe(_kind),
             turns=lambda w: getattr(w, "turns", "multi"),
             seed=lambda w: getattr(w, "seed", 0),
-        log: f"{_stage}/evaluate.log",
+            flags=_flags,
+        log: f"{_out}/evaluate.log",
         shell: cli("evaluate") + " --model {input.model} --data {input.data} --turns {params.turns}"
-               " --recipe {params.recipe} --seed {params.seed} --out $(dirname {output.metrics})"
-               " 2> {log}"
+               " --recipe {params.recipe} --seed {params.seed}{params.flags}"
+               " --out $(dirname {output.metrics}) 2> {log}"
 
 
 def stage_metrics(profile):
-    """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models."""
+    """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
+    of its models fed blank images (every seed)."""
     final = C.final_recipe(config)
-    runs = [C.run_dir(profile, final, s).parent.parent for s in settings(profile)["seeds"]]
+    moe = [C.run_dir(profile, final, s) for s in settings(profile)["seeds"]]
+    runs = [r.parent.parent for r in moe] + [r / "blank_images" for r in moe]
     runs.append(C.results_root(profile) / final.backbone / "align")
     return [f"{r}/metrics.json" for r in runs]
 

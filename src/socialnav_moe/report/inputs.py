@@ -164,12 +164,14 @@ def rft_summaries(cfg: dict, profile: str, recipe: Recipe) -> dict[int, dict]:
 
 
 def stage_metrics(cfg: dict, profile: str) -> dict[str, list[dict]]:
-    """Metrics of the final recipe's earlier stages, where the evaluation wrote them."""
+    """Metrics of the final recipe's earlier stages, and of its models fed blank images (does it
+    use the image?), where the evaluation wrote them."""
     final = config.final_recipe(cfg)
     runs = {s: config.run_dir(profile, final, s) for s in seeds(cfg, profile)}
     candidates = {
         "Step I only (alignment)": [config.results_root(profile) / final.backbone / "align" / METRICS],
         "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs.values()],
+        "SocialNav-MoE fed blank images": [d / "blank_images" / METRICS for d in runs.values()],
     }
     if final.rft != "none":
         candidates[f"SFT + {final.rft} (no MoE)"] = [d.parent / METRICS for d in runs.values()]
