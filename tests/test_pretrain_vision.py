@@ -77,6 +77,31 @@ def test_losses_prefer_matching_pairs():
 
 
 # ----------------------------------------------------------------------------- images
+def test_sincos_positions_by_hand():
+    from socialnav_moe.train.vision_tower import sincos_2d
+
+    grid, dim = 3, 8
+    emb = sincos_2d(grid, dim)
+    q = dim // 4
+    for r in range(grid):
+        for c in range(grid):
+            want = []
+            for pos in (r, c):
+                freqs = [1.0 / 10000 ** (k / q) for k in range(q)]
+                want += [math.sin(pos * f) for f in freqs] + [math.cos(pos * f) for f in freqs]
+            assert emb[r * grid + c].tolist() == pytest.approx(want, abs=1e-6)
+
+
+@pytest.mark.parametrize("vision", ["siglip", "clip"])
+def test_tower_positions_start_from_sincos(vision):
+    from socialnav_moe.train.vision_tower import sincos_2d
+
+    vcfg = dict(hidden=32, intermediate=64, layers=1, heads=2, image_size=32, patch=8)
+    w = pv.build_tower(vision, vcfg, seed=0).get_submodule("embeddings").position_embedding.weight
+    assert torch.equal(w[-16:], sincos_2d(4, 32))
+    assert w.requires_grad and (w.shape[0] == 16 or not w[0].any())  # CLIP's CLS position: 0
+
+
 def test_normalisation_table():
     img = np.zeros((1, 2, 2, 3), dtype=np.uint8)
     img[0, 0, 0] = 255

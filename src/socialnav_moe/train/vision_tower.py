@@ -59,10 +59,37 @@ def _tower_class(vision: str):
     return {"siglip": SiglipVisionModel, "clip": CLIPVisionModel}[vision]
 
 
+def sincos_2d(grid: int, dim: int) -> torch.Tensor:
+    """``[grid * grid, dim]`` fixed 2-D sine-cosine position embeddings, row-major patches (MAE,
+    He et al. 2022): the first half of the channels encode the patch's row, the second half its
+    column, each as ``sin`` then ``cos`` of the position times ``dim/4`` frequencies
+    ``1 / 10000 ** (k / (dim/4))``."""
+    if dim % 4:
+        raise ValueError(f"2-D sine-cosine embeddings need a width divisible by 4, got {dim}")
+    freq = 1.0 / 10000 ** (torch.arange(dim // 4, dtype=torch.float64) / (dim // 4))
+    pos = torch.arange(grid, dtype=torch.float64)[:, None] * freq             # grid x dim/4
+    one = torch.cat([pos.sin(), pos.cos()], dim=1)                          # grid x dim/2
+    rows = one[:, None, :].expand(grid, grid, dim // 2)
+    cols = one[None, :, :].expand(grid, grid, dim // 2)
+    return torch.cat([rows, cols], dim=-1).reshape(grid * grid, dim).to(torch.float32)
+
+
 def build_tower(vision: str, vcfg: dict, seed: int) -> nn.Module:
-    """A freshly initialised tower; the same ``seed`` gives the same weights."""
+    """A freshly initialised tower; the same ``seed`` gives the same weights.
+
+    The (learnable) position embeddings start from :func:`sincos_2d` instead of small random
+    values (CLIP's CLS position from zero): a tiny tower pretrained for minutes otherwise keeps
+    so little of where each patch lies that one patch feature tells the left half of the image
+    from the right only about 70% of the time, and the VLM cannot say on which side a person is.
+    """
     torch.manual_seed(seed)
-    return _tower_class(vision)(tower_config(vision, vcfg))
+    tower = _tower_class(vision)(tower_config(vision, vcfg))
+    emb = tower.get_submodule("embeddings").position_embedding.weight
+    grid = int(vcfg["image_size"]) // int(vcfg["patch"])
+    with torch.no_grad():
+        emb.zero_()
+        emb[-grid * grid:] = sincos_2d(grid, emb.shape[1])
+    return tower
 
 
 def load_tower(path: str | Path, vision: str) -> nn.Module:
