@@ -14,6 +14,7 @@ torch = pytest.importorskip("torch")
 
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.evaluate import decode as D  # noqa: E402
 from socialnav_moe.evaluate import predict as P  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
@@ -59,7 +60,7 @@ def hf_generate_dialogue(model, processor, record, image, caps):
     conv, out = [], []
     for kind, question, _ in P.dialogue_questions(record):
         conv.append({"role": "user", "content": question})
-        inputs = processor.apply_chat_template([P.with_image(conv, image)], add_generation_prompt=True,
+        inputs = processor.apply_chat_template([D.with_image(conv, image)], add_generation_prompt=True,
                                                tokenize=True, return_dict=True, return_tensors="pt")
         cap = caps["max_new_tokens"] if kind == "action" else caps["history_max_new_tokens"]
         with torch.no_grad():
@@ -95,14 +96,14 @@ def test_next_turn_reuses_the_longest_cached_prefix(env, moe):
     (img,) = P.load_images([rec], env["data"] / "images")
     qs = P.dialogue_questions(rec)
     conv = [{"role": "user", "content": qs[0][1]}]
-    first = P.generate_turn(model, processor, [conv], [img], None, 5)
-    (prompt,), _ = P._encode(processor, [conv], [img])
+    first = D.generate_turn(model, processor, [conv], [img], None, 5)
+    (prompt,), _ = D._encode(processor, [conv], [img])
     cached = first.rows[0]
     assert torch.equal(cached.ids[:len(prompt)], prompt)           # the prompt, then the answer
     assert all(k.shape[1] == len(cached.ids) for k in cached.keys + cached.values)
     conv += [{"role": "assistant", "content": first.answers[0]}, {"role": "user", "content": qs[1][1]}]
-    (full,), _ = P._encode(processor, [conv], [img])
-    kept = P._reuse(cached, full)
+    (full,), _ = D._encode(processor, [conv], [img])
+    kept = D._reuse(cached, full)
     n = len(kept.ids)
     assert n >= len(prompt) and torch.equal(kept.ids, full[:n])    # image and question reused
     assert n == len(cached.ids) or cached.ids[n] != full[n]         # the longest common prefix
@@ -115,12 +116,12 @@ def test_llava_rejects_pixel_values_on_a_cache_continuation(env, moe):
     rec = env["test"][0]
     (img,) = P.load_images([rec], env["data"] / "images")
     conv = [{"role": "user", "content": P.dialogue_questions(rec)[0][1]}]
-    inputs = processor.apply_chat_template([P.with_image(conv, img)], add_generation_prompt=True,
+    inputs = processor.apply_chat_template([D.with_image(conv, img)], add_generation_prompt=True,
                                            tokenize=True, return_dict=True, return_tensors="pt")
     with torch.no_grad():
         out = model.generate(**inputs, do_sample=False, max_new_tokens=3, return_dict_in_generate=True)
     conv += [{"role": "assistant", "content": "x"}, {"role": "user", "content": "y"}]
-    again = processor.apply_chat_template([P.with_image(conv, img)], add_generation_prompt=True,
+    again = processor.apply_chat_template([D.with_image(conv, img)], add_generation_prompt=True,
                                           tokenize=True, return_dict=True, return_tensors="pt")
     with pytest.raises(ValueError, match="Image features and image tokens do not match"), torch.no_grad():
         model.generate(**again, cache=out.cache, do_sample=False, max_new_tokens=2)
@@ -150,7 +151,7 @@ class FakeTurns:
         self.calls.append(action)
         t0 = time.perf_counter()
         time.sleep(self.fast if action else self.slow)
-        return P.Turn(["stop"] * len(conversations), [None] * len(conversations), None,
+        return D.Turn(["stop"] * len(conversations), [None] * len(conversations), None,
                       time.perf_counter() - t0)
 
 

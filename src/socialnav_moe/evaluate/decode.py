@@ -58,7 +58,6 @@ def new_cache():
     ``DynamicLayer``'s ``torch.cat`` of the whole cache per token (half the decoding time)."""
     global _CACHE
     if _CACHE is None:
-        import torch
         from transformers.cache_utils import Cache, DynamicCache, DynamicLayer
 
         class GrowingLayer(DynamicLayer):

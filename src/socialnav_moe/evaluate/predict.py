@@ -24,9 +24,7 @@ import os
 import platform
 from pathlib import Path
 
-# The decoder of one turn (re-exported: the tests and the RFT stage use these names).
-from socialnav_moe.evaluate.decode import (RowCache, Turn, _encode, _reuse, generate_batch,  # noqa: F401
-                                           generate_turn, new_cache, with_image)
+from socialnav_moe.evaluate.decode import generate_turn
 
 GREY = 128
 

@@ -7,7 +7,7 @@ alone, as a single-turn model was trained), then the greedy answer is generated,
 exact (direction and speed), direction and speed accuracy. ``blank_images=True`` feeds a
 constant grey image instead of the scene (does the model use the image?).
 :func:`constant_answer_accuracy` scores the majority action of the training set on the test set.
-Generation is batched with left padding (:func:`socialnav_moe.evaluate.predict.generate_batch`;
+Generation is batched with left padding (:func:`socialnav_moe.evaluate.decode.generate_batch`;
 the full evaluation stage is ``predict`` / ``score`` / ``evaluate``). ``history="generated"``
 replaces the ground-truth earlier answers by the model's own (true multi-turn inference): with ground-truth history the earlier
 answers already describe the scene in words, so a model can answer the action question from the
@@ -21,7 +21,8 @@ import json
 from pathlib import Path
 
 from socialnav_moe.evaluate.actions import majority_action, parse_action, score
-from socialnav_moe.evaluate.predict import generate_batch, load_images, predict_records
+from socialnav_moe.evaluate.decode import generate_batch
+from socialnav_moe.evaluate.predict import load_images, predict_records
 
 
 def _truth(record: dict) -> tuple[str, str]:

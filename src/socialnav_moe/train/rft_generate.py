@@ -18,7 +18,7 @@ def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool 
     """
     import torch
 
-    from socialnav_moe.evaluate.predict import with_image
+    from socialnav_moe.evaluate.decode import with_image
 
     tok = processor.tokenizer
     per_batch = max(1, batch_size // max(1, n))
