@@ -133,7 +133,7 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
     for seed in seeds:  # the SFT-only evaluation of the final recipe (optional input)
         sft = root / config.run_dir(PROFILE, final, seed).parent.parent / "metrics.json"
         sft.write_text(json.dumps({**metrics_for(final, seed, len(TEST)), "sms": 0.3 + 0.001 * seed}))
-        blank = root / config.run_dir(PROFILE, final, seed) / "blank_images"  # the same, blank images
+        blank = root / config.run_dir(PROFILE, final, seed) / config.BLANK_IMAGES  # the same, blank images
         blank.mkdir()
         (blank / "metrics.json").write_text(json.dumps({**metrics_for(final, seed, len(TEST)),
                                                         "action_accuracy": 0.125}))

@@ -175,6 +175,10 @@ def run_dir(profile: str, recipe: Recipe, seed: int) -> Path:
             / recipe.rft / recipe.moe_slug)
 
 
+# Subfolder of a run's folder: the final model evaluated with blank images (does it use them?).
+BLANK_IMAGES = "blank_images"
+
+
 _ACTION_DEFAULT = [r"what should the robot do( next)?"]
 
 

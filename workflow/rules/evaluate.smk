@@ -15,14 +15,14 @@ def eval_recipe(kind):
         sft = f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}"
         if kind == "sft":
             return sft
-        return recipe_slug(w) + ("/blank_images" if kind == "blank" else "")
+        return recipe_slug(w) + (f"/{C.BLANK_IMAGES}" if kind == "blank" else "")
     return slug
 
 
 # kind: (model's stage folder, output folder, extra flags). "blank": the MoEFT model fed a constant
 # grey image instead of each scene (does it use the image? issue 3), beside its own evaluation.
 EVALUATIONS = {"moe": (MOE_RUN, MOE_RUN, ""), "sft": (RUN, RUN, ""), "align": (ALIGN, ALIGN, ""),
-               "blank": (MOE_RUN, f"{MOE_RUN}/blank_images", " --blank-images")}
+               "blank": (MOE_RUN, f"{MOE_RUN}/{C.BLANK_IMAGES}", " --blank-images")}
 
 for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
     rule:
@@ -50,7 +50,7 @@ def stage_metrics(profile):
     of its models fed blank images (every seed)."""
     final = C.final_recipe(config)
     moe = [C.run_dir(profile, final, s) for s in settings(profile)["seeds"]]
-    runs = [r.parent.parent for r in moe] + [r / "blank_images" for r in moe]
+    runs = [r.parent.parent for r in moe] + [r / C.BLANK_IMAGES for r in moe]
     runs.append(C.results_root(profile) / final.backbone / "align")
     return [f"{r}/metrics.json" for r in runs]
 

@@ -171,7 +171,7 @@ def stage_metrics(cfg: dict, profile: str) -> dict[str, list[dict]]:
     candidates = {
         "Step I only (alignment)": [config.results_root(profile) / final.backbone / "align" / METRICS],
         "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs.values()],
-        "SocialNav-MoE fed blank images": [d / "blank_images" / METRICS for d in runs.values()],
+        "SocialNav-MoE fed blank images": [d / config.BLANK_IMAGES / METRICS for d in runs.values()],
     }
     if final.rft != "none":
         candidates[f"SFT + {final.rft} (no MoE)"] = [d.parent / METRICS for d in runs.values()]
