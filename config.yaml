@@ -51,9 +51,9 @@ profiles:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
     pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
-    train:             # sized for the 45-minute budget of the whole paper on 2 cores (README)
-      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 4000, train_lm: true}
-      sft: {epochs: 6, lr: 3.0e-3, batch_size: 16}      # ~200 steps: the answer format needs them (issue 3)
+    train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
+      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
+      sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
       moeft: {epochs: 1, lr: 2.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,

@@ -1,6 +1,6 @@
 """The whole DAG: ``snakemake --cores 2 reports/all`` from a clean ``results/``, then a no-op rerun.
 
-    python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep]
+    python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep] [--prioritize FILE ...]
 
 Removes ``results/<profile>``, ``reports/<profile>`` (except nothing else) and the MLflow store
 unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
@@ -70,6 +70,8 @@ def main() -> int:
     ap.add_argument("--profile", default="tiny")
     ap.add_argument("--cores", type=int, default=2)
     ap.add_argument("--keep", action="store_true", help="do not clean results/ first")
+    ap.add_argument("--prioritize", nargs="+", default=[], metavar="FILE",
+                    help="targets (and their inputs) to build first (Snakemake's --prioritize)")
     args = ap.parse_args()
     results = ROOT / "results" / args.profile
     if not args.keep:
@@ -77,7 +79,8 @@ def main() -> int:
             shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
-           f"profile={args.profile}", "--", "reports/all"]
+           f"profile={args.profile}"] + (["--prioritize", *args.prioritize] if args.prioritize
+                                         else []) + ["--", "reports/all"]
     t0 = time.perf_counter()
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -95,11 +98,7 @@ def main() -> int:
     for j in jobs:
         per_rule[j["rule"]]["jobs"] += 1
         per_rule[j["rule"]]["job_seconds"] += j["seconds"]
-    timings = stage_timings(results)
-    for stage, rows in timings.items():
-        rule = per_rule.get(stage) or per_rule.get(f"evaluate_moe" if stage == "evaluate" else stage)
-        if rule is not None:
-            rule["startup_seconds"] = round(sum(r.get("start", 0.0) for r in rows), 1)
+    timings = stage_timings(results)   # per stage; "evaluate" covers every evaluate_* rule
     found = sum(v["job_seconds"] for k, v in per_rule.items() if k in FOUNDATION)
     rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
     summary = {
@@ -112,14 +111,15 @@ def main() -> int:
                      for k, v in sorted(per_rule.items())},
         "stage_timing_means": {s: {k: round(sum(r.get(k, 0) for r in rows) / len(rows), 1)
                                    for k in rows[0]} for s, rows in timings.items()},
+        "startup_seconds": {s: round(sum(r.get("start", 0.0) for r in rows), 1)
+                            for s, rows in timings.items()},
         "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
     }
     out = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
     out.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps({k: v for k, v in summary.items() if k != "per_rule"}, indent=2))
     for rule, v in summary["per_rule"].items():
-        print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s"
-              + (f" (start-up {v['startup_seconds']} s)" if "startup_seconds" in v else ""))
+        print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s")
     return 0
 
 
