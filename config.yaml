@@ -54,7 +54,7 @@ profiles:
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
-      moeft: {epochs: 1, lr: 2.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: false}
+      moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}  # README: MoE
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
             max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
