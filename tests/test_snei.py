@@ -11,15 +11,7 @@ from PIL import Image, ImageFile
 
 from socialnav_moe import cli
 from socialnav_moe.data import snei
-
-ROOT = Path(__file__).resolve().parents[1]
-FIXTURE = Path(__file__).resolve().parent / "fixtures" / "snei_llava.json"
-
-
-def write_image(path: Path, fmt: str = "PNG", size=(16, 16), color=(90, 120, 30)) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.new("RGB", size, color).save(path, format=fmt)
-    return path
+from snei_files import FIXTURE, ROOT, write_image
 
 
 def record(rid="r-0", image="a.png", meta=True, **kw) -> dict:

@@ -13,7 +13,8 @@ import yaml
 
 from socialnav_moe import cli
 from socialnav_moe.data import snei
-from test_snei import FIXTURE, ROOT, write_image
+from snei_files import FIXTURE, ROOT, write_image
+
 
 @pytest.fixture
 def snei_src(tmp_path):

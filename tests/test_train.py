@@ -143,6 +143,28 @@ def test_cpu_loss_equals_trl_fused_head_and_a_hand_computation(env, tmp_path):
     assert 0.0 <= trainer._metrics["eval"]["mean_token_accuracy"][-1] <= 1.0
 
 
+def test_batches_are_grouped_by_row_length(env, tmp_path):
+    model, processor = load(env["align"])
+    rows = common.dialogue_rows(records(env), env["data"] / "images", "single") * 2
+    lengths = [common.row_length(r) for r in rows]
+    assert lengths[0] == sum(len(m["content"]) for m in rows[0]["messages"])
+    settings = {**common.stage_settings(config.load(CONFIG), "smoke", "sft"), "batch_size": 4}
+
+    def order(seed, grouped=True):
+        args = common.training_args(settings, seed, tmp_path, max_steps=1)
+        trainer = common.trainer_class()(model=model, args=args, train_dataset=common.to_dataset(rows),
+                                         processing_class=processor, lengths=lengths if grouped else None)
+        return list(iter(trainer._get_train_sampler()))
+
+    def padded(idx):  # characters a batch of 4 pads to: the longest row times the rows
+        return sum(4 * max(lengths[i] for i in idx[b:b + 4]) for b in range(0, len(idx), 4))
+
+    grouped = order(0)
+    assert sorted(grouped) == list(range(len(rows)))    # each row once per epoch
+    assert order(0) == grouped and order(1) != grouped  # data_seed decides the order
+    assert padded(grouped) < padded(order(0, grouped=False))
+
+
 def test_single_turn_samples_carry_no_history(env):
     recs = records(env)[:3]
     rows = common.dialogue_rows(recs, env["data"] / "images", "single")

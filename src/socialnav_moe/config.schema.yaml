@@ -210,6 +210,7 @@ $defs:
       train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+      group_by_length: {type: boolean}       # batches of similar length (less padding)
 
   train:
     type: object

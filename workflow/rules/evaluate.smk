@@ -47,12 +47,11 @@ for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
 
 def stage_metrics(profile):
     """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
-    of its models fed blank images (every seed)."""
-    final = C.final_recipe(config)
-    moe = [C.run_dir(profile, final, s) for s in settings(profile)["seeds"]]
-    runs = [r.parent.parent for r in moe] + [r / C.BLANK_IMAGES for r in moe]
-    runs.append(C.results_root(profile) / final.backbone / "align")
-    return [f"{r}/metrics.json" for r in runs]
+    of its models fed blank images (every seed): the report's list of them."""
+    from socialnav_moe.report.inputs import stage_metric_paths
+
+    rows = stage_metric_paths(config, profile, optional=False).values()
+    return [str(p) for paths in rows for p in paths]
 
 
 def metrics_targets(profile):

@@ -163,21 +163,28 @@ def rft_summaries(cfg: dict, profile: str, recipe: Recipe) -> dict[int, dict]:
     return {s: d for s, d in found.items() if d is not None}
 
 
+def stage_metric_paths(cfg: dict, profile: str, *, optional: bool = True) -> dict[str, list[Path]]:
+    """Where the evaluation writes the metrics of the final recipe's earlier stages and of its
+    models fed blank images, per report row (the workflow builds these; with ``optional``, also
+    the RFT-only row, which it does not build)."""
+    final = config.final_recipe(cfg)
+    runs = [config.run_dir(profile, final, s) for s in seeds(cfg, profile)]
+    paths = {
+        "Step I only (alignment)": [config.results_root(profile) / final.backbone / "align" / METRICS],
+        "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs],
+        "SocialNav-MoE fed blank images": [d / config.BLANK_IMAGES / METRICS for d in runs],
+    }
+    if optional and final.rft != "none":
+        paths[f"SFT + {final.rft} (no MoE)"] = [d.parent / METRICS for d in runs]
+    return {label: list(dict.fromkeys(p)) for label, p in paths.items()}
+
+
 def stage_metrics(cfg: dict, profile: str) -> dict[str, list[dict]]:
     """Metrics of the final recipe's earlier stages, and of its models fed blank images (does it
-    use the image?), where the evaluation wrote them."""
-    final = config.final_recipe(cfg)
-    runs = {s: config.run_dir(profile, final, s) for s in seeds(cfg, profile)}
-    candidates = {
-        "Step I only (alignment)": [config.results_root(profile) / final.backbone / "align" / METRICS],
-        "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs.values()],
-        "SocialNav-MoE fed blank images": [d / config.BLANK_IMAGES / METRICS for d in runs.values()],
-    }
-    if final.rft != "none":
-        candidates[f"SFT + {final.rft} (no MoE)"] = [d.parent / METRICS for d in runs.values()]
+    use the image?), where the evaluation wrote them (:func:`stage_metric_paths`)."""
     found = {}
-    for label, paths in candidates.items():
-        rows = [read_json(p) for p in dict.fromkeys(paths) if p.is_file()]
+    for label, paths in stage_metric_paths(cfg, profile).items():
+        rows = [read_json(p) for p in paths if p.is_file()]
         if rows:
             found[label] = rows
     return found

@@ -39,20 +39,21 @@ from typing import Callable
 from socialnav_moe import config
 # Re-exported: the rows (socialnav_moe.train.rows) and the timer (socialnav_moe.train.timing).
 from socialnav_moe.train.rows import (IMAGE_TOKEN, caption_rows, dialogue_messages, dialogue_rows,
-                                      load_image, load_split, strip_image_token, to_dataset)
+                                      load_image, load_split, row_length, strip_image_token,
+                                      to_dataset)
 from socialnav_moe.train.timing import Stopwatch, Timer
 
 __all__ = [
     "IMAGE_TOKEN", "STAGE_DEFAULTS", "LOGGED_KEYS", "Timer", "quiet", "set_threads",
     "stage_settings", "model_sizes", "parse_bool", "freeze", "unfreeze", "trainable_counts",
-    "strip_image_token", "load_image", "dialogue_messages", "dialogue_rows", "load_split",
+    "strip_image_token", "load_image", "dialogue_messages", "dialogue_rows", "load_split", "row_length",
     "caption_rows", "to_dataset", "training_args", "trainer_class", "metric_logger",
     "run_trainer", "train", "image_mean_std", "StageContext", "stage_context",
 ]
 
 STAGE_DEFAULTS = {"weight_decay": 0.0, "warmup_ratio": 0.03, "max_samples": None,
                   "aux_loss_coef": 0.01, "renormalize": False, "train_lm": False,
-                  "gradient_checkpointing": False}
+                  "gradient_checkpointing": False, "group_by_length": False}
 
 
 def quiet() -> None:
@@ -167,7 +168,13 @@ _TRAINER = None
 
 
 def trainer_class():
-    """``SFTTrainer`` that adds the MoE load-balancing loss to the training loss (created lazily)."""
+    """``SFTTrainer`` that adds the MoE load-balancing loss to the training loss (created lazily).
+
+    ``lengths=`` (one per training row, :func:`row_length`): batches of similar length, from
+    transformers' ``LengthGroupedSampler`` seeded by ``data_seed`` (a fresh shuffle each epoch,
+    sorted by length within groups of 50 batches at most), which pads about a fifth as much as
+    uniform sampling on the tiny dialogues (attention cost: a third less).
+    """
     global _TRAINER
     if _TRAINER is None:
         from trl import SFTTrainer
@@ -175,6 +182,20 @@ def trainer_class():
         from socialnav_moe.model.moe import collect_aux_loss
 
         class VLMTrainer(SFTTrainer):
+            def __init__(self, *args, lengths: list[int] | None = None, **kwargs):
+                super().__init__(*args, **kwargs)
+                self.lengths = lengths
+
+            def _get_train_sampler(self, train_dataset=None):
+                if self.lengths is None:
+                    return super()._get_train_sampler(train_dataset)
+                import torch
+                from transformers.trainer_pt_utils import LengthGroupedSampler
+
+                return LengthGroupedSampler(
+                    self.args.train_batch_size * self.args.gradient_accumulation_steps,
+                    lengths=self.lengths, generator=torch.Generator().manual_seed(self.args.data_seed))
+
             def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
                 if model.device.type == "cpu":
                     result = plain_causal_lm_loss(self, model, inputs, return_outputs)
@@ -194,23 +215,30 @@ def trainer_class():
 
 
 def plain_causal_lm_loss(trainer, model, inputs: dict, return_outputs: bool = False):
-    """The SFT loss from the model's own logits: mean next-token cross-entropy over the labelled
-    (assistant) tokens, plus TRL's ``mean_token_accuracy`` metric.
+    """The SFT loss: mean next-token cross-entropy over the labelled (assistant) tokens, plus
+    TRL's ``mean_token_accuracy`` metric.
 
-    The same number as TRL's fused, chunked LM head (tested), which saves memory on a GPU but costs
-    about a third of a tiny model's step on a CPU, where the full logits are small.
+    The LM head runs only on the hidden states that predict a labelled token (about 40% of a
+    tiny dialogue's positions): the same number as the model's own ``output.loss`` and TRL's
+    fused, chunked LM head (both tested), which saves memory on a GPU but costs about a third of
+    a tiny model's step on a CPU, where the full logits are small.
     """
     import torch
+    from transformers.modeling_outputs import CausalLMOutputWithPast
 
-    outputs = model(**{**inputs, "use_cache": False})
     labels = inputs["labels"][:, 1:]
     keep = labels != -100
+    body = {k: v for k, v in inputs.items() if k != "labels"}
+    hidden = model.model(**{**body, "use_cache": False}).last_hidden_state[:, :-1]
+    logits = model.lm_head(hidden[keep])
+    target = labels[keep]
+    loss = torch.nn.functional.cross_entropy(logits.float(), target)
     with torch.no_grad():
-        hit = (outputs.logits[:, :-1].argmax(-1) == labels) & keep
         mode = "train" if model.training else "eval"
         trainer._metrics[mode]["mean_token_accuracy"].append(
-            float(hit.sum()) / max(1, int(keep.sum())))
-    return (outputs.loss, outputs) if return_outputs else outputs.loss
+            float((logits.argmax(-1) == target).float().mean()) if target.numel() else 0.0)
+    outputs = CausalLMOutputWithPast(loss=loss, logits=logits)
+    return (loss, outputs) if return_outputs else loss
 
 
 LOGGED_KEYS = ("loss", "grad_norm", "learning_rate", "mean_token_accuracy", "aux_loss")
@@ -311,7 +339,9 @@ def train(model, processor, rows: list[dict], settings: dict, seed: int, *, ml=N
         args = training_args(settings, seed, work, max_steps)
         logger = metric_logger(ml)
         return trainer_class()(model=model, args=args, train_dataset=dataset,
-                               processing_class=processor, callbacks=[logger]), logger
+                               processing_class=processor, callbacks=[logger],
+                               lengths=([row_length(r) for r in rows]
+                                        if settings.get("group_by_length") else None)), logger
 
     _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build,
                                before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))

@@ -6,7 +6,7 @@
 :func:`dialogue_rows` (``turns="multi"``: one sample per dialogue, every assistant answer
 supervised; ``turns="single"``: one sample per question/answer pair, no history, the image
 with every sample) and :func:`caption_rows` (Step I: instruction + caption); :func:`to_dataset`
-turns them into the trainer's dataset.
+turns them into the trainer's dataset and :func:`row_length` gives the length its sampler groups by.
 
 The public names are also importable from :mod:`socialnav_moe.train.common`.
 """
@@ -128,6 +128,12 @@ def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
     if not rows:
         raise InputError(files[0], "no records")
     return rows
+
+
+def row_length(row: dict) -> int:
+    """Characters of a row's messages: the length the trainer's sampler groups batches by
+    (every row has one image, so the text decides how much padding a batch carries)."""
+    return sum(len(m["content"]) for m in row["messages"])
 
 
 def to_dataset(rows: list[dict]):
