@@ -51,12 +51,12 @@ profiles:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
     pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
-    train:             # sized for learning first (issue 3), then for time (README: the run)
-      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true,  # 1,250 steps: perception
-              group_by_length: true}
-      sft: {epochs: 9, lr: 6.0e-3, batch_size: 16, group_by_length: true}  # 306 steps: the action turn needs them
-      moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true,  # README: Models and training
-              group_by_length: true}
+    train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
+      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
+      sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
+      moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}  # README: Models and training
+      # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
+      # learns less (final recipe 0.206 against blank images 0.156): README, the run
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
             max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}

@@ -2,8 +2,8 @@
 
     python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep] [--prioritize FILE ...]
 
-Removes ``results/<profile>``, ``reports/<profile>`` (except nothing else) and the MLflow store
-unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
+Removes ``results/<profile>``, ``reports/<profile>/index.html``, ``reports/all`` and the MLflow
+store unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
 own ``timing <stage>: ...`` line (written by every training and evaluation stage into its log)
 gives its start-up / data / steps split; Snakemake's per-job start and end lines give the wall
 time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
@@ -75,7 +75,8 @@ def main() -> int:
     args = ap.parse_args()
     results = ROOT / "results" / args.profile
     if not args.keep:
-        for path in (results, ROOT / "reports" / args.profile / "index.html"):
+        # reports/all too: Snakemake does not rebuild an existing target for missing inputs
+        for path in (results, ROOT / "reports" / args.profile / "index.html", ROOT / "reports" / "all"):
             shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
