@@ -6,18 +6,9 @@
   trains and saves the model in it (:meth:`StageContext.train_and_save`).
 * **Rows**: :mod:`socialnav_moe.train.rows` (TRL's conversational vision rows of dialogues and
   captions, re-exported here).
-* **Trainer**: TRL's ``SFTTrainer`` with ``assistant_only_loss=True`` (the loss covers the
-  assistant answers and their ``</s>`` only, through the chat template's ``{% generation %}``
-  marks). TRL 1.20 computes the loss itself from a fused LM head, *not* from the model's
-  ``output.loss``, so the MoE load-balancing loss is added in :func:`trainer_class`'s
-  ``compute_loss`` override (``sum_layers coef * aux`` of :func:`socialnav_moe.model.collect_aux_loss`).
-  :func:`run_trainer` runs any TRL trainer (SFT, GRPO, DPO) in a scratch folder.
-* **Arguments** (:func:`training_args`): CPU-deterministic defaults — ``seed`` and
-  ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16
-  on CPU (bf16 on a GPU that supports it), no gradient checkpointing unless the stage config
-  asks (then non-reentrant, which keeps the aux-loss gradient), ``max_length=None``, no
-  checkpoints (``save_strategy="no"``), ``report_to=[]``, loss logged every step, cosine
-  schedule with linear warm-up (``warmup_ratio``, LLaVA's 0.03), AdamW.
+* **Trainer**: :mod:`socialnav_moe.train.trainer` (the TRL ``SFTTrainer`` subclass, its
+  arguments and its CPU loss, re-exported here). :func:`run_trainer` runs any TRL trainer
+  (SFT, GRPO, DPO) in a scratch folder.
 * **Tracking**: :class:`MetricLogger` sends ``loss`` (and grad norm, learning rate, token
   accuracy, aux loss) per step to the MLflow run, batched.
 * **Timing**: :class:`Timer` (:mod:`socialnav_moe.train.timing`, re-exported here) splits the
@@ -33,22 +24,23 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 from socialnav_moe import config
-# Re-exported: the rows (socialnav_moe.train.rows) and the timer (socialnav_moe.train.timing).
+# Re-exported: the rows (socialnav_moe.train.rows), the timer (socialnav_moe.train.timing) and
+# the trainer (socialnav_moe.train.trainer).
 from socialnav_moe.train.rows import (IMAGE_TOKEN, caption_rows, dialogue_messages, dialogue_rows,
                                       load_image, load_split, row_length, strip_image_token,
                                       to_dataset)
 from socialnav_moe.train.timing import Stopwatch, Timer
+from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args
 
 __all__ = [
     "IMAGE_TOKEN", "STAGE_DEFAULTS", "LOGGED_KEYS", "Timer", "quiet", "set_threads",
     "stage_settings", "model_sizes", "parse_bool", "freeze", "unfreeze", "trainable_counts",
     "strip_image_token", "load_image", "dialogue_messages", "dialogue_rows", "load_split", "row_length",
     "caption_rows", "to_dataset", "training_args", "trainer_class", "metric_logger",
-    "run_trainer", "train", "image_mean_std", "StageContext", "stage_context",
+    "plain_causal_lm_loss", "run_trainer", "train", "image_mean_std", "StageContext", "stage_context",
 ]
 
 STAGE_DEFAULTS = {"weight_decay": 0.0, "warmup_ratio": 0.03, "max_samples": None,
@@ -132,113 +124,6 @@ def trainable_counts(model) -> dict[str, int]:
     total = sum(p.numel() for p in model.parameters())
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
     return {"parameters": total, "trainable": trainable}
-
-
-# ----------------------------------------------------------------------------- training
-def training_args(settings: dict, seed: int, output_dir: str | Path, max_steps: int | None = None):
-    """``trl.SFTConfig`` of one stage (see the module docstring)."""
-    import torch
-    from trl import SFTConfig
-
-    cuda = torch.cuda.is_available()
-    bf16 = bool(cuda and torch.cuda.is_bf16_supported())
-    gc = bool(settings.get("gradient_checkpointing", False))
-    kw = dict(
-        output_dir=str(output_dir), num_train_epochs=float(settings["epochs"]),
-        learning_rate=float(settings["lr"]), per_device_train_batch_size=int(settings["batch_size"]),
-        gradient_accumulation_steps=1, weight_decay=float(settings.get("weight_decay") or 0.0),
-        warmup_steps=float(settings.get("warmup_ratio") or 0.0), lr_scheduler_type="cosine",
-        optim="adamw_torch", max_grad_norm=1.0,
-        bf16=bf16, fp16=False, use_cpu=not cuda,
-        activation_checkpointing=gc,  # transformers >= 5.23 name of gradient checkpointing
-        activation_checkpointing_kwargs={"use_reentrant": False} if gc else None,
-        max_length=None, assistant_only_loss=True, packing=False, padding_free=False,
-        logging_strategy="steps", logging_steps=1, logging_first_step=True,
-        save_strategy="no", eval_strategy="no", report_to=[], disable_tqdm=True,
-        seed=int(seed), data_seed=int(seed), dataloader_num_workers=0,
-        dataloader_pin_memory=False, dataloader_drop_last=False, push_to_hub=False,
-        remove_unused_columns=False,  # rows carry exactly what the collator reads (to_dataset)
-    )
-    if max_steps is not None:
-        kw["max_steps"] = int(max_steps)
-    return SFTConfig(**kw)
-
-
-_TRAINER = None
-
-
-def trainer_class():
-    """``SFTTrainer`` that adds the MoE load-balancing loss to the training loss (created lazily).
-
-    ``lengths=`` (one per training row, :func:`row_length`): batches of similar length, from
-    transformers' ``LengthGroupedSampler`` seeded by ``data_seed`` (a fresh shuffle each epoch,
-    sorted by length within groups of 50 batches at most), which pads about a fifth as much as
-    uniform sampling on the tiny dialogues (attention cost: a third less).
-    """
-    global _TRAINER
-    if _TRAINER is None:
-        from trl import SFTTrainer
-
-        from socialnav_moe.model.moe import collect_aux_loss
-
-        class VLMTrainer(SFTTrainer):
-            def __init__(self, *args, lengths: list[int] | None = None, **kwargs):
-                super().__init__(*args, **kwargs)
-                self.lengths = lengths
-
-            def _get_train_sampler(self, train_dataset=None):
-                if self.lengths is None:
-                    return super()._get_train_sampler(train_dataset)
-                import torch
-                from transformers.trainer_pt_utils import LengthGroupedSampler
-
-                return LengthGroupedSampler(
-                    self.args.train_batch_size * self.args.gradient_accumulation_steps,
-                    lengths=self.lengths, generator=torch.Generator().manual_seed(self.args.data_seed))
-
-            def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
-                if model.device.type == "cpu":
-                    result = plain_causal_lm_loss(self, model, inputs, return_outputs)
-                else:
-                    result = super().compute_loss(model, inputs, return_outputs=return_outputs,
-                                                  num_items_in_batch=num_items_in_batch)
-                loss, outputs = result if return_outputs else (result, None)
-                if model.training:
-                    aux = collect_aux_loss(model)
-                    if aux is not None:
-                        loss = loss + aux.to(loss.dtype)
-                        self._metrics["train"]["aux_loss"].append(float(aux.detach()))
-                return (loss, outputs) if return_outputs else loss
-
-        _TRAINER = VLMTrainer
-    return _TRAINER
-
-
-def plain_causal_lm_loss(trainer, model, inputs: dict, return_outputs: bool = False):
-    """The SFT loss: mean next-token cross-entropy over the labelled (assistant) tokens, plus
-    TRL's ``mean_token_accuracy`` metric.
-
-    The LM head runs only on the hidden states that predict a labelled token (about 40% of a
-    tiny dialogue's positions): the same number as the model's own ``output.loss`` and TRL's
-    fused, chunked LM head (both tested), which saves memory on a GPU but costs about a third of
-    a tiny model's step on a CPU, where the full logits are small.
-    """
-    import torch
-    from transformers.modeling_outputs import CausalLMOutputWithPast
-
-    labels = inputs["labels"][:, 1:]
-    keep = labels != -100
-    body = {k: v for k, v in inputs.items() if k != "labels"}
-    hidden = model.model(**{**body, "use_cache": False}).last_hidden_state[:, :-1]
-    logits = model.lm_head(hidden[keep])
-    target = labels[keep]
-    loss = torch.nn.functional.cross_entropy(logits.float(), target)
-    with torch.no_grad():
-        mode = "train" if model.training else "eval"
-        trainer._metrics[mode]["mean_token_accuracy"].append(
-            float((logits.argmax(-1) == target).float().mean()) if target.numel() else 0.0)
-    outputs = CausalLMOutputWithPast(loss=loss, logits=logits)
-    return (loss, outputs) if return_outputs else loss
 
 
 LOGGED_KEYS = ("loss", "grad_norm", "learning_rate", "mean_token_accuracy", "aux_loss")
