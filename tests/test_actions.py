@@ -93,4 +93,16 @@ def test_majority_and_score():
     assert majority_action([("b", "x"), ("a", "y")]) == ("a", "y")  # ties: sorted order
     s = score([("stop", "slow"), ("stop", "fast"), (None, None)],
               [("stop", "slow"), ("stop", "slow"), ("turn left", "slow")])
-    assert s == {"n": 3, "exact": 1 / 3, "direction": 2 / 3, "speed": 1 / 3}
+    assert s == {"n": 3, "left_out": 0, "exact": 1 / 3, "direction": 2 / 3, "speed": 1 / 3}
+
+
+def test_unparseable_is_never_correct():
+    """(None, None) against an unparseable reference was a hit; now the reference is left out."""
+    s = score([(None, None), (None, None), ("stop", None)],
+              [(None, None), ("stop", "slow"), ("stop", None)])
+    assert s == {"n": 1, "left_out": 2, "exact": 0.0, "direction": 0.0, "speed": 0.0}
+    # a prediction missing a part is never right on that part, nor exactly right
+    s = score([("stop", None), (None, "slow")], [("stop", "slow"), ("stop", "slow")])
+    assert s == {"n": 2, "left_out": 0, "exact": 0.0, "direction": 0.5, "speed": 0.5}
+    assert score([(None, None)], [(None, None)]) == \
+        {"n": 0, "left_out": 1, "exact": None, "direction": None, "speed": None}

@@ -52,6 +52,22 @@ def test_one_seed_has_no_ci_and_missing_values_are_skipped():
     assert render.cell_text(None, ".3f", "tex") == "--"
 
 
+def test_a_cell_with_fewer_seeds_than_the_profile_says_how_many():
+    two = stats.summarize([0.5, float("nan"), 0.7])
+    assert render.cell_text(two, ".3f", "md", n_seeds=3) == f"0.600 ± {two.half:.3f} (n=2)"
+    three = stats.summarize([0.5, 0.6, 0.7])
+    assert render.cell_text(three, ".3f", "md", n_seeds=3) == f"0.600 ± {three.half:.3f}"
+    assert render.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=3) == "0.500 (n=1)"
+    assert render.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=1) == "0.500 (CI n/a)"
+    assert render.cell_text(three, ".3f", "md", n_seeds=3, seeded=False) == "0.600"
+
+
+def test_counts_read_with_units():
+    assert [stats.format_value(v, "count") for v in (645_123, 2.781e9, 12, 5.74e9, 3.3e6)] == \
+        ["645K", "2.78B", "12", "5.74B", "3.3M"]
+    assert stats.best_rows([5.74e9, 645_000, 645_400], "low", "count") == {1, 2}
+
+
 def test_best_rows_direction_and_displayed_ties():
     assert stats.best_rows([0.1, 0.3, 0.2], "high") == {1}
     assert stats.best_rows([0.1, 0.3, 0.2], "low") == {0}
@@ -110,10 +126,11 @@ def test_efficiency_table_scales_parameters_to_billions():
     runs = {r: [{"params_total": 5.0e6, "params_active": 2.0e6, "fps": f} for f in (10.0, 11.0, 12.0)]}
     t = build_table(SPECS["table1_efficiency"], paper, [r], runs, "smoke", 3)
     ours = t.find({"slm": "phi"})
-    assert ours.ours["params_total"].mean == pytest.approx(5.0e-3)
-    assert ours.paper["params_total"] == 5.74 and ours.paper["fps"] == 1.709
+    assert ours.ours["params_total"].mean == pytest.approx(5.0e6)
+    assert ours.paper["params_total"] == pytest.approx(5.74e9) and ours.paper["fps"] == 1.709
     md = render.to_markdown(t)
-    assert "**5.74**" in md                                      # paper: fewest parameters
+    assert "| **5.74B** | **5M** | **2M** |" in md   # counts with units; no interval: seeds cannot vary it
+    assert "11.000 ± 2.484" in md
     assert "Claude (reported by the paper)" in md
 
 
@@ -129,7 +146,7 @@ def test_latex_is_booktabs_with_bold_and_pairs():
     for rule in (r"\toprule", r"\midrule", r"\bottomrule", r"\cmidrule(lr){2-3}"):
         assert rule in tex
     assert r"\multicolumn{2}{c}{SMS}" in tex and r"\textbf{0.523}" in tex
-    assert r"$\pm$" in tex and "(CI n/a)" in tex
+    assert r"$\pm$" in tex and "(n=1)" in tex
     assert r"\begin{tabular}{lcc" in tex
     assert tex.count(r"\\") == 2 + 3  # two header rows, three body rows (phi, qwen, stablelm not run)
 
@@ -138,7 +155,7 @@ def test_markdown_and_csv():
     t = _table()
     md = render.to_markdown(t)
     assert "| SLM | BERTScore-P (paper) | BERTScore-P (ours) |" in md
-    assert "**0.590 (CI n/a)**" in md            # qwen's single seed is the best SMS
+    assert "**0.590 (n=1)**" in md               # qwen's single seed (of 3) is the best SMS
     rows = list(csv.DictReader(io.StringIO(render.to_csv(t))))
     phi = rows[0]
     assert phi["SLM"] == "Phi-2" and float(phi["sms_paper"]) == 0.523 and phi["sms_n"] == "3"

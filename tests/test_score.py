@@ -112,9 +112,22 @@ def test_action_metrics_by_hand():
     truth = [("stop", "slow"), ("turn left", "slow"), ("stop", "slow"), ("move forward", "slow")]
     m = S.action_metrics(parsed, truth)
     assert m == {"action_accuracy": 0.25, "direction_accuracy": 0.75, "speed_accuracy": 0.25,
-                 "unparseable_rate": 0.5}
+                 "action_left_out": 0, "unparseable_rate": 0.5}
     assert S.executed((None, None)) == ("stop", "slow") and S.executed(("turn left", None)) == \
         ("turn left", "moderate")
+
+
+def test_unparseable_answers_and_references_score_no_action_hit():
+    """Real SNEI has no meta.action: the reference is parsed. Where neither the answer nor the
+    reference names an action, the record is left out, not counted as a hit."""
+    rows = [{"prediction": "I cannot tell.", "reference": "Hard to say."},
+            {"prediction": "No idea.", "reference": "The robot should stop."}]
+    parsed = [parse_action(r["prediction"]) for r in rows]
+    m = S.action_metrics(parsed, [S.truth_action(r) for r in rows])
+    assert m == {"action_accuracy": 0.0, "direction_accuracy": 0.0, "speed_accuracy": 0.0,
+                 "action_left_out": 1, "unparseable_rate": 1.0}
+    m = S.action_metrics(parsed[:1], [S.truth_action(rows[0])])
+    assert m["action_accuracy"] is None and m["action_left_out"] == 1
 
 
 def _scene_rows():

@@ -38,3 +38,30 @@ def test_init_store_is_idempotent(store):
     import mlflow
     names = {e.name for e in mlflow.search_experiments()}
     assert {"socialnav-moe-smoke", "socialnav-moe-tiny"} <= names
+
+
+def test_experiments_open_on_their_runs_and_a_chain_filters_with_one_tag(store):
+    import mlflow
+
+    tracking.init_store(["tiny"])
+    exp = mlflow.get_experiment_by_name("socialnav-moe-tiny")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    chain = "phi-siglip/frozen-multi-augmented"
+    for rule, recipe in [("align", "phi-siglip/align"), ("sft", chain), ("rft", f"{chain}/gspo-ssr"),
+                         ("moeft", f"{chain}/gspo-ssr/moe-e4k1"), ("sft", "qwen-siglip/frozen-multi-augmented")]:
+        with tracking.run(rule, "tiny", recipe=recipe, seed=0):
+            pass
+    runs = mlflow.search_runs(experiment_names=["socialnav-moe-tiny"], filter_string=f"tags.chain = '{chain}'")
+    assert sorted(runs["tags.rule"]) == ["moeft", "rft", "sft"]
+    runs = mlflow.search_runs(experiment_names=["socialnav-moe-tiny"], filter_string="tags.backbone = 'phi-siglip'")
+    assert sorted(runs["tags.rule"]) == ["align", "moeft", "rft", "sft"]
+
+
+def test_an_experiment_made_before_the_tag_gets_it(store):
+    import mlflow
+
+    mlflow.set_tracking_uri(tracking.tracking_uri())
+    mlflow.create_experiment("socialnav-moe-paper")
+    tracking.init_store(["paper"])
+    assert mlflow.get_experiment_by_name("socialnav-moe-paper").tags["mlflow.experimentKind"] == \
+        "custom_model_development"

@@ -30,25 +30,54 @@ def experiment_name(profile: str) -> str:
 
 
 @functools.lru_cache(maxsize=1)
-def git_commit() -> str:
-    """HEAD's hash, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+def _git_state() -> tuple[str, tuple[str, ...]]:
+    """HEAD's hash and the tracked files that differ from it; ``("unknown", ())`` outside git."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                               check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("-dirty" if dirty else "")
+        return "unknown", ()
+    return head, tuple(sorted(line[3:] for line in status.splitlines() if line.strip()))
+
+
+def git_commit() -> str:
+    """HEAD's hash, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+    head, changed = _git_state()
+    return head + ("-dirty" if changed else "")
+
+
+def git_changed_files() -> tuple[str, ...]:
+    """The tracked files that differ from HEAD (what ``-dirty`` means)."""
+    return _git_state()[1]
+
+
+# MLflow 3's UI opens an experiment without this tag on its GenAI onboarding page, not its runs.
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def _experiment(mlflow, profile: str) -> str:
     name = experiment_name(profile)
     exp = mlflow.get_experiment_by_name(name)
     if exp is not None:
+        for key, value in EXPERIMENT_TAGS.items():
+            if exp.tags.get(key) != value:
+                mlflow.MlflowClient().set_experiment_tag(exp.experiment_id, key, value)
         return exp.experiment_id
     location = None if os.environ.get("MLFLOW_TRACKING_URI") else ARTIFACTS.resolve().as_uri()
-    return mlflow.create_experiment(name, artifact_location=location)
+    return mlflow.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
+
+
+def chain_tags(recipe: str) -> dict[str, str]:
+    """Tags shared by the stages of one chain, so the runs table filters it with one equality:
+    ``backbone`` (``phi-siglip``: Step I onwards) and, from SFT on, ``chain``
+    (``phi-siglip/frozen-multi-augmented``: SFT, RFT, MoEFT and their evaluations)."""
+    parts = recipe.split("/")
+    tags = {"backbone": parts[0]}
+    if len(parts) >= 2 and parts[1] != "align":
+        tags["chain"] = "/".join(parts[:2])
+    return tags
 
 
 def init_store(profiles: list[str]) -> None:
@@ -81,7 +110,7 @@ def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | No
     mlflow.set_tracking_uri(tracking_uri())
     tags = {"rule": rule, "profile": profile, "git_commit": git_commit()}
     if recipe is not None:
-        tags["recipe"] = recipe
+        tags.update(recipe=recipe, **chain_tags(recipe))
     if seed is not None:
         tags["seed"] = str(seed)
     name = "/".join(str(x) for x in (rule, recipe, None if seed is None else f"seed{seed}") if x)

@@ -152,14 +152,27 @@ def majority_action(actions: Iterable[tuple[str, str]]) -> tuple[str, str]:
     return sorted(a for a, n in counts.items() if n == top)[0]
 
 
+def complete(action: tuple[str | None, str | None] | None) -> bool:
+    """Whether an action names both a direction and a speed."""
+    return action is not None and action[0] is not None and action[1] is not None
+
+
 def score(predicted: Iterable[tuple[str | None, str | None]],
-          truth: Iterable[tuple[str, str]]) -> dict:
-    """Exact (direction and speed), direction and speed accuracy, and the count ``n``."""
+          truth: Iterable[tuple[str | None, str | None]]) -> dict:
+    """Exact (direction and speed), direction and speed accuracy over the scorable pairs.
+
+    A pair is scorable when its reference names a full action; the others are left out and
+    counted (``left_out``). An unparsed part of a prediction is never correct, so an answer
+    without a full action cannot be an exact hit whatever its reference. ``n`` is the number of
+    scorable pairs; with none, the accuracies are None.
+    """
     pairs = list(zip(predicted, truth, strict=True))
-    n = len(pairs)
+    scored = [(tuple(p), tuple(t)) for p, t in pairs if complete(t)]
+    n = len(scored)
+    out = {"n": n, "left_out": len(pairs) - n}
     if n == 0:
-        return {"n": 0, "exact": 0.0, "direction": 0.0, "speed": 0.0}
-    d = sum(p[0] == t[0] for p, t in pairs)
-    s = sum(p[1] == t[1] for p, t in pairs)
-    e = sum(tuple(p) == tuple(t) for p, t in pairs)
-    return {"n": n, "exact": e / n, "direction": d / n, "speed": s / n}
+        return {**out, "exact": None, "direction": None, "speed": None}
+    d = sum(p[0] is not None and p[0] == t[0] for p, t in scored)
+    s = sum(p[1] is not None and p[1] == t[1] for p, t in scored)
+    e = sum(complete(p) and p == t for p, t in scored)
+    return {**out, "exact": e / n, "direction": d / n, "speed": s / n}

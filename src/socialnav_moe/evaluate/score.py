@@ -33,7 +33,7 @@ from socialnav_moe.errors import InputError
 
 REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
                  "params_active", "fps", "action_accuracy", "direction_accuracy", "speed_accuracy",
-                 "unparseable_rate", "recipe", "seed", "profile", "n")
+                 "unparseable_rate", "action_left_out", "recipe", "seed", "profile", "n")
 SAFETY = ("collision", "intrusion", "group_cut")
 SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
                                        for k in SAFETY), "forward_acceptable_rate")
@@ -197,7 +197,8 @@ def sms_metric(preds: list[str], refs: list[str], settings: dict) -> dict:
 
 # ----------------------------------------------------------------------------- actions
 def truth_action(row: dict) -> tuple[str | None, str | None]:
-    """The annotated action: ``meta.action`` when present, else the parsed reference."""
+    """The annotated action: ``meta.action`` when present, else the parsed reference (which
+    may be incomplete: such a record is left out of the action scores, see :func:`action_metrics`)."""
     from socialnav_moe.evaluate.actions import parse_action
 
     a = (row.get("meta") or {}).get("action")
@@ -205,12 +206,13 @@ def truth_action(row: dict) -> tuple[str | None, str | None]:
 
 
 def action_metrics(parsed: list[tuple], truth: list[tuple]) -> dict:
-    """Exact-action, direction and speed accuracy; share of answers without a full action."""
+    """Exact-action, direction and speed accuracy over the records whose reference names a full
+    action (``action_left_out``: how many do not); share of answers without a full action."""
     from socialnav_moe.evaluate.actions import score
 
     s = score(parsed, truth)
     return {"action_accuracy": s["exact"], "direction_accuracy": s["direction"],
-            "speed_accuracy": s["speed"],
+            "speed_accuracy": s["speed"], "action_left_out": s["left_out"],
             "unparseable_rate": _mean(d is None or v is None for d, v in parsed)}
 
 

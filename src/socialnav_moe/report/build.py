@@ -126,6 +126,17 @@ def write_report(cfg: dict, profile: str, out: Path, baselines: list[inputs.Base
     return {v: sum(r.verdict == v for r in results) for v in (C.AGREES, C.DISAGREES, C.INCONCLUSIVE)}
 
 
+def commit_text(limit: int = 10) -> str:
+    """The commit the report was built from; a ``-dirty`` one names the files that differed."""
+    from socialnav_moe import tracking
+
+    changed = tracking.git_changed_files()
+    if not changed:
+        return tracking.git_commit()
+    more = f", and {len(changed) - limit} more" if len(changed) > limit else ""
+    return f"{tracking.git_commit()} (tracked files that differed: {', '.join(changed[:limit])}{more})"
+
+
 def main(args) -> int:
     import matplotlib
     matplotlib.use("Agg")
@@ -144,7 +155,7 @@ def main(args) -> int:
         with tracking.run("report_table", profile, params={"tables": wanted, "out": str(out)}):
             return _partial(cfg, profile, out, wanted, baselines)
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    verdicts = write_report(cfg, profile, out, baselines, tracking.git_commit(), date)
+    verdicts = write_report(cfg, profile, out, baselines, commit_text(), date)
     params = {"seeds": inputs.seeds(cfg, profile), "out": str(out), "baselines": [b.label for b in baselines],
               "final": config.final_recipe(cfg).slug}
     with tracking.run("report", profile, params=params) as ml:

@@ -13,7 +13,7 @@ import io
 from pathlib import Path
 
 from socialnav_moe.io import atomic_path
-from socialnav_moe.report.stats import Summary
+from socialnav_moe.report.stats import Summary, format_value
 from socialnav_moe.report.tables import Column, Row, Table
 
 NONE = {"md": "—", "html": "—", "tex": "--"}
@@ -36,18 +36,29 @@ def _esc(text: str, style: str) -> str:
     return str(text).replace("|", "\\|")
 
 
-def cell_text(value: float | Summary | None, fmt: str, style: str) -> str:
-    """``0.523``, ``0.523 ± 0.012`` or ``0.523 (CI n/a)``; a dash when there is no value."""
+def cell_text(value: float | Summary | None, fmt: str, style: str, n_seeds: int = 1,
+              seeded: bool = True) -> str:
+    """``0.523``, ``0.523 ± 0.012`` or ``0.523 (CI n/a)``; a dash when there is no value.
+
+    A summary of fewer seeds than the profile's ``n_seeds`` says how many it has
+    (``0.523 ± 0.040 (n=2)``, ``0.523 (n=1)``); a quantity that cannot vary between seeds
+    (``seeded=False``) shows its mean alone.
+    """
     if value is None:
         return NONE[style]
-    if isinstance(value, Summary):
-        mean = format(value.mean, fmt)
-        return f"{mean} {PM[style]} {format(value.half, fmt)}" if value.has_ci else f"{mean} (CI n/a)"
-    return format(value, fmt)
+    if not isinstance(value, Summary):
+        return format_value(value, fmt)
+    mean = format_value(value.mean, fmt)
+    if not seeded:
+        return mean
+    if value.n < n_seeds:
+        spread = f" {PM[style]} {format_value(value.half, fmt)}" if value.has_ci else ""
+        return f"{mean}{spread} (n={value.n})"
+    return f"{mean} {PM[style]} {format_value(value.half, fmt)}" if value.has_ci else f"{mean} (CI n/a)"
 
 
 def _cell(table: Table, i: int, row: Row, col: Column, style: str) -> str:
-    text = cell_text(row.value(col), col.metric.fmt, style)
+    text = cell_text(row.value(col), col.metric.fmt, style, table.n_seeds, col.metric.seeded)
     return BOLD[style].format(text) if (i, col.id) in table.bold else text
 
 

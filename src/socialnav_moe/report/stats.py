@@ -71,12 +71,28 @@ def overlap(a: Summary, b: Summary) -> bool:
     return a_lo <= b_hi and b_lo <= a_hi
 
 
+def format_value(value: float, fmt: str) -> str:
+    """``format(value, fmt)``; ``fmt="count"`` writes a count with a unit that reads:
+    ``645K``, ``2.78B``, ``12`` (three significant digits)."""
+    if fmt != "count":
+        return format(value, fmt)
+    for unit, size in (("T", 1e12), ("B", 1e9), ("M", 1e6), ("K", 1e3)):
+        if abs(value) >= size:
+            return f"{value / size:.3g}{unit}"
+    return f"{value:.3g}"
+
+
+def _shown(value: float, fmt: str) -> float:
+    """The value as displayed, for comparisons (ties as the reader sees them)."""
+    return float(format(value, ".3g" if fmt == "count" else fmt))
+
+
 def best_rows(values: Sequence[float | None], better: str | None, fmt: str = ".3f") -> set[int]:
     """Indices of the best value(s) of a column: ``better`` is ``"high"``, ``"low"`` or None
-    (no best). Values are compared as displayed (``format(v, fmt)``), so shown ties all win."""
+    (no best). Values are compared as displayed, so shown ties all win."""
     if better not in ("high", "low"):
         return set()
-    shown = {i: float(format(v, fmt)) for i, v in enumerate(values)
+    shown = {i: _shown(v, fmt) for i, v in enumerate(values)
              if v is not None and math.isfinite(v)}
     if not shown:
         return set()

@@ -23,7 +23,10 @@ MAIN_METRIC = "sms"  # the paper's headline metric (Sec. IV-B compares SMS)
 @dataclasses.dataclass(frozen=True)
 class Metric:
     """One metric column: ``key`` in metrics.json, ``paper_key`` in the paper's rows (None:
-    ours only), ``scale`` applied to ours (e.g. counts to billions), which way is better."""
+    ours only), ``scale`` applied to ours, ``paper_scale`` to the paper's value (the paper gives
+    parameters in billions, metrics.json counts them), which way is better, the format
+    (``"count"``: K / M / B), and whether it can vary between seeds (``seeded``; a quantity that
+    cannot, like a parameter count, shows no interval)."""
 
     key: str
     title: str
@@ -31,6 +34,8 @@ class Metric:
     scale: float = 1.0
     better: str | None = "high"
     fmt: str = ".3f"
+    paper_scale: float = 1.0
+    seeded: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,8 +75,8 @@ ACTION = (
     Metric("group_cut_rate", "Group cut", better="low"),
     Metric("unparseable_rate", "Unparseable", better="low"))
 EFFICIENCY = (
-    Metric("params_total", "Parameters (B)", "params_b", 1e-9, "low", ".3g"),
-    Metric("params_active", "Active parameters (B)", None, 1e-9, "low", ".3g"),
+    Metric("params_total", "Parameters", "params_b", 1.0, "low", "count", 1e9, seeded=False),
+    Metric("params_active", "Active parameters", None, 1.0, "low", "count", seeded=False),
     Metric("fps", "FPS", "fps", 1.0, "high", ".3f"))
 ACCURACY = TEXT + ACTION
 
@@ -147,6 +152,7 @@ class Table:
     columns: list[Column]
     rows: list[Row]
     bold: set[tuple[int, str]]
+    n_seeds: int = 1
 
     def find(self, selector: Mapping) -> Row | None:
         """The first row whose selector holds every item of ``selector``."""
@@ -169,9 +175,13 @@ def summarize_metric(runs: Sequence[Mapping] | None, metric: Metric) -> Summary 
 
 def _row(spec: TableSpec, labels: list[str], paper: Mapping | None, runs: Sequence[Mapping] | None,
          selector: dict, recipe: Recipe | None = None) -> Row:
-    pvals = {m.key: (None if paper is None or m.paper_key is None else paper.get(m.paper_key))
-             for m in spec.metrics}
+    pvals = {m.key: _paper_value(paper, m) for m in spec.metrics}
     return Row(labels, pvals, {m.key: summarize_metric(runs, m) for m in spec.metrics}, selector, recipe)
+
+
+def _paper_value(paper: Mapping | None, m: Metric) -> float | None:
+    value = None if paper is None or m.paper_key is None else paper.get(m.paper_key)
+    return None if value is None else value * m.paper_scale
 
 
 def _matches(spec: TableSpec, recipe: Recipe, paper: Mapping) -> bool:
@@ -200,7 +210,8 @@ def _bold(columns: list[Column], rows: list[Row]) -> set[tuple[int, str]]:
 def caption(spec: TableSpec, paper_caption: str, profile: str, n_seeds: int) -> str:
     ci = "mean ± 95% t-interval over" if n_seeds > 1 else "one run (CI n/a),"
     return (f"Table {spec.number}: {paper_caption} Reproduction on profile {profile}: {ci} "
-            f"{n_seeds} seed{'s' if n_seeds != 1 else ''}; paper: the value the paper reports. "
+            f"{n_seeds} seed{'s' if n_seeds != 1 else ''} ('n=' marks a cell with fewer); "
+            "paper: the value the paper reports. "
             "Best of each column in bold. Model names give the architecture; the profile sets its size.")
 
 
@@ -235,7 +246,7 @@ def build_table(spec: TableSpec, paper_table: Mapping, recipes: Iterable[Recipe]
         rows.append(_row(spec, [label] + ["-"] * (len(spec.labels) - 1), None, runs_x, {"model": label}))
     columns = _columns(spec, rows)
     return Table(spec, caption(spec, paper_table["caption"], profile, n_seeds), columns, rows,
-                 _bold(columns, rows))
+                 _bold(columns, rows), n_seeds)
 
 
 def build_all(paper: Mapping, table_recipes: Mapping[str, list[Recipe]],
