@@ -32,7 +32,7 @@ profiles:
       sft: {epochs: 2, lr: 2.0e-3, batch_size: 8, group_by_length: true}
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 8, aux_loss_coef: 0.01, renormalize: false}
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
-            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
             max_completion_length: 24, max_prompts: 4, eval_samples: 2, dpo_beta: 0.1, dpo_batch_size: 2}
     metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
@@ -56,9 +56,9 @@ profiles:
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}  # README: Models and training
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
-      # learns less (final recipe 0.206 against blank images 0.156): README, the run
+      # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
-            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
             max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
     metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
@@ -87,7 +87,7 @@ profiles:
       moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false}
       # RFT: 3 epochs, lr 2e-6, group size 8 (Sec. IV-A); beta, clip, temperature: GRPO/GSPO papers
       rft: {epochs: 3, lr: 2.0e-6, batch_size: 16, num_generations: 8, steps_per_generation: 4, beta: 0.04,
-            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, epsilon_high_gspo: 4.0e-4, temperature: 1.0,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
             max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
     metrics: {ssr_model: bert-base-uncased, ssr_layers: 9}   # SSR: "a pretrained BERT encoder" (bert_score's layer for it)
     eval: {bertscore_model: roberta-large, bertscore_layers: 17, rescale_with_baseline: true}  # bert_score's English default

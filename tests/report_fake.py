@@ -149,7 +149,8 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
 
 
 def log_training_runs(cfg: dict, seeds=SEEDS) -> None:
-    """Loss histories of the final recipe's stages in the (already initialised) MLflow store."""
+    """Loss histories of the final recipe's stages (RFT: reward and KL as GRPOTrainer logs them,
+    and a loss the figure must not show) in the (already initialised) MLflow store."""
     from socialnav_moe import tracking
     from socialnav_moe.report.curves import stage_tags
 
@@ -159,3 +160,6 @@ def log_training_runs(cfg: dict, seeds=SEEDS) -> None:
             with tracking.run(rule, PROFILE, recipe=tag, seed=seed) as ml:
                 for step in range(5):
                     ml.log_metric("loss", 3.0 / (step + 1) + 0.1 * seed, step=step)
+                    if rule == "rft":
+                        ml.log_metric("reward", 0.5 + 0.05 * step, step=step)
+                        ml.log_metric("kl", 0.01 * step, step=step)

@@ -89,8 +89,9 @@ def test_training_curves_read_from_mlflow(built):
     from socialnav_moe.report.curves import read_curves
     curves, note = read_curves(RF.PROFILE, config.final_recipe(cfg), RF.SEEDS,
                                uri=f"sqlite:///{root / 'results' / 'mlflow.db'}")
-    assert note == "" and set(curves) == {"align", "sft", "rft", "moeft"}
-    assert sorted(curves["sft"]) == ["0", "1", "2"] and curves["sft"]["1"][0] == (0, pytest.approx(3.1))
+    assert note == "" and list(curves) == ["align loss", "sft loss", "rft reward", "rft kl", "moeft loss"]
+    assert sorted(curves["sft loss"]) == ["0", "1", "2"] and curves["sft loss"]["1"][0] == (0, pytest.approx(3.1))
+    assert curves["rft reward"]["0"][-1] == (4, pytest.approx(0.7))  # GSPO: the reward, not its loss
     missing, why = read_curves(RF.PROFILE, config.final_recipe(cfg), RF.SEEDS, uri="sqlite:////nonexistent/x/y.db")
     assert missing == {} and why
 

@@ -40,9 +40,17 @@ def test_grpo_config_importance_level(cfg, method, level, tmp_path):
     assert args.seed == 3
     assert args.report_to == [] or args.report_to == "none"
     if method == "gspo":
-        assert (args.epsilon, args.epsilon_high) == (settings["epsilon_gspo"], settings["epsilon_high_gspo"])
+        assert args.epsilon == args.epsilon_high == settings["epsilon_gspo"]  # eq. 2: (1-e, 1+e)
     else:
         assert args.epsilon == args.epsilon_high == settings["epsilon_grpo"]
+
+
+def test_asymmetric_gspo_clip_and_kl_bias_correction_are_settings(cfg, tmp_path):
+    settings = {**rft.rft_settings(cfg, "paper"), "epsilon_high_gspo": 4e-4, "kl_bias_correction": True}
+    args = rft.grpo_config("gspo", settings, output_dir=tmp_path)
+    assert (args.epsilon, args.epsilon_high, args.use_bias_correction_kl) == (3e-4, 4e-4, True)
+    assert rft.grpo_config("gspo", rft.rft_settings(cfg, "paper"), output_dir=tmp_path).use_bias_correction_kl \
+        is False                                  # eq. 5 as the paper writes it: plain k3
 
 
 def test_grpo_config_rejects_zero_beta_and_bad_batch(cfg, tmp_path):

@@ -234,8 +234,13 @@ $defs:
       steps_per_generation: {type: integer, minimum: 1}  # optimiser steps per rollout batch
       beta: {type: number, exclusiveMinimum: 0}        # KL coefficient of eq. 2
       epsilon_grpo: {type: number, exclusiveMinimum: 0, maximum: 1}   # clip, token-level ratios
-      epsilon_gspo: {type: number, exclusiveMinimum: 0, maximum: 1}   # clip below 1, sequence ratios
-      epsilon_high_gspo: {type: number, exclusiveMinimum: 0, maximum: 1}  # clip above 1, sequence ratios
+      epsilon_gspo: {type: number, exclusiveMinimum: 0, maximum: 1}   # clip (1-e, 1+e), sequence ratios
+      # clip above 1 for sequence ratios; unset or null: epsilon_gspo, the paper's symmetric clip of eq. 2
+      # (the GSPO paper's own runs use 3e-4 / 4e-4)
+      epsilon_high_gspo: {type: [number, "null"], exclusiveMinimum: 0, maximum: 1}
+      # false (default): the KL of eq. 5 as the paper writes it (plain k3); true: TRL's importance-
+      # weighted k3 (use_bias_correction_kl)
+      kl_bias_correction: {type: boolean}
       temperature: {type: number, exclusiveMinimum: 0}
       max_completion_length: {type: integer, minimum: 1}
       max_prompts: {type: [integer, "null"], minimum: 1}   # a fixed subset of the training prompts

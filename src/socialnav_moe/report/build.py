@@ -98,8 +98,10 @@ def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Bas
     if note:
         notes.append(f"training curves: {note}")
     F.curves_figure(fig_dir / "training_curves.png", curves, note)
-    made.append(Figure("figures/training_curves.png", "Training loss per stage of the final recipe "
-                       "(align, SFT, RFT, MoE fine-tuning), one line per seed, from the MLflow store."))
+    made.append(Figure("figures/training_curves.png", "Training curves of the final recipe, one line per "
+                       "seed, from the MLflow store: the loss of align, SFT and MoE fine-tuning; for GRPO/GSPO "
+                       "the mean reward per step and the KL to the reference policy (its loss is noise by "
+                       "construction); for DPO its loss."))
     return made, notes
 
 

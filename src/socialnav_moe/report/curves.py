@@ -1,4 +1,8 @@
-"""Training curves of one recipe from the MLflow store: the ``loss`` history of each stage's run.
+"""Training curves of one recipe from the MLflow store: one panel per stage and metric.
+
+Each stage shows its training loss, except GRPO/GSPO, whose loss is noise by construction (an
+advantage-weighted ratio near 1): it shows the mean reward per step and the KL to the
+reference policy instead (TRL's ``reward`` and ``kl`` logs). DPO shows its loss.
 
 Runs are found by their tags (``tracking.run``): rule ``align`` with recipe ``<slm>-<vision>``,
 ``sft`` with ``<backbone>/<sft setting>``, ``rft`` with ``.../<rft>`` and ``moeft`` with the
@@ -25,13 +29,23 @@ def stage_tags(recipe: Recipe) -> list[tuple[str, str]]:
     return stages + [("moeft", recipe.slug)]
 
 
+def panels(recipe: Recipe) -> list[tuple[str, str, str, str]]:
+    """``(panel, rule, recipe tag, metric)`` of each curve of ``recipe``, upstream first."""
+    out = []
+    for rule, tag in stage_tags(recipe):
+        metrics = ("reward", "kl") if rule == "rft" and recipe.rft_method in ("grpo", "gspo") else ("loss",)
+        out += [(f"{rule} {m}", rule, tag, m) for m in metrics]
+    return out
+
+
 def _quote(value: str) -> str:
     return "'" + value.replace("'", "\\'") + "'"
 
 
-def read_curves(profile: str, recipe: Recipe, seeds: Iterable[int], metric: str = "loss",
+def read_curves(profile: str, recipe: Recipe, seeds: Iterable[int],
                 uri: str | None = None) -> tuple[Curves, str]:
-    """``({stage: {seed: [(step, value)]}}, note)``; the note says what was missing."""
+    """``({panel: {seed: [(step, value)]}}, note)`` (panels of :func:`panels`); the note says
+    what was missing."""
     try:
         from mlflow.tracking import MlflowClient
 
@@ -43,7 +57,7 @@ def read_curves(profile: str, recipe: Recipe, seeds: Iterable[int], metric: str 
             return {}, f"no MLflow experiment {tracking.experiment_name(profile)}"
         wanted = {str(s) for s in seeds}
         curves: Curves = {}
-        for rule, tag in stage_tags(recipe):
+        for panel, rule, tag, metric in panels(recipe):
             runs = client.search_runs(
                 [exp.experiment_id],
                 filter_string=f"tags.rule = {_quote(rule)} and tags.recipe = {_quote(tag)}",
@@ -57,7 +71,7 @@ def read_curves(profile: str, recipe: Recipe, seeds: Iterable[int], metric: str 
                     continue
                 history = client.get_metric_history(run.info.run_id, metric)
                 per_seed[seed] = [(int(m.step), float(m.value)) for m in sorted(history, key=lambda m: m.step)]
-            curves[rule] = per_seed
+            curves[panel] = per_seed
     except Exception as exc:  # noqa: BLE001 - the store is optional input
         return {}, f"cannot read the MLflow store ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
     missing = [rule for rule, c in curves.items() if not c]

@@ -298,7 +298,8 @@ def routing_figure(path: Path, kinds: Sequence[str], shares: np.ndarray, title: 
 
 def curves_figure(path: Path, curves: Mapping[str, Mapping[str, Sequence[tuple[int, float]]]],
                   note: str = "") -> Path:
-    """One panel per stage, one line per seed: ``curves[stage][seed] = [(step, loss), ...]``."""
+    """One panel per stage and metric, one line per seed: ``curves["<stage> <metric>"][seed] =
+    [(step, value), ...]``."""
     import matplotlib.pyplot as plt
     stages = [s for s in curves if curves[s]]
     n = max(1, len(stages))
@@ -313,8 +314,8 @@ def curves_figure(path: Path, curves: Mapping[str, Mapping[str, Sequence[tuple[i
             ax.plot(steps, values, lw=1.2, label=f"seed {seed}", color=_MORE[i % 4])
         ax.set_title(stage, fontsize=9)
         ax.set_xlabel("step", fontsize=8)
-        ax.set_ylabel("loss", fontsize=8)
+        ax.set_ylabel(stage.rsplit(" ", 1)[-1], fontsize=8)
         ax.legend(fontsize=6)
-    fig.suptitle("Training loss per stage (final recipe, from MLflow)" + (f": {note}" if note and stages else ""),
+    fig.suptitle("Training curves per stage (final recipe, from MLflow)" + (f": {note}" if note and stages else ""),
                  fontsize=10, y=1.04)
     return _savefig(fig, path)

@@ -23,7 +23,8 @@ METHODS = ("dpo", "grpo", "gspo")
 IMPORTANCE_LEVEL = {"grpo": "token", "gspo": "sequence"}
 RFT_DEFAULTS = {"steps_per_generation": 1, "max_prompts": None, "eval_samples": 4,
                 "eval_prompts": None, "dpo_batch_size": 4, "weight_decay": 0.0,
-                "epsilon_grpo": 0.2, "epsilon_gspo": 3.0e-4, "epsilon_high_gspo": 4.0e-4,
+                "epsilon_grpo": 0.2, "epsilon_gspo": 3.0e-4, "epsilon_high_gspo": None,
+                "kl_bias_correction": False,
                 "temperature": 1.0, "beta": 0.04, "dpo_beta": 0.1, "num_generations": 8,
                 "max_completion_length": 64}
 METRIC_DEFAULTS = {"ssr_model": "minilm", "ssr_layers": 6}

@@ -32,8 +32,10 @@ def grpo_config(method: str, settings: dict, *, seed: int = 0, output_dir: str |
 
     ``settings`` is a ``train.rft`` block: ``batch_size`` completions per optimiser step (a
     multiple of ``num_generations``), ``steps_per_generation`` optimiser steps per rollout
-    batch, ``beta`` (KL, eq. 2/5; must be > 0), ``epsilon_grpo`` or ``epsilon_gspo`` /
-    ``epsilon_high_gspo`` (clip), ``temperature``, ``max_completion_length``, ``lr``, ``epochs``.
+    batch, ``beta`` (KL, eq. 2/5; must be > 0), ``epsilon_grpo`` or ``epsilon_gspo`` (the clip
+    ``(1 - e, 1 + e)`` of eq. 2; ``epsilon_high_gspo`` sets an asymmetric upper bound, as the
+    GSPO paper's runs), ``kl_bias_correction`` (False: eq. 5's plain k3; True: TRL's
+    importance-weighted k3), ``temperature``, ``max_completion_length``, ``lr``, ``epochs``.
     """
     from trl import GRPOConfig
 
@@ -47,7 +49,8 @@ def grpo_config(method: str, settings: dict, *, seed: int = 0, output_dir: str |
     if bs % g:
         raise ValueError(f"rft.batch_size {bs} must be a multiple of num_generations {g}")
     if method == "gspo":
-        eps, eps_high = float(settings["epsilon_gspo"]), float(settings["epsilon_high_gspo"])
+        eps = float(settings["epsilon_gspo"])
+        eps_high = eps if settings["epsilon_high_gspo"] is None else float(settings["epsilon_high_gspo"])
     else:
         eps = eps_high = float(settings["epsilon_grpo"])
     return GRPOConfig(
@@ -56,6 +59,7 @@ def grpo_config(method: str, settings: dict, *, seed: int = 0, output_dir: str |
         num_generations=g, num_iterations=1, max_completion_length=int(settings["max_completion_length"]),
         temperature=float(settings["temperature"]), top_p=1.0, top_k=0,
         beta=beta, epsilon=eps, epsilon_high=eps_high,
+        use_bias_correction_kl=bool(settings["kl_bias_correction"]),
         importance_sampling_level=IMPORTANCE_LEVEL[method], loss_type="grpo",
         scale_rewards="group", disable_dropout=True, shuffle_dataset=True,
         mask_truncated_completions=False, log_completions=False, pad_to_multiple_of=None,
