@@ -167,6 +167,20 @@ def test_fps_timer_covers_only_the_action_turn(env):
     assert all(r["seconds"] < fake.slow / 4 for r in batch)   # a batch's time split over its rows
 
 
+def test_frame_latency_times_action_turns_one_at_a_time_after_a_warm_up(env):
+    recs = env["test"][:2]
+    fake = FakeTurns()
+    fake.action_question = common.strip_image_token(snei.action_turn(recs[0])[0])
+    latency = P.frame_latency(None, None, recs[:1], env["data"] / "images", frames=3, warmup=1,
+                              turn_fn=fake)
+    upto = snei.action_pair_index(recs[0]) + 1            # turns asked, up to the action turn
+    assert len(fake.calls) == 4 * upto and sum(fake.calls) == 4
+    assert latency["frames"] == 3 and latency["batch_size"] == 1
+    assert fake.fast <= latency["seconds_mean"] < fake.slow
+    assert latency["fps"] == pytest.approx(1 / latency["seconds_mean"])
+    assert P.frame_latency(None, None, recs, env["data"] / "images", frames=0) is None
+
+
 def test_routing_shares_per_turn_kind(env, moe):
     model, processor = moe
     rows = P.predict_records(model, processor, env["test"][:2], env["data"] / "images", **CAPS)
@@ -196,6 +210,7 @@ def test_predict_cli_writes_one_row_per_record(env, tmp_path):
     system = rows[0]["system"]
     assert system["params_active"] < system["params_total"] and system["cache"] is True
     assert {"platform", "processor", "torch_threads", "device"} <= system["hardware"].keys()
+    assert system["frame_latency"]["frames"] == 8 and system["frame_latency"]["fps"] > 0
 
 
 def test_predict_cli_bad_data_is_one_error_line(env, tmp_path, capsys):

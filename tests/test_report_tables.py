@@ -132,6 +132,12 @@ def test_efficiency_table_scales_parameters_to_billions():
     assert "| **5.74B** | **5M** | **2M** |" in md   # counts with units; no interval: seeds cannot vary it
     assert "11.000 ± 2.484" in md
     assert "Claude (reported by the paper)" in md
+    assert "batch size 1 after a warm-up, on unrecorded hardware" in t.caption
+    hw = {"device_name": "x86_64", "processor": "x86_64", "device": "cpu", "cpu_count": 2, "torch_threads": 1}
+    runs[r][0]["system"] = {"hardware": hw}
+    t = build_table(SPECS["table1_efficiency"], paper, [r], runs, "smoke", 3)
+    assert "on x86_64 (cpu, 2 cores, 1 torch thread(s); other jobs may share it), beside the paper's GPU" \
+        in t.caption
 
 
 def _table():

@@ -173,7 +173,8 @@ def _prediction_rows(data):
                      "prediction": "The robot should move forward at a moderate speed.",
                      "turns": [{"kind": "action", "question": q, "answer": "x", "reference": a}],
                      "seconds": 0.02, "meta": rec["meta"],
-                     "system": {"params_total": 10, "params_active": 6}})
+                     "system": {"params_total": 10, "params_active": 6,
+                                "frame_latency": {"fps": 7.0, "frames": 8}}})
     return rows
 
 
@@ -198,7 +199,7 @@ def test_metrics_json_has_exactly_the_documented_keys(data, tmp_path):
             "unparseable_rate", "acceptable_rate", "collision_rate", "intrusion_rate",
             "group_cut_rate", "recipe", "seed", "profile", "n"} <= set(m)
     assert (m["recipe"], m["seed"], m["n"], m["params_total"]) == ("r/x", 3, len(rows), 10)
-    assert m["fps"] == pytest.approx(50.0)
+    assert m["fps"] == 7.0 and m["fps_batched"] == pytest.approx(50.0)  # per frame; batched
     for r in rows:                                            # real SNEI: no scene state
         del r["meta"]
     write_rows(pred, rows)

@@ -203,6 +203,9 @@ def _predict_args(p):
     p.add_argument("--max-new-tokens", type=int, default=64, help="cap of the action answer (default: 64)")
     p.add_argument("--history-max-new-tokens", type=int, default=128,
                    help="cap of every other answer (default: 128)")
+    p.add_argument("--fps-frames", type=int, default=8,
+                   help="action turns timed one at a time after a warm-up, for the per-frame FPS "
+                        "of Table I (default: 8; 0: none)")
 
 
 @command("predict", "socialnav_moe.evaluate.predict:main",

@@ -12,8 +12,9 @@ image features into input ids that no longer hold image tokens (``Image features
 tokens do not match``).
 
 **Timing.** A record's ``seconds`` is the wall time of its action turn (encoding, decoding)
-divided by the rows decoded together; FPS = 1 / mean seconds (per-frame latency at
-``batch_size=1``). **Routing** (MoE): for each generated token, the top-1 expert of the position
+divided by the rows decoded together: 1 / its mean is the batched throughput. The paper's FPS
+is per frame: :func:`frame_latency` answers a few dialogues one at a time after a warm-up and
+times their action turns at batch size 1 (``system.frame_latency``). **Routing** (MoE): for each generated token, the top-1 expert of the position
 that produced it, per MoE layer; ``routing`` maps each turn kind to the share of those tokens
 per expert, averaged over the MoE layers.
 """
@@ -147,6 +148,33 @@ def predict_records(model, processor, records: list[dict], images_dir: str | Pat
     return rows
 
 
+def frame_latency(model, processor, records: list[dict], images_dir: str | Path, *, frames: int = 8,
+                  warmup: int = 2, turns: str = "multi", blank_images: bool = False,
+                  use_cache: bool = True, max_new_tokens: int = 64,
+                  history_max_new_tokens: int = 128, turn_fn=None) -> dict | None:
+    """Seconds of the action turn at batch size 1, as a robot would ask for one frame.
+
+    The first ``warmup`` records are answered and discarded (lazy initialisation, allocator,
+    caches), then ``frames`` records are answered one at a time, up to their action turn; the
+    result is the mean seconds of those action turns and ``fps = 1 / mean``. None when
+    ``frames`` is 0.
+    """
+    if frames <= 0 or not records:
+        return None
+    picked = [records[i % len(records)] for i in range(warmup + frames)]
+    images = load_images(picked, images_dir, blank_images)
+    seconds = []
+    for i, (rec, img) in enumerate(zip(picked, images)):
+        row = predict_batch(model, processor, [rec], [img], turns=turns, use_cache=use_cache,
+                            max_new_tokens=max_new_tokens, up_to_action=True,
+                            history_max_new_tokens=history_max_new_tokens, turn_fn=turn_fn)[0]
+        if i >= warmup:
+            seconds.append(row["seconds"])
+    mean = sum(seconds) / len(seconds)
+    return {"frames": frames, "warmup": warmup, "batch_size": 1, "seconds_mean": mean,
+            "fps": 1.0 / mean if mean > 0 else None}
+
+
 def load_config(path: str | None) -> dict | None:
     """The config at ``path``, else ``./config.yaml`` if present, else None (built-in defaults)."""
     from socialnav_moe import config
@@ -157,9 +185,11 @@ def load_config(path: str | None) -> dict | None:
 
 def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
         blank_images: bool = False, use_cache: bool = True, batch_size: int = 60,
-        max_new_tokens: int = 64, history_max_new_tokens: int = 128, cfg: dict | None = None) -> list[dict]:
+        max_new_tokens: int = 64, history_max_new_tokens: int = 128, cfg: dict | None = None,
+        fps_frames: int = 8) -> list[dict]:
     """Load the model and the split, predict every record; each row carries ``system``: the
-    model, its parameter counts (total, active), the settings and the hardware."""
+    model, its parameter counts (total, active), the settings, the hardware and the per-frame
+    latency of ``fps_frames`` action turns at batch size 1 (:func:`frame_latency`)."""
     import torch
 
     from socialnav_moe.model import load, param_counts
@@ -173,10 +203,13 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
                            blank_images=blank_images, use_cache=use_cache, batch_size=batch_size,
                            max_new_tokens=max_new_tokens,
                            history_max_new_tokens=history_max_new_tokens)
+    latency = frame_latency(model, processor, records, Path(data_dir) / "images", frames=fps_frames,
+                            turns=turns, blank_images=blank_images, use_cache=use_cache,
+                            max_new_tokens=max_new_tokens, history_max_new_tokens=history_max_new_tokens)
     counts = param_counts(model)
     info = {"model": str(model_dir), "params_total": counts["total"], "params_active": counts["active"],
             "turns": turns, "cache": bool(use_cache), "batch_size": int(batch_size),
-            "blank_images": bool(blank_images), "hardware": hardware()}
+            "blank_images": bool(blank_images), "hardware": hardware(), "frame_latency": latency}
     return [{**r, "system": info} for r in rows]
 
 
@@ -185,7 +218,7 @@ def predict_args(args) -> dict:
     return dict(split=args.split, turns=args.turns, blank_images=args.blank_images,
                 use_cache=not args.no_cache, batch_size=args.batch_size,
                 max_new_tokens=args.max_new_tokens,
-                history_max_new_tokens=args.history_max_new_tokens)
+                history_max_new_tokens=args.history_max_new_tokens, fps_frames=args.fps_frames)
 
 
 def main(args) -> int:
@@ -199,6 +232,8 @@ def main(args) -> int:
     quiet()
     rows = run(args.model, args.data, cfg=load_config(args.config), **predict_args(args))
     write_jsonl(args.out, rows)
-    fps = len(rows) / max(sum(r["seconds"] for r in rows), 1e-9)
-    print(f"predict: {len(rows)} records, action-turn FPS {fps:.1f} -> {args.out}", file=sys.stderr)
+    batched = len(rows) / max(sum(r["seconds"] for r in rows), 1e-9)
+    frame = (rows[0]["system"]["frame_latency"] or {}).get("fps") if rows else None
+    print(f"predict: {len(rows)} records, action turns {batched:.1f}/s batched, per frame "
+          f"{'n/a' if frame is None else f'{frame:.1f}'} FPS -> {args.out}", file=sys.stderr)
     return 0

@@ -3,7 +3,9 @@
 Text similarity of the predicted and the annotated action answer, averaged over records:
 BERTScore P/R/F1 (rescaled with a baseline), SBERT cosine and SMS
 (:mod:`socialnav_moe.evaluate.metrics`). Efficiency: parameters total and active (recorded by
-``predict``), FPS = 1 / mean seconds of the action turn. Action scores (the action parser of
+``predict``), ``fps``: frames per second of the action turn at batch size 1 after a warm-up
+(the paper's per-frame FPS; ``predict.frame_latency``), and ``fps_batched``: 1 / mean seconds of
+the action turn in the batched evaluation (a throughput). Action scores (the action parser of
 :mod:`socialnav_moe.evaluate.actions`): exact-action, direction and speed accuracy, and the share
 of answers that name no complete action (``unparseable_rate``). On synthetic data (records with
 ``meta.scene``): the share of predicted actions the social planner accepts (``acceptable_rate``)
@@ -32,7 +34,7 @@ from pathlib import Path
 from socialnav_moe.errors import InputError
 
 REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
-                 "params_active", "fps", "action_accuracy", "direction_accuracy", "speed_accuracy",
+                 "params_active", "fps", "fps_batched", "action_accuracy", "direction_accuracy", "speed_accuracy",
                  "unparseable_rate", "action_left_out", "recipe", "seed", "profile", "n")
 SAFETY = ("collision", "intrusion", "group_cut")
 SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
@@ -249,9 +251,16 @@ def closed_loop_metrics(parsed: list[tuple], rows: list[dict], horizon_s: float)
 
 # ----------------------------------------------------------------------------- efficiency
 def fps(rows: list[dict]) -> float | None:
-    """1 / mean seconds of generating the action answer (None when no time was recorded)."""
+    """1 / mean seconds of generating the action answer in the batched run (a throughput; None
+    when no time was recorded)."""
     mean = _mean(r["seconds"] for r in rows)
     return 1.0 / mean if mean > 0 else None
+
+
+def frame_fps(system: dict) -> float | None:
+    """The per-frame FPS of the action turn at batch size 1 (``system.frame_latency``), None
+    when it was not measured (API baselines, ``--fps-frames 0``)."""
+    return (system.get("frame_latency") or {}).get("fps")
 
 
 def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
@@ -276,7 +285,8 @@ def score_rows(rows: list[dict], settings: dict, *, recipe: str | None = None,
     parsed = [parse_action(p) for p in preds]
     out = {"recipe": recipe, "seed": seed, "profile": profile, "n": len(rows),
            "params_total": system.get("params_total"), "params_active": system.get("params_active"),
-           "fps": fps(rows), "seconds_mean": _mean(r["seconds"] for r in rows),
+           "fps": frame_fps(system), "fps_batched": fps(rows),
+           "seconds_mean": _mean(r["seconds"] for r in rows),
            "routing": routing_summary(rows), "system": system}
     for metric in (bertscore_metrics, sbert_metric, sms_metric):
         out.update(metric(preds, refs, settings))

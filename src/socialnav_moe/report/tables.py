@@ -63,6 +63,7 @@ class TableSpec:
     labels: tuple[Label, ...]
     match: tuple[str, ...]
     metrics: tuple[Metric, ...]
+    note: str = ""  # appended to the caption; {hardware} names where our timings were taken
 
 
 TEXT = tuple(Metric(k, t, k) for k, t in (
@@ -77,7 +78,8 @@ ACTION = (
 EFFICIENCY = (
     Metric("params_total", "Parameters", "params_b", 1.0, "low", "count", 1e9, seeded=False),
     Metric("params_active", "Active parameters", None, 1.0, "low", "count", seeded=False),
-    Metric("fps", "FPS", "fps", 1.0, "high", ".3f"))
+    Metric("fps", "FPS", "fps", 1.0, "high", ".3f"),
+    Metric("fps_batched", "Throughput (frames/s, batched)", None, 1.0, "high", ".1f"))
 ACCURACY = TEXT + ACTION
 
 NAMES = {"phi": "Phi-2", "qwen": "Qwen1.5", "stablelm": "StableLM-2", "siglip": "SigLIP", "clip": "CLIP"}
@@ -108,7 +110,9 @@ def _with_rft(slug: object) -> str:
 MODEL = Label("Model", "model", default=OURS)
 SPECS: dict[str, TableSpec] = {s.key: s for s in (
     TableSpec("table1_efficiency", "I", (MODEL, Label("SLM", "slm", name), Label("Vision encoder", "vision", name)),
-              (), EFFICIENCY),
+              (), EFFICIENCY,
+              "Our FPS: the action turn at batch size 1 after a warm-up, on {hardware}, beside the "
+              "paper's GPU; throughput: the same turn in the batched evaluation."),
     TableSpec("table2_accuracy", "II", (MODEL, Label("Training dataset", "dataset", lambda d: f"{d} dataset".capitalize())),
               ("dataset",), ACCURACY),
     TableSpec("table3_slm", "III", (Label("SLM", "slm", name),), ("slm",), ACCURACY),
@@ -207,12 +211,29 @@ def _bold(columns: list[Column], rows: list[Row]) -> set[tuple[int, str]]:
     return out
 
 
-def caption(spec: TableSpec, paper_caption: str, profile: str, n_seeds: int) -> str:
+def hardware_text(runs: Iterable[Sequence[Mapping]]) -> str:
+    """Where the timings of ``runs`` were taken, from their ``system.hardware`` (distinct values)."""
+    seen = []
+    for per_seed in runs:
+        for m in per_seed:
+            hw = (m.get("system") or {}).get("hardware") or {}
+            if hw:
+                text = (f"{hw.get('device_name') or hw.get('processor')} ({hw.get('device')}, "
+                        f"{hw.get('cpu_count')} cores, {hw.get('torch_threads')} torch thread(s); "
+                        "other jobs may share it)")
+                if text not in seen:
+                    seen.append(text)
+    return "; ".join(seen) or "unrecorded hardware"
+
+
+def caption(spec: TableSpec, paper_caption: str, profile: str, n_seeds: int, hardware: str = "") -> str:
     ci = "mean ± 95% t-interval over" if n_seeds > 1 else "one run (CI n/a),"
+    note = (" " + spec.note.format(hardware=hardware)) if spec.note else ""
     return (f"Table {spec.number}: {paper_caption} Reproduction on profile {profile}: {ci} "
             f"{n_seeds} seed{'s' if n_seeds != 1 else ''} ('n=' marks a cell with fewer); "
             "paper: the value the paper reports. "
-            "Best of each column in bold. Model names give the architecture; the profile sets its size.")
+            "Best of each column in bold. Model names give the architecture; the profile sets its size."
+            + note)
 
 
 def build_table(spec: TableSpec, paper_table: Mapping, recipes: Iterable[Recipe],
@@ -245,7 +266,8 @@ def build_table(spec: TableSpec, paper_table: Mapping, recipes: Iterable[Recipe]
     for label, runs_x in extra.items():
         rows.append(_row(spec, [label] + ["-"] * (len(spec.labels) - 1), None, runs_x, {"model": label}))
     columns = _columns(spec, rows)
-    return Table(spec, caption(spec, paper_table["caption"], profile, n_seeds), columns, rows,
+    hardware = hardware_text(runs.get(r) or () for r in dict.fromkeys(recipes))
+    return Table(spec, caption(spec, paper_table["caption"], profile, n_seeds, hardware), columns, rows,
                  _bold(columns, rows), n_seeds)
 
 
