@@ -19,6 +19,7 @@ $(STAMP): requirements.lock pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
+	.venv/bin/ruff check src tests benchmarks
 	$(PY) -m pytest
 
 reports: $(STAMP)

@@ -1,12 +1,13 @@
+
 """RFT timings: the SSR reward of one group, and whole RFT runs with their time split.
 
     python benchmarks/rft_bench.py --profile tiny --init SFT_MODEL --data DATASET \
         [--runs gspo-ssr,grpo-ssr,gspo-hard,gspo-char,dpo] [--out DIR] [--ssr-only]
 
 1. SSR (eq. 10) of a group of G = 8 answers against one reference, after warm-up, one thread:
-   the cached scorer of ``train/rft.py`` (fresh answers every group, the reference embedded once
+   the cached scorer of ``train/rft/stage.py`` (fresh answers every group, the reference embedded once
    as in a GRPO group) and the plain BERTScore scorer (8 + 8 texts). Median wall and CPU ms.
-2. Each run of ``--runs`` as its own process (``python -m socialnav_moe.train.rft``, so the
+2. Each run of ``--runs`` as its own process (``python -m socialnav_moe.train.rft.stage``, so the
    time counts the process start), ``OMP_NUM_THREADS=1`` unless set: wall time of the
    process, and from its ``rft.json`` the wall / CPU split (start-up, data, the before/after
    evaluation, generation, reward, other rollout forwards, update, trainer set-up, save), the
@@ -26,6 +27,10 @@ import sys
 import time
 from pathlib import Path
 
+from socialnav_moe.data.records import load_split
+from socialnav_moe.train.rft.adapters import CachedScorer
+from socialnav_moe.train.rft.base import metric_settings
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -35,12 +40,11 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS") or 1))
     from socialnav_moe import config
     from socialnav_moe.data import snei
-    from socialnav_moe.evaluate.bertscore import get_scorer
-    from socialnav_moe.train import common, rft
+    from socialnav_moe.model.bertscore import get_scorer
 
     cfg = config.load(config_file)
-    m = rft.metric_settings(cfg, profile)
-    records = common.load_split(data, "train", cfg)
+    m = metric_settings(cfg, profile)
+    records = load_split(data, "train", cfg)
     answers = [snei.action_turn(r)[1] for r in records]
     need = (groups + 3) * (g + 1)
     answers = (answers * (need // len(answers) + 1))[:need]
@@ -49,7 +53,7 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
              for i in range(groups + 3)]
     refs = [answers[i * (g + 1) + g] for i in range(groups + 3)]
     plain = get_scorer(str(m["ssr_model"]), int(m["ssr_layers"]))
-    cached = rft.CachedScorer(plain)
+    cached = CachedScorer(plain)
     out = {}
     for name, scorer in (("cached", cached), ("plain", plain)):
         for i in range(3):  # warm-up
@@ -71,7 +75,7 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
 def run_one(slug: str, args) -> dict:
     method, _, reward = slug.partition("-")
     out = Path(args.out) / slug
-    cmd = [sys.executable, "-m", "socialnav_moe.train.rft", "--config", args.config, "--profile",
+    cmd = [sys.executable, "-m", "socialnav_moe.train.rft.stage", "--config", args.config, "--profile",
            args.profile, "--init", args.init, "--data", args.data, "--turns", args.turns,
            "--method", method, "--seed", str(args.seed), "--out", str(out), "--recipe", f"bench/{slug}"]
     if reward:
@@ -128,7 +132,7 @@ def main() -> int:
         if "seconds_per_step" in r:
             print(f"  per step wall: {_fmt(r['seconds_per_step'])}")
             print(f"  per step CPU:  {_fmt(r['cpu_seconds_per_step'])}")
-        print(f"  mean reward before -> after (greedy): "
+        print("  mean reward before -> after (greedy): "
               + ", ".join(f"{k} {b['greedy'][k]:.3f} -> {a['greedy'][k]:.3f}" for k in b["greedy"]))
         if "sampled" in b:
             print(f"  mean {key} reward before -> after ({b['sampled_n']} samples/prompt, T="

@@ -1,3 +1,4 @@
+
 """One SFT step (forward + backward) of a model on one batch of dialogues: the loss from the
 model's own logits (what the stages use on a CPU) against TRL's fused, chunked LM head.
 
@@ -16,6 +17,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from socialnav_moe.data.records import load_split
+from socialnav_moe.train.rows import dialogue_rows, to_dataset
+from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,23 +36,23 @@ def main() -> None:
     import torch
 
     from socialnav_moe import config
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
     from socialnav_moe.train import common
 
     torch.set_num_threads(args.threads)
     cfg = config.load("config.yaml")
     model, processor = load(args.model)
-    records = common.load_split(args.data, "train", cfg)[: args.batch]
-    rows = common.dialogue_rows(records, Path(args.data) / "images", "multi")
-    dataset = common.to_dataset(rows)
+    records = load_split(args.data, "train", cfg)[: args.batch]
+    rows = dialogue_rows(records, Path(args.data) / "images", "multi")
+    dataset = to_dataset(rows)
     settings = common.stage_settings(cfg, args.profile, "sft")
     with tempfile.TemporaryDirectory() as work:
-        trainer = common.trainer_class()(
-            model=model, args=common.training_args(settings, 0, work, max_steps=1),
+        trainer = trainer_class()(
+            model=model, args=training_args(settings, 0, work, max_steps=1),
             train_dataset=dataset, processing_class=processor)
         batch = trainer.data_collator([dataset[i] for i in range(len(rows))])
         model.train()
-        paths = {"plain": lambda: common.plain_causal_lm_loss(trainer, model, dict(batch)),
+        paths = {"plain": lambda: plain_causal_lm_loss(trainer, model, dict(batch)),
                  "trl_fused": lambda: super(type(trainer), trainer).compute_loss(model, dict(batch))}
         seconds = {}
         for name, step in paths.items():

@@ -29,3 +29,4 @@ dependencies:
       - jsonschema==4.26.0
       - openai==3.68.0
       - pytest==9.2.0
+      - ruff==0.17.7

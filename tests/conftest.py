@@ -25,3 +25,34 @@ def smoke_data(tmp_path_factory):
     settings = copy.deepcopy(config.profile_settings(config.load(CONFIG), "smoke"))
     synth.generate(settings, root / "data", None, workers=1)
     return root / "data"
+
+
+SMOKE_TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
+
+
+def run_snakemake(*args, cwd, timeout=900):
+    """``python -m snakemake --nolock ARGS`` in ``cwd``, with the workflow's own MLflow store
+    (results/mlflow.db), whatever another test left in the environment."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    return subprocess.run([sys.executable, "-m", "snakemake", "--nolock", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="session")
+def smoke_table1(tmp_path_factory):
+    """A tmp copy of the workflow with the smoke profile's Table I and dataset report built
+    (every stage of the final recipe): ``(tree, completed process)``. Built once per session;
+    the tests that use it leave its config and outputs as they found them."""
+    import shutil
+
+    root = Path(__file__).resolve().parents[1]
+    tree = tmp_path_factory.mktemp("smoke-table1")
+    for name in ("Snakefile", "config.yaml", "workflow"):
+        src = root / name
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, tree / name)
+    res = run_snakemake("--cores", "2", "--config", "profile=smoke", "--", *SMOKE_TARGETS, cwd=tree)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return tree, res

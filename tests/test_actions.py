@@ -5,8 +5,8 @@ import itertools
 import pytest
 
 from socialnav_moe.data import conversations as C
-from socialnav_moe.evaluate.actions import (DIRECTIONS, SPEEDS, majority_action, parse_action,
-                                            parse_direction, parse_speed, score)
+from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
+from socialnav_moe.evaluate.actions import majority_action, parse_action, parse_direction, parse_speed, score
 
 TABLE = [
     # generator-style answers

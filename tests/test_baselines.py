@@ -4,7 +4,6 @@ base64 image, the key (sent as a bearer token, never written), the predictions f
 ``score`` reads, and one-line errors."""
 
 import base64
-import copy
 import io
 import json
 import threading
@@ -14,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from socialnav_moe import cli, config
-from socialnav_moe.data import snei, synth
+from socialnav_moe.data import snei
+from socialnav_moe.data.records import load_image, load_split, strip_image_token  # noqa: E402
 from socialnav_moe.evaluate import baselines as B
-from socialnav_moe.train import common
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 KEY = "sk-test-0123456789-secret"
@@ -83,7 +82,7 @@ def data(smoke_data):
 
 @pytest.fixture()
 def server(data):
-    questions = {common.strip_image_token(snei.action_turn(r)[0]) for r in common.load_split(data, "test")}
+    questions = {strip_image_token(snei.action_turn(r)[0]) for r in load_split(data, "test")}
     with Server(questions) as s:
         yield s
 
@@ -98,7 +97,7 @@ def test_multi_turn_protocol_image_and_key(server, data, tmp_path, monkeypatch, 
     monkeypatch.setenv("SNM_TEST_KEY", KEY)
     out = tmp_path / "predictions.jsonl"
     assert run_cli(server, data, out, "--limit", 2) == 0
-    records = common.load_split(data, "test")[:2]
+    records = load_split(data, "test")[:2]
     n_turns = [len(snei.pairs(r)) for r in records]
     assert len(server.requests) == sum(n_turns)
     assert all(r["path"] == "/v1/chat/completions" and r["auth"] == f"Bearer {KEY}" for r in server.requests)
@@ -110,7 +109,7 @@ def test_multi_turn_protocol_image_and_key(server, data, tmp_path, monkeypatch, 
     from PIL import Image
 
     img = Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1])))
-    assert img.size == common.load_image(data / "images", records[0]["image"]).size
+    assert img.size == load_image(data / "images", records[0]["image"]).size
     second = server.requests[1]["body"]["messages"]          # the API model's own earlier answer
     assert [m["role"] for m in second] == ["user", "assistant", "user"]
     assert second[1]["content"] == "I see a person ahead." and isinstance(second[2]["content"], str)

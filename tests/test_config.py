@@ -17,8 +17,9 @@ def test_repo_config_is_valid_and_has_every_table(cfg):
 
 
 def test_table_keys_match_paper_results(cfg):
-    import yaml
     from importlib import resources
+
+    import yaml
     paper = yaml.safe_load(resources.files("socialnav_moe").joinpath("paper_results.yaml").read_text())
     tables = {k for k in paper if k.startswith("table")}
     assert tables == set(cfg["ablations"])

@@ -9,9 +9,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from socialnav_moe.model import build, load, make_processor, save, train_tokenizer  # noqa: E402
-from socialnav_moe.model.io import CheckpointError, read_state_dict  # noqa: E402
+from socialnav_moe.model.build import build, make_processor  # noqa: E402
+from socialnav_moe.model.io import CheckpointError, load, read_state_dict, save  # noqa: E402  # noqa: E402
 from socialnav_moe.model.moe import MoEBlock, upcycle  # noqa: E402
+from socialnav_moe.model.tokenizer import train_tokenizer  # noqa: E402
 
 SIZES = dict(hidden=32, layers=4, heads=4, intermediate=64, image_size=32, patch=8, vision_hidden=32,
              vision_layers=2, vision_heads=4, vision_intermediate=64, max_positions=256)
@@ -199,10 +200,9 @@ def _gpt2_like_tokenizer():
 
 
 def test_build_pretrained_from_local_checkpoints(tmp_path):
-    from transformers import (CLIPVisionConfig, CLIPVisionModel, PhiConfig, PhiForCausalLM,
-                              SiglipConfig, SiglipModel)
+    from transformers import CLIPVisionConfig, CLIPVisionModel, PhiConfig, PhiForCausalLM, SiglipConfig, SiglipModel
 
-    from socialnav_moe.model import build_pretrained
+    from socialnav_moe.model.build import build_pretrained
 
     tok = _gpt2_like_tokenizer()
     lm = PhiForCausalLM(PhiConfig(vocab_size=len(tok), hidden_size=32, intermediate_size=64,

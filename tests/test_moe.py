@@ -15,7 +15,7 @@ SIZES = dict(hidden=32, layers=4, heads=4, intermediate=64, image_size=32, patch
 
 @pytest.fixture(scope="module")
 def tokenizer():
-    from socialnav_moe.model import train_tokenizer
+    from socialnav_moe.model.tokenizer import train_tokenizer
 
     return train_tokenizer(["The robot sees two pedestrians walking left. Move forward slowly."] * 20, 300)
 
@@ -32,7 +32,7 @@ def _inputs(model, n_text=6, batch=2, seed=0):
 
 
 def _build(tokenizer, slm="phi", vision="siglip"):
-    from socialnav_moe.model import build
+    from socialnav_moe.model.build import build
 
     return build(slm, vision, SIZES, tokenizer, seed=0)
 

@@ -14,9 +14,10 @@ torch = pytest.importorskip("torch")
 
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
-from socialnav_moe.evaluate import decode as D  # noqa: E402
+from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
 from socialnav_moe.evaluate import predict as P  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
+from socialnav_moe.model import decode as D  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
@@ -26,12 +27,15 @@ CAPS = {"max_new_tokens": 6, "history_max_new_tokens": 10}
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
     """Smoke data, an untrained dense model and its 2-expert upcycled MoE twin (seconds)."""
-    from socialnav_moe.model import build, make_processor, save, train_tokenizer, upcycle
+    from socialnav_moe.model.build import build, make_processor
+    from socialnav_moe.model.io import save
+    from socialnav_moe.model.moe import upcycle
+    from socialnav_moe.model.tokenizer import train_tokenizer
 
     root = tmp_path_factory.mktemp("predict")
     settings = copy.deepcopy(config.profile_settings(config.load(CONFIG), "smoke"))
     synth.generate(settings, root / "data", None, workers=1)
-    records = common.load_split(root / "data", "train")
+    records = load_split(root / "data", "train")
     tok = train_tokenizer([c["value"] for r in records for c in r["conversations"]],
                           settings["model"]["text"]["vocab_size"])
     model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
@@ -40,12 +44,12 @@ def env(tmp_path_factory):
     upcycle(model, experts=2, top_k=1, seed=0)
     save(model, processor, root / "moe")
     return {"root": root, "data": root / "data", "dense": root / "dense", "moe": root / "moe",
-            "test": common.load_split(root / "data", "test")}
+            "test": load_split(root / "data", "test")}
 
 
 @pytest.fixture(scope="module")
 def moe(env):
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
 
     return load(env["moe"])
 
@@ -135,7 +139,7 @@ def test_single_turn_asks_the_action_question_alone(env, moe):
     for row, rec in zip(rows, recs):
         q, a = snei.action_turn(rec)
         assert [t["kind"] for t in row["turns"]] == ["action"]
-        assert row["question"] == common.strip_image_token(q) and row["reference"] == a
+        assert row["question"] == strip_image_token(q) and row["reference"] == a
         assert row["prediction"] == row["turns"][0]["answer"]
 
 
@@ -158,7 +162,7 @@ class FakeTurns:
 def test_fps_timer_covers_only_the_action_turn(env):
     recs = env["test"][:1]
     fake = FakeTurns()
-    fake.action_question = common.strip_image_token(snei.action_turn(recs[0])[0])
+    fake.action_question = strip_image_token(snei.action_turn(recs[0])[0])
     rows = P.predict_records(None, None, recs, env["data"] / "images", turn_fn=fake)
     assert len(fake.calls) == len(snei.pairs(recs[0])) and sum(fake.calls) == 1
     assert fake.fast <= rows[0]["seconds"] < fake.slow       # the slow turns are not timed
@@ -170,7 +174,7 @@ def test_fps_timer_covers_only_the_action_turn(env):
 def test_frame_latency_times_action_turns_one_at_a_time_after_a_warm_up(env):
     recs = env["test"][:2]
     fake = FakeTurns()
-    fake.action_question = common.strip_image_token(snei.action_turn(recs[0])[0])
+    fake.action_question = strip_image_token(snei.action_turn(recs[0])[0])
     latency = P.frame_latency(None, None, recs[:1], env["data"] / "images", frames=3, warmup=1,
                               turn_fn=fake)
     upto = snei.action_pair_index(recs[0]) + 1            # turns asked, up to the action turn
@@ -189,7 +193,7 @@ def test_routing_shares_per_turn_kind(env, moe):
         assert set(row["routing"]) == set(kinds)
         for shares in row["routing"].values():
             assert len(shares) == 2 and sum(shares) == pytest.approx(1.0, abs=1e-5)
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
 
     dense, proc = load(env["dense"])
     (row,) = P.predict_records(dense, proc, env["test"][:1], env["data"] / "images", **CAPS)

@@ -10,8 +10,10 @@ import yaml
 from PIL import Image
 
 from socialnav_moe.errors import InputError
-from socialnav_moe.train import losses_contrastive as L
-from socialnav_moe.train import pretrain_vision as pv
+from socialnav_moe.train.vision import losses as L
+from socialnav_moe.train.vision import pretrain as pv
+from socialnav_moe.train.vision.probe import PROBE_L2_GRID, fit_logistic, linear_probe  # noqa: E402
+from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD, build_tower, load_tower, normalize_images  # noqa: E402
 
 TINY_V = {"image_size": 16, "patch": 8, "hidden": 16, "layers": 1, "heads": 2, "intermediate": 32}
 TINY_PV = {"steps": 40, "batch_size": 16, "lr": 3e-3, "weight_decay": 0.01, "caption_hidden": 16,
@@ -78,7 +80,7 @@ def test_losses_prefer_matching_pairs():
 
 # ----------------------------------------------------------------------------- images
 def test_sincos_positions_by_hand():
-    from socialnav_moe.train.vision_tower import sincos_2d
+    from socialnav_moe.train.vision.tower import sincos_2d
 
     grid, dim = 3, 8
     emb = sincos_2d(grid, dim)
@@ -94,10 +96,10 @@ def test_sincos_positions_by_hand():
 
 @pytest.mark.parametrize("vision", ["siglip", "clip"])
 def test_tower_positions_start_from_sincos(vision):
-    from socialnav_moe.train.vision_tower import sincos_2d
+    from socialnav_moe.train.vision.tower import sincos_2d
 
     vcfg = dict(hidden=32, intermediate=64, layers=1, heads=2, image_size=32, patch=8)
-    w = pv.build_tower(vision, vcfg, seed=0).get_submodule("embeddings").position_embedding.weight
+    w = build_tower(vision, vcfg, seed=0).get_submodule("embeddings").position_embedding.weight
     assert torch.equal(w[-16:], sincos_2d(4, 32))
     assert w.requires_grad and (w.shape[0] == 16 or not w[0].any())  # CLIP's CLS position: 0
 
@@ -105,14 +107,14 @@ def test_tower_positions_start_from_sincos(vision):
 def test_normalisation_table():
     img = np.zeros((1, 2, 2, 3), dtype=np.uint8)
     img[0, 0, 0] = 255
-    x = pv.normalize_images(img, "siglip")
+    x = normalize_images(img, "siglip")
     assert x.shape == (1, 3, 2, 2)
     assert x[0, :, 0, 0].tolist() == [1.0, 1.0, 1.0] and x[0, :, 1, 1].tolist() == [-1.0] * 3
-    mean, std = pv.IMAGE_MEAN_STD["clip"]
-    c = pv.normalize_images(img, "clip")
+    mean, std = IMAGE_MEAN_STD["clip"]
+    c = normalize_images(img, "clip")
     assert c[0, 0, 1, 1].item() == pytest.approx(-mean[0] / std[0])
     with pytest.raises(ValueError):
-        pv.normalize_images(img.astype(np.float32), "clip")
+        normalize_images(img.astype(np.float32), "clip")
 
 
 # ----------------------------------------------------------------------------- training
@@ -129,21 +131,21 @@ def test_short_run_lowers_loss_deterministically(vision):
     for p, q in zip(a.tower.parameters(), b.tower.parameters()):
         assert torch.equal(p, q)
     # the random tower of the same seed is the pretrained tower's starting point
-    r = pv.build_tower(vision, TINY_V, TINY_PV["seed"])
+    r = build_tower(vision, TINY_V, TINY_PV["seed"])
     assert any(not torch.equal(p, q) for p, q in zip(a.tower.parameters(), r.parameters()))
     assert torch.equal(next(r.parameters()),
-                       next(pv.build_tower(vision, TINY_V, TINY_PV["seed"]).parameters()))
+                       next(build_tower(vision, TINY_V, TINY_PV["seed"]).parameters()))
 
 
 @pytest.mark.parametrize("vision", ["siglip", "clip"])
 def test_saved_tower_round_trip(vision, tmp_path):
     images, _, _ = fake_corpus(6, 16)
-    tower = pv.build_tower(vision, TINY_V, 0).eval()
+    tower = build_tower(vision, TINY_V, 0).eval()
     tower.save_pretrained(str(tmp_path / "tower"))
     assert (tmp_path / "tower" / "model.safetensors").is_file()
-    loaded = pv.load_tower(tmp_path / "tower", vision)
+    loaded = load_tower(tmp_path / "tower", vision)
     assert type(loaded) is type(tower)
-    x = pv.normalize_images(images, vision)
+    x = normalize_images(images, vision)
     with torch.no_grad():
         a, b = tower(pixel_values=x), loaded(pixel_values=x)
     assert torch.equal(a.last_hidden_state, b.last_hidden_state)
@@ -159,7 +161,7 @@ def test_logistic_fit_is_the_minimum():
     y = torch.randint(0, 3, (40,), generator=g)
     mask = torch.ones(2, 40)
     mask[1, :10] = 0
-    w, b = pv.fit_logistic(x, y, 3, [0.01, 0.1], weights=mask, max_iter=300)
+    w, b = fit_logistic(x, y, 3, [0.01, 0.1], weights=mask, max_iter=300)
     for k, (l2, rows) in enumerate([(0.01, slice(0, 40)), (0.1, slice(10, 40))]):
         wk, bk = w[k].clone().requires_grad_(), b[k].clone().requires_grad_()
         loss = torch.nn.functional.cross_entropy(x[rows] @ wk + bk, y[rows]) + l2 * (wk ** 2).sum()
@@ -173,9 +175,9 @@ def test_probe_separates_separable_features():
     ytr, yte = torch.arange(80) % 4, torch.arange(40) % 4
     xtr = centres[ytr] + torch.randn(80, 8, generator=g)
     xte = centres[yte] + torch.randn(40, 8, generator=g)
-    r = pv.linear_probe(xtr, ytr, xte, yte, n_classes=6)
-    assert r["accuracy"] >= 0.95 and r["l2"] in pv.PROBE_L2_GRID
-    noise = pv.linear_probe(torch.randn(80, 8, generator=g), ytr,
+    r = linear_probe(xtr, ytr, xte, yte, n_classes=6)
+    assert r["accuracy"] >= 0.95 and r["l2"] in PROBE_L2_GRID
+    noise = linear_probe(torch.randn(80, 8, generator=g), ytr,
                             torch.randn(40, 8, generator=g), yte, n_classes=4)
     assert noise["accuracy"] < 0.6
 
@@ -239,7 +241,7 @@ def test_main_writes_tower_probe_and_loss(tmp_path):
     assert set(probe["by_features"]) == {"pooled", "mean"}
     rows = list(csv.DictReader(open(out / "loss.csv")))
     assert len(rows) == 20 and rows[0]["step"] == "1"
-    pv.load_tower(out / "tower", "siglip")
+    load_tower(out / "tower", "siglip")
     assert not list(tmp_path.glob(".out.*"))
 
     # bad corpus: one caption short -> one clear error, the previous output untouched

@@ -6,8 +6,8 @@ import shutil
 import subprocess
 
 import pytest
-
 import report_fake as RF
+
 from socialnav_moe import cli, config, tracking
 from socialnav_moe.report import inputs, page
 

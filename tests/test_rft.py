@@ -1,4 +1,4 @@
-"""RFT stage (train/rft.py) on smoke sizes: trainer configuration (GRPO token-level vs GSPO
+"""RFT stage (train/rft/stage.py) on smoke sizes: trainer configuration (GRPO token-level vs GSPO
 sequence-level ratios), prompts, reward adapter, DPO pairs, a short run that raises the mean
 reward on its training prompts, and the CLI handler (outputs, determinism)."""
 
@@ -14,8 +14,15 @@ pytest.importorskip("trl")
 
 from socialnav_moe import config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
-from socialnav_moe.train import common, rft  # noqa: E402
-from socialnav_moe.train.rewards import character_reward, hard_reward, normalize  # noqa: E402
+from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
+from socialnav_moe.train import common  # noqa: E402
+from socialnav_moe.train.rft.adapters import RewardAdapter  # noqa: E402
+from socialnav_moe.train.rft.base import RFT_DEFAULTS, metric_settings, rft_prompts, rft_settings, select_prompts  # noqa: E402
+from socialnav_moe.train.rft.dpo import build_dpo_pairs  # noqa: E402
+from socialnav_moe.train.rft.generate import mean_rewards  # noqa: E402
+from socialnav_moe.train.rft.grpo import grpo_config, train_grpo  # noqa: E402
+from socialnav_moe.train.rft.rewards import character_reward, hard_reward, normalize  # noqa: E402
+from socialnav_moe.train.rft.stage import main  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
@@ -28,8 +35,8 @@ def cfg():
 # ----------------------------------------------------------------------------- trainer config
 @pytest.mark.parametrize("method, level", [("gspo", "sequence"), ("grpo", "token")])
 def test_grpo_config_importance_level(cfg, method, level, tmp_path):
-    settings = rft.rft_settings(cfg, "paper")
-    args = rft.grpo_config(method, settings, seed=3, output_dir=tmp_path)
+    settings = rft_settings(cfg, "paper")
+    args = grpo_config(method, settings, seed=3, output_dir=tmp_path)
     assert args.importance_sampling_level == level
     assert args.loss_type == "grpo"           # one clipped term per response (eq. 2)
     assert args.beta > 0                      # the KL term of eq. 2 (TRL's default is 0)
@@ -46,30 +53,30 @@ def test_grpo_config_importance_level(cfg, method, level, tmp_path):
 
 
 def test_asymmetric_gspo_clip_and_kl_bias_correction_are_settings(cfg, tmp_path):
-    settings = {**rft.rft_settings(cfg, "paper"), "epsilon_high_gspo": 4e-4, "kl_bias_correction": True}
-    args = rft.grpo_config("gspo", settings, output_dir=tmp_path)
+    settings = {**rft_settings(cfg, "paper"), "epsilon_high_gspo": 4e-4, "kl_bias_correction": True}
+    args = grpo_config("gspo", settings, output_dir=tmp_path)
     assert (args.epsilon, args.epsilon_high, args.use_bias_correction_kl) == (3e-4, 4e-4, True)
-    assert rft.grpo_config("gspo", rft.rft_settings(cfg, "paper"), output_dir=tmp_path).use_bias_correction_kl \
+    assert grpo_config("gspo", rft_settings(cfg, "paper"), output_dir=tmp_path).use_bias_correction_kl \
         is False                                  # eq. 5 as the paper writes it: plain k3
 
 
 def test_grpo_config_rejects_zero_beta_and_bad_batch(cfg, tmp_path):
-    settings = rft.rft_settings(cfg, "smoke")
+    settings = rft_settings(cfg, "smoke")
     with pytest.raises(ValueError, match="beta"):
-        rft.grpo_config("gspo", {**settings, "beta": 0.0}, output_dir=tmp_path)
+        grpo_config("gspo", {**settings, "beta": 0.0}, output_dir=tmp_path)
     with pytest.raises(ValueError, match="multiple"):
-        rft.grpo_config("grpo", {**settings, "batch_size": 12}, output_dir=tmp_path)
+        grpo_config("grpo", {**settings, "batch_size": 12}, output_dir=tmp_path)
     with pytest.raises(ValueError):
-        rft.grpo_config("dpo", settings, output_dir=tmp_path)
+        grpo_config("dpo", settings, output_dir=tmp_path)
 
 
 def test_every_profile_has_rft_and_ssr_settings(cfg):
     for profile in ("smoke", "tiny", "paper"):
-        s = rft.rft_settings(cfg, profile)
+        s = rft_settings(cfg, profile)
         assert s["num_generations"] == 8 and s["beta"] > 0
         assert s["batch_size"] % s["num_generations"] == 0
-        assert rft.metric_settings(cfg, profile)["ssr_layers"] >= 1
-    assert rft.metric_settings(cfg, "paper") == {"ssr_model": "bert-base-uncased", "ssr_layers": 9}
+        assert metric_settings(cfg, profile)["ssr_layers"] >= 1
+    assert metric_settings(cfg, "paper") == {"ssr_model": "bert-base-uncased", "ssr_layers": 9}
 
 
 # ----------------------------------------------------------------------------- data
@@ -79,40 +86,40 @@ def env(tmp_path_factory, cfg):
     settings = copy.deepcopy(config.profile_settings(cfg, "smoke"))
     data = root / "data"
     synth.generate(settings, data, None, workers=1)
-    records = common.load_split(data, "train", cfg)
+    records = load_split(data, "train", cfg)
     return {"root": root, "data": data, "records": records, "settings": settings}
 
 
 def test_prompts_multi_carry_ground_truth_history(env):
     rec = env["records"][0]
     pairs, k = snei.pairs(rec), snei.action_pair_index(rec)
-    (row,) = rft.rft_prompts([rec], "multi")
+    (row,) = rft_prompts([rec], "multi")
     msgs = row["prompt"]
     assert len(msgs) == 2 * k + 1 and msgs[-1]["role"] == "user"
     for i, (q, a) in enumerate(pairs[:k]):
-        assert msgs[2 * i] == {"role": "user", "content": common.strip_image_token(q)}
+        assert msgs[2 * i] == {"role": "user", "content": strip_image_token(q)}
         assert msgs[2 * i + 1] == {"role": "assistant", "content": a}  # the annotated answer
-    assert msgs[-1]["content"] == common.strip_image_token(pairs[k][0])
+    assert msgs[-1]["content"] == strip_image_token(pairs[k][0])
     assert row["reference"] == pairs[k][1]
     assert all("<image>" not in m["content"] for m in msgs)
 
 
 def test_prompts_single_hold_only_the_action_question(env):
-    rows = rft.rft_prompts(env["records"][:3], "single", env["data"] / "images")
+    rows = rft_prompts(env["records"][:3], "single", env["data"] / "images")
     for rec, row in zip(env["records"], rows):
         q, a = snei.action_turn(rec)
-        assert row["prompt"] == [{"role": "user", "content": common.strip_image_token(q)}]
+        assert row["prompt"] == [{"role": "user", "content": strip_image_token(q)}]
         assert row["reference"] == a
         assert len(row["images"]) == 1 and row["images"][0].mode == "RGB"
     with pytest.raises(ValueError):
-        rft.rft_prompts(env["records"][:1], "both")
+        rft_prompts(env["records"][:1], "both")
 
 
 def test_select_prompts_is_a_fixed_subset(env):
-    rows = rft.rft_prompts(env["records"], "single")
-    a, b = rft.select_prompts(rows, 5, seed=1), rft.select_prompts(rows, 5, seed=1)
+    rows = rft_prompts(env["records"], "single")
+    a, b = select_prompts(rows, 5, seed=1), select_prompts(rows, 5, seed=1)
     assert [r["id"] for r in a] == [r["id"] for r in b] and len(a) == 5
-    assert rft.select_prompts(rows, None) == rows
+    assert select_prompts(rows, None) == rows
 
 
 # ----------------------------------------------------------------------------- rewards
@@ -123,24 +130,24 @@ OUTS = [REF, "the robot should make a slight right turn, at a slow speed", "Stop
 def test_reward_adapter_matches_the_reward_functions():
     conv = [[{"role": "assistant", "content": y}] for y in OUTS]
     for name, fn in (("hard", hard_reward), ("char", character_reward)):
-        adapter = rft.RewardAdapter(name)
+        adapter = RewardAdapter(name)
         assert adapter.__name__ == f"{name}_reward"
         got = adapter(prompts=[[{"role": "user", "content": "q"}]] * 4, completions=conv,
                       reference=[REF] * 4, trainer_state=None)
         assert got == fn(OUTS, [REF] * 4)
         assert adapter(prompts=None, completions=OUTS, reference=[REF] * 4) == got  # plain strings
-    assert rft.RewardAdapter("hard")(completions=conv, reference=[REF] * 4) == [1.0, 1.0, 0.0, 0.0]
+    assert RewardAdapter("hard")(completions=conv, reference=[REF] * 4) == [1.0, 1.0, 0.0, 0.0]
     with pytest.raises(ValueError):
-        rft.RewardAdapter("bleu")
+        RewardAdapter("bleu")
     with pytest.raises(ValueError, match="reference"):
-        rft.RewardAdapter("char")(completions=conv)
+        RewardAdapter("char")(completions=conv)
 
 
 def test_ssr_adapter_and_cached_scorer_match_bertscore():
-    from socialnav_moe.evaluate.bertscore import get_scorer
+    from socialnav_moe.model.bertscore import get_scorer
 
     plain = get_scorer("minilm", 6).score(OUTS * 2, [REF] * 8).f1
-    adapter = rft.RewardAdapter("ssr")
+    adapter = RewardAdapter("ssr")
     got = adapter(completions=[[{"role": "assistant", "content": y}] for y in OUTS * 2], reference=[REF] * 8)
     assert got == pytest.approx(plain, abs=1e-5)
     assert got[0] == pytest.approx(1.0, abs=1e-4) and got[3] == 0.0
@@ -163,7 +170,7 @@ def test_dpo_pairs_never_chosen_equals_rejected_and_skip_all_correct():
     def sampler(rows, n):
         return [samples[int(r["prompt"][0]["content"][1:])][:n] for r in rows]
 
-    pairs, stats = rft.build_dpo_pairs(None, None, prompts, refs, 4, character_reward, sampler=sampler)
+    pairs, stats = build_dpo_pairs(None, None, prompts, refs, 4, character_reward, sampler=sampler)
     assert (stats["built"], stats["skipped"], stats["samples"]) == (2, 1, 12)
     for p in pairs:
         chosen, rejected = p["chosen"][0]["content"], p["rejected"][0]["content"]
@@ -181,14 +188,16 @@ def test_dpo_pairs_never_chosen_equals_rejected_and_skip_all_correct():
 @pytest.fixture(scope="module")
 def sft_model(env, cfg):
     """A smoke-size model built here and fine-tuned briefly on the action turns (no alignment)."""
-    from socialnav_moe.model import build, make_processor, save, train_tokenizer
+    from socialnav_moe.model.build import build, make_processor
+    from socialnav_moe.model.io import save
+    from socialnav_moe.model.tokenizer import train_tokenizer
 
     settings = env["settings"]
     texts = [c["value"] for r in env["records"] for c in r["conversations"]]
     tok = train_tokenizer(texts, settings["model"]["text"]["vocab_size"])
     model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
     processor = make_processor(tok, model.config)
-    rows = rft.rft_prompts(env["records"], "single", env["data"] / "images")
+    rows = rft_prompts(env["records"], "single", env["data"] / "images")
     sft_rows = [{"messages": r["prompt"] + [{"role": "assistant", "content": r["reference"]}],
                  "images": r["images"]} for r in rows]
     common.train(model, processor, sft_rows, {**common.STAGE_DEFAULTS, "epochs": 8, "lr": 3e-3,
@@ -199,16 +208,16 @@ def sft_model(env, cfg):
 
 
 def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
 
     model, processor = load(sft_model)
-    rows = rft.select_prompts(rft.rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
-    reward = rft.RewardAdapter("ssr")
-    settings = {**rft.RFT_DEFAULTS, **env["settings"]["train"]["rft"], "lr": 1e-3, "epochs": 8,
+    rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
+    reward = RewardAdapter("ssr")
+    settings = {**RFT_DEFAULTS, **env["settings"]["train"]["rft"], "lr": 1e-3, "epochs": 8,
                 "max_completion_length": 16, "batch_size": 8, "steps_per_generation": 2, "eval_samples": 16}
-    before = rft.mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
-    out = rft.train_grpo(model, processor, rows, "gspo", reward, settings, seed=0)
-    after = rft.mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
+    before = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
+    out = train_grpo(model, processor, rows, "gspo", reward, settings, seed=0)
+    after = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
     assert out["steps"] == 16
     logged = [l for l in out["log"] if "reward" in l]
     assert logged and all({"reward_std", "kl", "clip_ratio/region_mean", "completions/mean_length"} <= l.keys()
@@ -247,14 +256,14 @@ def mlflow_store(env):
 def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, small_config, mlflow_store):
     import mlflow
 
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
 
     outs = [env["root"] / f"cli{i}" for i in range(2)]
     keep = outs[1] / "moe-e2k1" / "keep.txt"   # a later stage's output beside model/ and rft.json
     keep.parent.mkdir(parents=True)
     keep.write_text("x")
     for out in outs:
-        assert rft.main(_cli_args(env, sft_model, out, config_file=small_config)) == 0
+        assert main(_cli_args(env, sft_model, out, config_file=small_config)) == 0
     reports = [json.loads((o / "rft.json").read_text()) for o in outs]
     r = reports[0]
     assert (r["method"], r["reward"], r["steps"], r["rft"]) == ("gspo", "ssr", 2, "gspo-ssr")
@@ -281,7 +290,7 @@ def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, smal
 
 def test_cli_dpo_reports_pairs(env, sft_model, small_config, mlflow_store):
     out = env["root"] / "dpo"
-    assert rft.main(_cli_args(env, sft_model, out, method="dpo", reward=None, steps=1,
+    assert main(_cli_args(env, sft_model, out, method="dpo", reward=None, steps=1,
                               config_file=small_config)) == 0
     r = json.loads((out / "rft.json").read_text())
     assert r["method"] == "dpo" and r["reward"] is None and r["steps"] == 1
@@ -293,7 +302,7 @@ def test_cli_rejects_bad_method_reward_combinations(env, sft_model):
     from socialnav_moe.errors import InputError
 
     with pytest.raises(InputError):
-        rft.main(_cli_args(env, sft_model, env["root"] / "bad", method="dpo", reward="ssr"))
+        main(_cli_args(env, sft_model, env["root"] / "bad", method="dpo", reward="ssr"))
     with pytest.raises(InputError):
-        rft.main(_cli_args(env, sft_model, env["root"] / "bad", method="grpo", reward=None))
+        main(_cli_args(env, sft_model, env["root"] / "bad", method="grpo", reward=None))
     assert not (env["root"] / "bad").exists()

@@ -5,60 +5,55 @@ so Snakemake's params trigger sees the change. One smoke build of Table I and th
 then, for one setting of each stage kind, a dry run with that setting changed in config.yaml."""
 
 import copy
-import os
 import re
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+from conftest import SMOKE_TARGETS, run_snakemake
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = [sys.executable, "-m", "snakemake", "--nolock"]
-TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
+TARGETS = SMOKE_TARGETS
 SMOKE = "profiles.smoke"
 
-# What runs downstream of each stage for the targets (final recipe: phi-siglip, gspo-ssr, e4k1).
+# What runs downstream of each stage for the targets (final recipe: phi-siglip, gspo-ssr, e4k1):
+# Table I lists the final recipe's alignment-only, SFT-only and blank-image evaluations too.
 TABLE = {"report_table", "table1"}
+EVALUATE = {"evaluate_moe", "evaluate_blank", "evaluate_sft", "evaluate_align"}
 MOE = {"moeft", "evaluate_moe", "evaluate_blank"} | TABLE
 RFT = {"rft"} | MOE
 SFT = {"sft", "evaluate_sft"} | RFT
 ALIGN = {"align", "evaluate_align"} | SFT
 PRETRAIN = {"pretrain_vision"} | ALIGN
 AUGMENT = {"augment", "tokenizer", "report_data"} | ALIGN
-EVALUATE = {"evaluate_moe", "evaluate_blank", "evaluate_sft", "evaluate_align"} | TABLE
 
-# (dotted config path, new value, the rules whose jobs would run); the changed stage(s) first.
+# (dotted config path, new value, the rules that read it (rerun for their params), every rule
+# that would run: those and what depends on them).
 CASES = [
-    (f"{SMOKE}.train.moeft.lr", 1.0e-3, MOE),
-    (f"{SMOKE}.train.moeft.renormalize", True, MOE),
-    (f"{SMOKE}.train.rft.beta", 0.08, RFT),
-    (f"{SMOKE}.train.sft.lr", 1.0e-3, SFT),
-    (f"{SMOKE}.train.align.lr", 2.0e-3, ALIGN),
-    (f"{SMOKE}.model.text.hidden", 32, ALIGN),
-    (f"{SMOKE}.model.text.vocab_size", 600, {"tokenizer"} | ALIGN),
-    (f"{SMOKE}.model.vision.hidden", 48, PRETRAIN),
-    (f"{SMOKE}.pretrain_vision.lr", 1.0e-3, PRETRAIN),
-    (f"{SMOKE}.augment.seed", 18, AUGMENT),
-    (f"{SMOKE}.data.seed", 1010, {"synth"} | PRETRAIN | AUGMENT),
-    (f"{SMOKE}.metrics.ssr_layers", 5, RFT | EVALUATE),
-    (f"{SMOKE}.eval", {"horizon_s": 3.0}, EVALUATE),
+    (f"{SMOKE}.train.moeft.lr", 1.0e-3, {"moeft"}, MOE),
+    (f"{SMOKE}.train.moeft.renormalize", True, {"moeft"}, MOE),
+    (f"{SMOKE}.train.rft.beta", 0.08, {"rft"}, RFT),
+    (f"{SMOKE}.train.sft.lr", 1.0e-3, {"sft"}, SFT),
+    (f"{SMOKE}.train.align.lr", 2.0e-3, {"align"}, ALIGN),
+    (f"{SMOKE}.model.text.hidden", 32, {"align"}, ALIGN),
+    (f"{SMOKE}.model.text.vocab_size", 600, {"tokenizer", "align"}, {"tokenizer"} | ALIGN),
+    (f"{SMOKE}.model.vision.hidden", 48, {"pretrain_vision", "align"}, PRETRAIN),
+    (f"{SMOKE}.pretrain_vision.lr", 1.0e-3, {"pretrain_vision"}, PRETRAIN),
+    (f"{SMOKE}.augment.seed", 18, {"augment", "report_data"}, AUGMENT),
+    (f"{SMOKE}.augment.copies", 2, {"augment"}, AUGMENT),
+    (f"{SMOKE}.data.seed", 1010, {"synth"}, {"synth"} | PRETRAIN | AUGMENT),
+    (f"{SMOKE}.metrics.ssr_layers", 5, {"rft"} | EVALUATE, RFT | EVALUATE | TABLE),
+    (f"{SMOKE}.eval", {"horizon_s": 3.0}, EVALUATE, EVALUATE | TABLE),
     ("action_question", ["what should the robot do( next)?", "where should the robot go"],
-     {"pretrain_vision", "sft", "rft", "moeft"} | PRETRAIN | EVALUATE),
+     {"pretrain_vision", "sft", "rft", "moeft"} | EVALUATE, PRETRAIN),
     # another profile's settings, and a table the targets do not build: nothing
-    ("profiles.tiny.train.moeft.lr", 1.0e-3, set()),
-    ("profiles.tiny.data.seed", 7, set()),
-    ("ablations.table4_topk", [{"rft": "none", "moe": {"experts": 2, "top_k": 1}}], set()),
+    ("profiles.tiny.train.moeft.lr", 1.0e-3, set(), set()),
+    ("profiles.tiny.data.seed", 7, set(), set()),
+    ("ablations.table4_topk", [{"rft": "none", "moe": {"experts": 2, "top_k": 1}}], set(), set()),
 ]
 
 
-def snakemake(*args, cwd):
-    # the workflow's own store (results/mlflow.db), whatever another test left in the environment
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    return subprocess.run([*SNAKEMAKE, *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=900, env=env)
+snakemake = run_snakemake
 
 
 def dry_run(tree: Path) -> tuple[set[str], str]:
@@ -79,7 +74,8 @@ def dry_run(tree: Path) -> tuple[set[str], str]:
 
 
 def job_reasons(out: str) -> dict[str, set[str]]:
-    """rule -> the reasons the dry run gives for its jobs."""
+    """rule -> the reasons a dry run gives for its jobs (one each: an upstream job's updated
+    output hides a job's own changed params)."""
     reasons: dict[str, set[str]] = {}
     for block in re.split(r"\n(?=(?:local)?rule \S+:)", out):
         m = re.match(r"(?:local)?rule (\S+):", block)
@@ -87,6 +83,17 @@ def job_reasons(out: str) -> dict[str, set[str]]:
         if m and r:
             reasons.setdefault(m.group(1), set()).add(r.group(1))
     return reasons
+
+
+def params_changed(tree: Path) -> set[str]:
+    """The rules with an output whose recorded params differ from the config's (``--summary``
+    checks every job's params, whatever runs upstream of it)."""
+    res = snakemake("--summary", "--config", "profile=smoke", "--", *TARGETS, cwd=tree)
+    assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
+    rows = [line.split("\t") for line in res.stdout.splitlines() if line.count("\t") >= 5]
+    header = rows[0]
+    rule, status = header.index("rule"), header.index("status")
+    return {row[rule] for row in rows[1:] if row[status] == "params changed"}
 
 
 def set_path(cfg: dict, path: str, value) -> None:
@@ -98,15 +105,9 @@ def set_path(cfg: dict, path: str, value) -> None:
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """A tmp copy of the workflow with the smoke Table I and dataset report built."""
-    tree = tmp_path_factory.mktemp("params")
-    for name in ("Snakefile", "config.yaml", "workflow"):
-        src = ROOT / name
-        (shutil.copytree if src.is_dir() else shutil.copy)(src, tree / name)
-    res = snakemake("--cores", "2", "--config", "profile=smoke", "--", *TARGETS, cwd=tree)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return tree
+def built(smoke_table1):
+    """The session's tmp copy of the workflow with the smoke Table I and dataset report built."""
+    return smoke_table1[0]
 
 
 @pytest.fixture
@@ -127,23 +128,22 @@ def edit_config(built):
 @pytest.mark.slow
 def test_unchanged_config_reruns_nothing(built, edit_config):
     assert dry_run(built)[0] == set()
-    # the same settings written another way (no comments, other key order) are the same settings
+    # the same settings written another way (re-dumped, no comments; another default profile)
     edit_config("profile", "tiny")
     assert dry_run(built)[0] == set()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key, value, expected", CASES, ids=[c[0] for c in CASES])
-def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key, value, expected):
+@pytest.mark.parametrize("key, value, readers, expected", CASES, ids=[c[0] for c in CASES])
+def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key, value, readers,
+                                                         expected):
     edit_config(key, value)
     rules, out = dry_run(built)
     assert rules == expected, (sorted(rules - expected), sorted(expected - rules))
-    if not expected:
-        return
-    reasons = job_reasons(out)
     # the stages that read the setting rerun for their params, the others for their inputs
-    changed = {r for r, why in reasons.items() if any("params" in w.lower() for w in why)}
-    assert changed, reasons
-    assert changed <= expected
-    for rule in expected - changed - {"table1"}:
-        assert any("input" in w.lower() for w in reasons[rule]), (rule, reasons[rule])
+    assert params_changed(built) == readers
+    reasons = job_reasons(out)
+    assert set(reasons) == rules
+    for rule, why in reasons.items():
+        assert all(("Params have changed" in w and rule in readers) or "input" in w.lower()
+                   for w in why), (rule, why)

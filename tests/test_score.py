@@ -4,7 +4,6 @@ exact keys of metrics.json, bad predictions files, and the ``evaluate`` subcomma
 SBERT-cos and SMS are checked against their definitions in test_metrics.py; the parser's main
 table is in test_actions.py (here: answers in the style of API models)."""
 
-import copy
 import json
 import os
 from pathlib import Path
@@ -14,7 +13,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from socialnav_moe import cli, config  # noqa: E402
-from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.data import snei  # noqa: E402
+from socialnav_moe.data.records import load_split  # noqa: E402
 from socialnav_moe.data.scenes import Pedestrian, Scene  # noqa: E402
 from socialnav_moe.evaluate import score as S  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
@@ -32,7 +32,7 @@ SETTINGS = {**S.EVAL_DEFAULTS, "bertscore_model": "minilm", "bertscore_layers": 
 def _bert_score_means(tmp_path, rescale: dict | None):
     import bert_score
 
-    from socialnav_moe.evaluate.bertscore import resolve_model
+    from socialnav_moe.model.bertscore import resolve_model
 
     kw = {}
     if rescale:
@@ -167,7 +167,7 @@ def data(smoke_data):
 
 def _prediction_rows(data):
     rows = []
-    for rec in common.load_split(data, "test"):
+    for rec in load_split(data, "test"):
         q, a = snei.action_turn(rec)
         rows.append({"id": rec["id"], "image": rec["image"], "question": q, "reference": a,
                      "prediction": "The robot should move forward at a moderate speed.",
@@ -232,10 +232,13 @@ def test_bad_predictions_are_one_error_line_and_no_output(tmp_path, capsys, text
 # ----------------------------------------------------------------------------- evaluate
 @pytest.fixture(scope="module")
 def model_dir(data, tmp_path_factory):
-    from socialnav_moe.model import build, make_processor, save, train_tokenizer, upcycle
+    from socialnav_moe.model.build import build, make_processor
+    from socialnav_moe.model.io import save
+    from socialnav_moe.model.moe import upcycle
+    from socialnav_moe.model.tokenizer import train_tokenizer
 
     settings = config.profile_settings(config.load(CONFIG), "smoke")
-    records = common.load_split(data, "train")
+    records = load_split(data, "train")
     tok = train_tokenizer([c["value"] for r in records for c in r["conversations"]],
                           settings["model"]["text"]["vocab_size"])
     model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 from PIL import Image, ImageFile
+from snei_files import ROOT, write_image
 
 from socialnav_moe import cli
 from socialnav_moe.data import snei
-from snei_files import FIXTURE, ROOT, write_image
 
 
 def record(rid="r-0", image="a.png", meta=True, **kw) -> dict:

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from snei_files import FIXTURE, ROOT, write_image
 
 from socialnav_moe import cli
 from socialnav_moe.data import snei
-from snei_files import FIXTURE, ROOT, write_image
 
 
 @pytest.fixture

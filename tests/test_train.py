@@ -15,12 +15,19 @@ pytest.importorskip("trl")
 
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.data.records import load_split  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
-from socialnav_moe.model import load, save, upcycle  # noqa: E402
-from socialnav_moe.model.moe import MoEBlock, moe_blocks  # noqa: E402
+from socialnav_moe.model.io import load, save  # noqa: E402
+from socialnav_moe.model.moe import (  # noqa: E402
+    MoEBlock,
+    moe_blocks,
+    upcycle,  # noqa: E402
+)
 from socialnav_moe.train import common  # noqa: E402
-from socialnav_moe.train import pretrain_vision as pv  # noqa: E402
+from socialnav_moe.train.rows import caption_rows, dialogue_rows, row_length, to_dataset  # noqa: E402
+from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args  # noqa: E402
+from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD, build_tower, normalize_images  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
@@ -41,7 +48,7 @@ def env(tmp_path_factory):
     synth.generate(settings, data, pre, workers=1)
     assert run_cli("tokenizer", "--config", CONFIG, "--profile", "smoke", "--data", data,
                    "--corpus", pre, "--out", root / "tok") == 0
-    tower = pv.build_tower("siglip", settings["model"]["vision"], seed=3)
+    tower = build_tower("siglip", settings["model"]["vision"], seed=3)
     tower.save_pretrained(str(root / "pv" / "tower"))
     assert run_cli("align", "--config", CONFIG, "--profile", "smoke", "--slm", "phi",
                    "--vision", "siglip", "--tower", root / "pv", "--tokenizer", root / "tok",
@@ -80,13 +87,13 @@ def same(a: dict, b: dict) -> bool:
 
 
 def records(env, split="train"):
-    return common.load_split(env["data"], split)
+    return load_split(env["data"], split)
 
 
 def collate(processor, rows):
     from trl.trainer.sft_trainer import DataCollatorForVisionLanguageModeling
 
-    ds = common.to_dataset(rows)
+    ds = to_dataset(rows)
     col = DataCollatorForVisionLanguageModeling(processor=processor, assistant_only_loss=True)
     return col([ds[i] for i in range(len(rows))])
 
@@ -109,7 +116,7 @@ def loss_history(run_id):
 def test_loss_mask_covers_assistant_answers_only(env):
     _, processor = load(env["align"])
     recs = records(env)[:2]
-    rows = common.dialogue_rows(recs, env["data"] / "images", "multi")
+    rows = dialogue_rows(recs, env["data"] / "images", "multi")
     batch = collate(processor, rows)
     tok = processor.tokenizer
     for i, rec in enumerate(recs):
@@ -123,15 +130,15 @@ def test_loss_mask_covers_assistant_answers_only(env):
 
 def test_cpu_loss_equals_trl_fused_head_and_a_hand_computation(env, tmp_path):
     model, processor = load(env["align"])
-    rows = common.dialogue_rows(records(env)[:3], env["data"] / "images", "multi")
+    rows = dialogue_rows(records(env)[:3], env["data"] / "images", "multi")
     batch = collate(processor, rows)
-    args = common.training_args(common.stage_settings(config.load(CONFIG), "smoke", "sft"), 0,
+    args = training_args(common.stage_settings(config.load(CONFIG), "smoke", "sft"), 0,
                                 tmp_path, max_steps=1)
-    trainer = common.trainer_class()(model=model, args=args, train_dataset=common.to_dataset(rows),
+    trainer = trainer_class()(model=model, args=args, train_dataset=to_dataset(rows),
                                      processing_class=processor)
     model.eval()
     with torch.no_grad():
-        plain = common.plain_causal_lm_loss(trainer, model, dict(batch))
+        plain = plain_causal_lm_loss(trainer, model, dict(batch))
         fused = super(type(trainer), trainer).compute_loss(model, dict(batch))
         logits = model(**{k: v for k, v in batch.items() if k != "labels"}).logits
     labels = batch["labels"][:, 1:]
@@ -145,14 +152,14 @@ def test_cpu_loss_equals_trl_fused_head_and_a_hand_computation(env, tmp_path):
 
 def test_batches_are_grouped_by_row_length(env, tmp_path):
     model, processor = load(env["align"])
-    rows = common.dialogue_rows(records(env), env["data"] / "images", "single") * 2
-    lengths = [common.row_length(r) for r in rows]
+    rows = dialogue_rows(records(env), env["data"] / "images", "single") * 2
+    lengths = [row_length(r) for r in rows]
     assert lengths[0] == sum(len(m["content"]) for m in rows[0]["messages"])
     settings = {**common.stage_settings(config.load(CONFIG), "smoke", "sft"), "batch_size": 4}
 
     def order(seed, grouped=True):
-        args = common.training_args(settings, seed, tmp_path, max_steps=1)
-        trainer = common.trainer_class()(model=model, args=args, train_dataset=common.to_dataset(rows),
+        args = training_args(settings, seed, tmp_path, max_steps=1)
+        trainer = trainer_class()(model=model, args=args, train_dataset=to_dataset(rows),
                                          processing_class=processor, lengths=lengths if grouped else None)
         return list(iter(trainer._get_train_sampler()))
 
@@ -167,7 +174,7 @@ def test_batches_are_grouped_by_row_length(env, tmp_path):
 
 def test_single_turn_samples_carry_no_history(env):
     recs = records(env)[:3]
-    rows = common.dialogue_rows(recs, env["data"] / "images", "single")
+    rows = dialogue_rows(recs, env["data"] / "images", "single")
     pairs = [p for r in recs for p in snei.pairs(r)]
     assert len(rows) == len(pairs) == 5 * len(recs)
     for row, (q, a) in zip(rows, pairs):
@@ -175,7 +182,7 @@ def test_single_turn_samples_carry_no_history(env):
         assert row["messages"][0]["content"] == q.replace("<image>\n", "")
         assert row["messages"][1]["content"] == a
         assert len(row["images"]) == 1
-    multi = common.dialogue_rows(recs, env["data"] / "images", "multi")
+    multi = dialogue_rows(recs, env["data"] / "images", "multi")
     assert len(multi) == 3 and len(multi[0]["messages"]) == 10
     assert "<image>" not in json.dumps([r["messages"] for r in rows + multi])
 
@@ -193,7 +200,7 @@ def test_processor_normalises_like_the_tower_was_pretrained(env):
     _, processor = load(env["align"])
     images = np.load(env["pretrain"] / "images.npy")[:3]
     got = processor.image_processor([Image.fromarray(x) for x in images], return_tensors="pt")
-    assert torch.allclose(got["pixel_values"], pv.normalize_images(images, "siglip"), atol=1e-6)
+    assert torch.allclose(got["pixel_values"], normalize_images(images, "siglip"), atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- stages
@@ -259,12 +266,11 @@ def test_moeft_trains_only_experts_and_routers(env, sft_frozen):
 def test_moe_model_reloads_with_identical_logits(env, sft_frozen, tmp_path):
     model, processor = load(sft_frozen[0])
     upcycle(model, experts=3, top_k=2, seed=1)
+    import socialnav_moe.train.moeft as moeft
     from socialnav_moe.model.moe import moe_blocks as blocks
 
-    import socialnav_moe.train.moeft as moeft
-
     moeft.set_trainable(model)
-    rows = common.dialogue_rows(records(env)[:4], env["data"] / "images", "multi")
+    rows = dialogue_rows(records(env)[:4], env["data"] / "images", "multi")
     settings = {**common.STAGE_DEFAULTS, "epochs": 1, "lr": 1e-3, "batch_size": 2}
     common.train(model, processor, rows, settings, seed=0, max_steps=2)
     save(model, processor, tmp_path / "m")
@@ -312,27 +318,26 @@ def test_bad_data_stops_with_one_line_and_no_output(env, sft_frozen, tmp_path, c
 
 
 def test_clip_tower_loads_strictly_and_mismatch_is_an_input_error(env, tmp_path):
-    from transformers import AutoTokenizer
 
     from socialnav_moe.errors import InputError
     from socialnav_moe.train import align
 
     vcfg = env["settings"]["model"]["vision"]
-    clip = pv.build_tower("clip", vcfg, seed=4)
+    clip = build_tower("clip", vcfg, seed=4)
     clip.save_pretrained(str(tmp_path / "clip" / "tower"))
     model, processor = align.build_tiny(env["settings"], "qwen", "clip", env["root"] / "tok",
                                         tmp_path / "clip", seed=0)
     got = {k: v for k, v in model.model.vision_tower.state_dict().items()}
     assert same(got, dict(clip.state_dict()))
-    assert list(processor.image_processor.image_mean) == list(pv.IMAGE_MEAN_STD["clip"][0])
+    assert list(processor.image_processor.image_mean) == list(IMAGE_MEAN_STD["clip"][0])
     from PIL import Image
 
     images = np.load(env["pretrain"] / "images.npy")[:2]
     got = processor.image_processor([Image.fromarray(x) for x in images], return_tensors="pt")
-    assert torch.allclose(got["pixel_values"], pv.normalize_images(images, "clip"), atol=1e-5)
+    assert torch.allclose(got["pixel_values"], normalize_images(images, "clip"), atol=1e-5)
     with pytest.raises(InputError, match="tower is clip"):
         align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "clip", 0)
-    other = pv.build_tower("siglip", {**vcfg, "hidden": vcfg["hidden"] * 2}, seed=4)
+    other = build_tower("siglip", {**vcfg, "hidden": vcfg["hidden"] * 2}, seed=4)
     other.save_pretrained(str(tmp_path / "wide" / "tower"))
     with pytest.raises(InputError, match="hidden_size"):
         align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "wide", 0)
@@ -349,8 +354,8 @@ def test_llava_format_alignment_corpus(env, tmp_path):
             {"from": "human", "value": "<image>\nRender a clear and concise summary of the photo."},
             {"from": "gpt", "value": f"caption {i}"}]})
     (tmp_path / "chat.json").write_text(json.dumps(recs))
-    rows = common.caption_rows(tmp_path, max_samples=2)
+    rows = caption_rows(tmp_path, max_samples=2)
     assert len(rows) == 2 and rows[1]["messages"][1]["content"] == "caption 1"
     assert rows[0]["messages"][0]["content"] == "Render a clear and concise summary of the photo."
-    npy_rows = common.caption_rows(env["pretrain"], max_samples=5)
+    npy_rows = caption_rows(env["pretrain"], max_samples=5)
     assert len(npy_rows) == 5 and npy_rows[0]["images"][0].size == (32, 32)

@@ -1,23 +1,16 @@
 """The Snakemake DAG: config validation at load, the dry-run DAG, and the smoke data report."""
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import SMOKE_TARGETS, run_snakemake
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = [sys.executable, "-m", "snakemake"]
 
 
 def snakemake(*args, cwd=ROOT):
-    # the workflow's own store (results/mlflow.db), whatever another test left in the environment
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    return subprocess.run([*SNAKEMAKE, "--nolock", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=600, env=env)
+    return run_snakemake(*args, cwd=cwd, timeout=600)
 
 
 @pytest.mark.parametrize("override, expected", [
@@ -52,15 +45,11 @@ def job_counts(stdout: str) -> dict[str, int]:
 
 
 @pytest.mark.slow
-def test_smoke_table1_end_to_end_with_one_mlflow_run_per_job(tmp_path):
+def test_smoke_table1_end_to_end_with_one_mlflow_run_per_job(smoke_table1):
     """Every stage of the final recipe, on the smoke profile: data, foundation, SFT, RFT, MoEFT,
     evaluation and Table I, plus the dataset report; then a no-op rerun."""
-    for name in ("Snakefile", "config.yaml", "workflow"):
-        src = ROOT / name
-        (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / name)
-    targets = ["table1", "reports/smoke/tables/dataset_stats.csv"]
-    res = snakemake("--cores", "2", "--config", "profile=smoke", "--", *targets, cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
+    tmp_path, res = smoke_table1
+    targets = SMOKE_TARGETS
     stats = (tmp_path / "reports/smoke/tables/dataset_stats.csv").read_text().splitlines()
     assert stats[0] == "section,key,train,train_augmented,test"
     assert "size,samples,24,48,8" in stats

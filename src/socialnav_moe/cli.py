@@ -47,7 +47,7 @@ def _synth(p):
     p.add_argument("--pretrain-out", default=None, help="pretraining corpus folder (smoke/tiny)")
 
 
-@command("import-snei", "socialnav_moe.data.snei:import_main",
+@command("import-snei", "socialnav_moe.data.snei_import:import_main",
          "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True)
 def _import(p):
     _profile_args(p)
@@ -72,7 +72,7 @@ def _augment(p):
     p.add_argument("--out", required=True, help="augmented dataset folder to write")
 
 
-@command("pretrain-vision", "socialnav_moe.train.pretrain_vision:main",
+@command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
          "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)")
 def _pretrain_vision(p):
     _profile_args(p)
@@ -144,7 +144,7 @@ def _sft(p):
     _max_steps_arg(p)
 
 
-@command("rft", "socialnav_moe.train.rft:main",
+@command("rft", "socialnav_moe.train.rft.stage:main",
          "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward")
 def _rft(p):
     _profile_args(p)

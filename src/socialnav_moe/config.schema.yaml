@@ -222,7 +222,7 @@ $defs:
       moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       rft: {$ref: "#/$defs/rft_stage"}
 
-  rft_stage:                   # RFT (train/rft.py): GRPO / GSPO (TRL GRPOTrainer) and DPO
+  rft_stage:                   # RFT (train/rft/stage.py): GRPO / GSPO (TRL GRPOTrainer) and DPO
     type: object
     additionalProperties: false
     required: [epochs, lr, batch_size, num_generations, beta, temperature, max_completion_length]

@@ -1,5 +1,7 @@
-# Shared helpers of the rules: the CLI call, and the profile each output path names.
+# Shared helpers of the rules: the CLI call, the profile each output path names, and the
+# settings each stage reads (its params).
 
+import json
 import os
 from pathlib import Path
 
@@ -33,3 +35,52 @@ def settings(profile):
 
 wildcard_constraints:
     profile="smoke|tiny|paper",
+
+
+# The config each stage reads (the handler of its subcommand, cli.py): dotted paths, the job's
+# wildcards filled in, or a function of the wildcards giving one. Each rule that runs a stage
+# passes its stage's as `params: settings=stage_params(stage)`, so that Snakemake's params trigger
+# reruns a job whose settings changed (and, through its new output, what depends on it) and no
+# other: a setting of another profile, stage or table is not in its params.
+_P = "profiles.{profile}"  # the job's profile
+_AQ = "action_question"  # the phrases that find the action turn of records without turn kinds
+
+
+def _table_rows(w):
+    """A table's ablation rows; the claims table reads every table."""
+    return "ablations" if w.table == "claims" else f"ablations.{w.table}"
+
+
+STAGE_SETTINGS = {
+    "synth": [f"{_P}.data"],  # image_size, sizes, seed, annotator
+    "import-snei": [f"{_P}.data", _AQ],
+    "augment": [f"{_P}.augment"],
+    "tokenizer": [f"{_P}.model.text.vocab_size"],
+    "pretrain-vision": [f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ],  # _AQ: its linear probe
+    "align": [f"{_P}.train.align", f"{_P}.model"],  # model sizes (smoke/tiny) or checkpoints (paper)
+    "sft": [f"{_P}.train.sft", _AQ],
+    "rft": [f"{_P}.train.rft", f"{_P}.metrics", _AQ],  # metrics: the SSR reward's scorer
+    "moeft": [f"{_P}.train.moeft", _AQ],
+    "evaluate": [f"{_P}.eval", f"{_P}.metrics", _AQ],  # BERTScore falls back to the SSR scorer
+    "report-data": [f"{_P}.augment.seed"],  # the augmentation figure
+    "report-table": [f"{_P}.seeds", "final", _table_rows],  # `report --tables T`
+    "report": [f"{_P}.seeds", "final", "ablations"],
+}
+
+
+def config_value(path):
+    """The config value at a dotted path (None where a key is absent)."""
+    value = config
+    for key in path.split("."):
+        value = value.get(key) if isinstance(value, dict) else None
+    return value
+
+
+def stage_params(stage):
+    """A function of the wildcards: the settings ``stage`` reads, as canonical (sorted) JSON."""
+    def settings_json(wildcards):
+        paths = [p(wildcards) if callable(p) else p.format(**dict(wildcards.items()))
+                 for p in STAGE_SETTINGS[stage]]
+        return json.dumps({p: config_value(p) for p in paths}, sort_keys=True,
+                          separators=(",", ":"))
+    return settings_json

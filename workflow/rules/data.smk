@@ -10,6 +10,7 @@ if settings(PROFILE)["data"]["source"] == "synthetic":
         output:
             data=directory(f"{DATA}/original"),
             pretrain=directory(f"{DATA}/pretrain"),
+        params: settings=stage_params("synth"),
         log: "results/{profile}/logs/synth.log",
         shell: cli("synth") + " --out {output.data} --pretrain-out {output.pretrain} 2> {log}"
 
@@ -18,6 +19,7 @@ else:
     rule import_snei:
         input: ancient(STORE),
         output: data=directory(f"{DATA}/original"),
+        params: settings=stage_params("import-snei"),
         log: "results/{profile}/logs/import_snei.log",
         shell: cli("import-snei") + " --out {output.data} 2> {log}"
 
@@ -27,5 +29,6 @@ rule augment:
         src=f"{DATA}/original",
         store=ancient(STORE),
     output: directory(f"{DATA}/augmented"),
+    params: settings=stage_params("augment"),
     log: "results/{profile}/logs/augment.log",
     shell: cli("augment") + " --src {input.src} --out {output} 2> {log}"

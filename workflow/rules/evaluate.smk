@@ -39,6 +39,7 @@ for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
             turns=lambda w: getattr(w, "turns", "multi"),
             seed=lambda w: getattr(w, "seed", 0),
             flags=_flags,
+            settings=stage_params("evaluate"),
         log: f"{_out}/evaluate.log",
         shell: cli("evaluate") + " --model {input.model} --data {input.data} --turns {params.turns}"
                " --recipe {params.recipe} --seed {params.seed}{params.flags}"

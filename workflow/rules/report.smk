@@ -11,6 +11,10 @@ DATASET_REPORT = [
     f"{REPORT}/tables/dataset_stats.csv",
 ]
 TABLES = list(C.table_recipes(config)) + ["claims"]
+# The tables that list the final recipe's earlier stages and its blank-image models beside their
+# recipes, and the claims, which read every table.
+from socialnav_moe.report.inputs import STAGE_ROW_TABLES
+STAGE_ROW_TABLES = (*STAGE_ROW_TABLES, "claims")
 TABLE_FORMATS = ("md", "csv", "tex")
 
 
@@ -38,6 +42,7 @@ rule report_data:
         augmented="results/{profile}/data/augmented",
         store=ancient(STORE),
     output: DATASET_REPORT,
+    params: settings=stage_params("report-data"),
     log: "results/{profile}/logs/report_data.log",
     shell: cli("report-data") + " --original {input.original} --augmented {input.augmented}"
            " --out reports/{wildcards.profile} 2> {log}"
@@ -46,9 +51,11 @@ rule report_data:
 rule report_table:
     input:
         runs=lambda w: report_inputs(w, [w.table]),
+        stages=lambda w: stage_metrics(w.profile) if w.table in STAGE_ROW_TABLES else [],
         store=ancient(STORE),
     output: [f"{REPORT}/tables/{{table}}.{ext}" for ext in TABLE_FORMATS],
     wildcard_constraints: table="|".join(TABLES),
+    params: settings=stage_params("report-table"),
     log: "results/{profile}/logs/report_table-{table}.log",
     shell: cli("report") + " --out reports/{wildcards.profile} --tables {wildcards.table} 2> {log}"
 
@@ -60,6 +67,7 @@ rule report_page:
         tables=lambda w: [f for t in TABLES for f in table_files(w.profile, t)],
         store=ancient(STORE),
     output: page_files("{profile}"),
+    params: settings=stage_params("report"),
     log: "results/{profile}/logs/report.log",
     shell: cli("report") + " --out reports/{wildcards.profile} 2> {log}"
 

@@ -61,6 +61,7 @@ rule tokenizer:
         corpus=f"{DATA}/pretrain",
         store=ancient(STORE),
     output: directory("results/{profile}/tokenizer"),
+    params: settings=stage_params("tokenizer"),
     log: "results/{profile}/logs/tokenizer.log",
     shell: cli("tokenizer") + " --data {input.data} --corpus {input.corpus} --out {output} 2> {log}"
 
@@ -71,6 +72,7 @@ rule pretrain_vision:
         data=f"{DATA}/original",
         store=ancient(STORE),
     output: directory("results/{profile}/{vision}/pretrain_vision"),
+    params: settings=stage_params("pretrain-vision"),
     log: "results/{profile}/logs/pretrain_vision-{vision}.log",
     shell: cli("pretrain-vision") + " --vision {wildcards.vision} --corpus {input.corpus}"
            " --data {input.data} --out {output} 2> {log}"
@@ -81,7 +83,9 @@ rule align:
         unpack(foundation_inputs),
         store=ancient(STORE),
     output: directory("results/{profile}/{slm}-{vision}/align/model"),
-    params: foundation=foundation_args,
+    params:
+        foundation=foundation_args,
+        settings=stage_params("align"),
     log: "results/{profile}/logs/align-{slm}-{vision}.log",
     shell: cli("align") + " --slm {wildcards.slm} --vision {wildcards.vision} {params.foundation}"
            " --out {output} 2> {log}"
@@ -96,6 +100,7 @@ rule sft:
     params:
         frozen=lambda w: str(w.frozen == "frozen").lower(),
         recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}",
+        settings=stage_params("sft"),
     log: f"{RUN}/sft.log",
     shell: cli("sft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " --vision-frozen {params.frozen} --seed {wildcards.seed} --recipe {params.recipe}"
@@ -120,6 +125,7 @@ rule rft:
         method=rft_args,
         frozen=lambda w: str(w.frozen == "frozen").lower(),
         recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}/{w.rft}",
+        settings=stage_params("rft"),
     log: f"{RUN}/{{rft}}/rft.log",
     shell: cli("rft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " {params.method} --vision-frozen {params.frozen} --seed {wildcards.seed}"
@@ -132,7 +138,9 @@ rule moeft:
         data=f"{DATA}/{{dataset}}",
         store=ancient(STORE),
     output: directory(f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}/model"),
-    params: recipe=recipe_slug,
+    params:
+        recipe=recipe_slug,
+        settings=stage_params("moeft"),
     log: f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}/moeft.log",
     shell: cli("moeft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " --experts {wildcards.experts} --top-k {wildcards.top_k} --seed {wildcards.seed}"

@@ -22,12 +22,12 @@ from typing import Callable
 
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")  # no PyPI version check at import
 
-import albumentations as A  # noqa: E402
-import numpy as np  # noqa: E402
-from PIL import Image  # noqa: E402
+import albumentations as A
+import numpy as np
+from PIL import Image
 
-from socialnav_moe import config, io  # noqa: E402
-from socialnav_moe.data import snei  # noqa: E402
+from socialnav_moe import config, io
+from socialnav_moe.data import snei
 
 DEFAULT_SIZE = 64
 

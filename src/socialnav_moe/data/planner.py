@@ -14,9 +14,21 @@ from functools import lru_cache
 
 import numpy as np
 
-from socialnav_moe.data.scene_model import (DT, LOOKAHEAD_GAP, LOOKAHEAD_S, MOVES, NORMS,
-                                            PERSONAL_SPACE, ROBOT_RADIUS, SAFETY_S, Clearance,
-                                            Pedestrian, Scene, clearances, robot_paths)
+from socialnav_moe.data.scene_model import (
+    DT,
+    LOOKAHEAD_GAP,
+    LOOKAHEAD_S,
+    MOVES,
+    NORMS,
+    PERSONAL_SPACE,
+    ROBOT_RADIUS,
+    SAFETY_S,
+    Clearance,
+    Pedestrian,
+    Scene,
+    clearances,
+    robot_paths,
+)
 
 
 @dataclass

@@ -11,15 +11,37 @@ from __future__ import annotations
 import numpy as np
 
 # Re-exported: the scene model and simulator, and the planner (see the module docstring).
-from socialnav_moe.data.planner import (Analysis, acceptable_actions, analyse, annotate,
-                                        free_space, plan)
-from socialnav_moe.data.scene_model import (DIRECTIONS, DT, FACINGS, GROUP_SHAPES, HEADING_CHANGE,
-                                            LIGHTINGS, LOOKAHEAD_GAP, LOOKAHEAD_S, MAX_PEOPLE,
-                                            MOVES, N_SHIRTS, NORMS, OBSTACLE_KINDS,
-                                            PERSON_RADIUS, PERSONAL_SPACE, ROBOT_RADIUS,
-                                            SAFETY_S, SETTINGS, SPEED_MPS, SPEEDS, TURN_S,
-                                            Clearance, Obstacle, Pedestrian, Scene, clearances,
-                                            robot_paths, simulate)
+from socialnav_moe.data.planner import Analysis, acceptable_actions, analyse, annotate, free_space, plan
+from socialnav_moe.data.scene_model import (
+    DIRECTIONS,
+    DT,
+    FACINGS,
+    GROUP_SHAPES,
+    HEADING_CHANGE,
+    LIGHTINGS,
+    LOOKAHEAD_GAP,
+    LOOKAHEAD_S,
+    MAX_PEOPLE,
+    MOVES,
+    N_SHIRTS,
+    NORMS,
+    OBSTACLE_KINDS,
+    PERSON_RADIUS,
+    PERSONAL_SPACE,
+    ROBOT_RADIUS,
+    SAFETY_S,
+    SETTINGS,
+    SPEED_MPS,
+    SPEEDS,
+    TURN_S,
+    Clearance,
+    Obstacle,
+    Pedestrian,
+    Scene,
+    clearances,
+    robot_paths,
+    simulate,
+)
 
 __all__ = [
     "DIRECTIONS", "SPEEDS", "MOVES", "NORMS", "HEADING_CHANGE", "SPEED_MPS", "TURN_S",

@@ -33,12 +33,7 @@ from pathlib import Path, PurePosixPath
 from typing import Iterable
 
 from socialnav_moe import config, io
-from socialnav_moe.data.snei_import import import_main, split_records  # re-exported
 from socialnav_moe.errors import InputError
-
-__all__ = ["IMAGE_TOKEN", "SPEAKERS", "ACTION", "OTHER", "read_records", "find_action_pair",
-           "validate_records", "load_dataset", "action_pair_index", "pairs", "action_turn",
-           "write_records", "copy_images", "validate_main", "split_records", "import_main"]
 
 IMAGE_TOKEN = "<image>"
 SPEAKERS = ("human", "gpt")

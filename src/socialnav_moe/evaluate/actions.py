@@ -45,9 +45,6 @@ import re
 from collections import Counter
 from typing import Iterable
 
-DIRECTIONS = ("move forward", "slight left", "slight right", "turn left", "turn right", "stop")
-SPEEDS = ("slow", "moderate", "fast")
-
 _SIDE = r"(?:to (?:the|its|your) )?(?P<side>left|right)\b"
 _GAP = r"(?: [a-z']+){0,2}? "   # up to two filler words
 

@@ -125,8 +125,8 @@ def run(settings: dict, data_dir: str | Path, *, split: str = "test", turns: str
         blank_images: bool = False, limit: int | None = None, cfg: dict | None = None,
         client=None) -> list[dict]:
     """Prediction rows of the split's records (the first ``limit``) from the API model."""
+    from socialnav_moe.data.records import load_split
     from socialnav_moe.evaluate.predict import load_images
-    from socialnav_moe.train.common import load_split
 
     records = load_split(data_dir, split, cfg)[:limit]
     client = client or make_client(settings)

@@ -5,7 +5,7 @@ after its *own* earlier answers; the action turn is scored. ``turns="single"`` a
 question alone; ``blank_images`` feeds a constant grey image (does the model use the image?).
 
 **Batched, reusing the key/value cache across turns**: the decoder of one turn is
-:mod:`socialnav_moe.evaluate.decode`; the answers equal those of re-encoding the whole context
+:mod:`socialnav_moe.model.decode`; the answers equal those of re-encoding the whole context
 every turn (``use_cache=False``). Pixel values go with the first turn only: in transformers 5
 a call that continues a cache treats its first forward as a prefill, and LLaVA would insert the
 image features into input ids that no longer hold image tokens (``Image features and image
@@ -14,8 +14,10 @@ tokens do not match``).
 **Timing.** A record's ``seconds`` is the wall time of its action turn (encoding, decoding)
 divided by the rows decoded together: 1 / its mean is the batched throughput. The paper's FPS
 is per frame: :func:`frame_latency` answers a few dialogues one at a time after a warm-up and
-times their action turns at batch size 1 (``system.frame_latency``). **Routing** (MoE): for each generated token, the top-1 expert of the position
-that produced it, per MoE layer; ``routing`` maps each turn kind to the share of those tokens
+times their action turns at batch size 1 (``system.frame_latency``).
+
+**Routing** (MoE): for each generated token, the top-1 expert of the position that produced it,
+per MoE layer; ``routing`` maps each turn kind to the share of those tokens
 per expert, averaged over the MoE layers.
 """
 
@@ -25,7 +27,7 @@ import os
 import platform
 from pathlib import Path
 
-from socialnav_moe.evaluate.decode import generate_turn
+from socialnav_moe.model.decode import generate_turn
 
 GREY = 128
 
@@ -36,7 +38,7 @@ def load_images(records: list[dict], images_dir: str | Path, blank_images: bool 
     import numpy as np
     from PIL import Image
 
-    from socialnav_moe.train.common import load_image
+    from socialnav_moe.data.records import load_image
 
     out = []
     for rec in records:
@@ -50,7 +52,7 @@ def load_images(records: list[dict], images_dir: str | Path, blank_images: bool 
 def dialogue_questions(record: dict, turns: str = "multi") -> list[tuple[str, str, str]]:
     """``(kind, question, reference answer)`` of each turn to ask, ``<image>`` removed."""
     from socialnav_moe.data import snei
-    from socialnav_moe.train.common import strip_image_token
+    from socialnav_moe.data.records import strip_image_token
 
     if turns not in ("multi", "single"):
         raise ValueError(f"turns must be 'multi' or 'single', got {turns!r}")
@@ -192,8 +194,9 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
     latency of ``fps_frames`` action turns at batch size 1 (:func:`frame_latency`)."""
     import torch
 
-    from socialnav_moe.model import load, param_counts
-    from socialnav_moe.train.common import load_split
+    from socialnav_moe.data.records import load_split
+    from socialnav_moe.model.io import load
+    from socialnav_moe.model.moe import param_counts
 
     records = load_split(data_dir, split, cfg)
     model, processor = load(model_dir)
@@ -226,7 +229,7 @@ def main(args) -> int:
     import sys
 
     from socialnav_moe.io import write_jsonl
-    from socialnav_moe.train.common import quiet, set_threads
+    from socialnav_moe.proc import quiet, set_threads
 
     set_threads()
     quiet()

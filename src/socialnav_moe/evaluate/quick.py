@@ -7,7 +7,7 @@ alone, as a single-turn model was trained), then the greedy answer is generated,
 exact (direction and speed), direction and speed accuracy. ``blank_images=True`` feeds a
 constant grey image instead of the scene (does the model use the image?).
 :func:`constant_answer_accuracy` scores the majority action of the training set on the test set.
-Generation is batched with left padding (:func:`socialnav_moe.evaluate.decode.generate_batch`;
+Generation is batched with left padding (:func:`socialnav_moe.model.decode.generate_batch`;
 the full evaluation stage is ``predict`` / ``score`` / ``evaluate``). ``history="generated"``
 replaces the ground-truth earlier answers by the model's own (true multi-turn inference): with ground-truth history the earlier
 answers already describe the scene in words, so a model can answer the action question from the
@@ -20,31 +20,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from socialnav_moe.data.records import action_prompt
 from socialnav_moe.evaluate.actions import majority_action, parse_action, score
-from socialnav_moe.evaluate.decode import generate_batch
 from socialnav_moe.evaluate.predict import load_images, predict_records
+from socialnav_moe.model.decode import generate_batch
 
 
 def _truth(record: dict) -> tuple[str, str]:
     a = record["meta"]["action"]
     return a["direction"], a["speed"]
-
-
-def action_prompt(record: dict, turns: str = "multi") -> list[dict]:
-    """Chat messages up to (and including) the action question, without ``<image>``,
-    the earlier answers being the ground truth (teacher forcing)."""
-    from socialnav_moe.data import snei
-    from socialnav_moe.train.common import strip_image_token
-
-    pairs = snei.pairs(record)
-    k = snei.action_pair_index(record)
-    if turns == "single":
-        return [{"role": "user", "content": strip_image_token(pairs[k][0])}]
-    msgs = []
-    for q, a in pairs[:k]:
-        msgs += [{"role": "user", "content": strip_image_token(q)}, {"role": "assistant", "content": a}]
-    msgs.append({"role": "user", "content": strip_image_token(pairs[k][0])})
-    return msgs
 
 
 def generate_answers(model, processor, records: list[dict], images_dir: str | Path, *,
@@ -76,8 +60,8 @@ def action_accuracy(model_dir: str | Path, data_dir: str | Path, split: str = "t
                     batch_size: int = 16, return_answers: bool = False,
                     history: str = "truth", history_max_new_tokens: int = 96) -> dict:
     """``{"n", "exact", "direction", "speed"}`` of the model's greedy action answers on a split."""
-    from socialnav_moe.model import load
-    from socialnav_moe.train.common import load_split
+    from socialnav_moe.data.records import load_split
+    from socialnav_moe.model.io import load
 
     model, processor = load(model_dir)
     records = load_split(data_dir, split)
@@ -102,7 +86,8 @@ def constant_answer_accuracy(train: list[dict], test: list[dict]) -> dict:
 
 
 def main(args) -> int:
-    from socialnav_moe.train.common import load_split, set_threads
+    from socialnav_moe.data.records import load_split
+    from socialnav_moe.proc import set_threads
 
     set_threads()
     result = action_accuracy(args.model, args.data, args.split, blank_images=args.blank_images,

@@ -327,7 +327,7 @@ def _summary(m: dict) -> str:
 def main(args) -> int:
     """``score``: predictions.jsonl -> metrics.json."""
     from socialnav_moe.io import write_json
-    from socialnav_moe.train.common import quiet, set_threads
+    from socialnav_moe.proc import quiet, set_threads
 
     set_threads()
     quiet()
@@ -346,7 +346,7 @@ def evaluate_main(args) -> int:
     """``evaluate``: predict then score in one process; DIR/predictions.jsonl, DIR/metrics.json."""
     from socialnav_moe.evaluate import predict
     from socialnav_moe.io import write_json, write_jsonl
-    from socialnav_moe.train.common import Timer, quiet, set_threads
+    from socialnav_moe.proc import Timer, quiet, set_threads
 
     timer = Timer()
     set_threads()

@@ -27,7 +27,8 @@ from __future__ import annotations
 
 from typing import Iterable
 
-IMAGE_TOKEN = "<image>"
+from socialnav_moe.data.snei import IMAGE_TOKEN
+
 PAD_TOKEN = "<pad>"
 BOS_TOKEN = "<s>"
 EOS_TOKEN = "</s>"

@@ -29,7 +29,7 @@ def build_tables(cfg: dict, profile: str, keys: list[str], baselines: list[input
     extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(cfg, profile)
     paper = inputs.paper_results()
     return build_all(paper, recipes, runs, profile, len(inputs.seeds(cfg, profile)), keys,
-                     {"table1_efficiency": extra, "table2_accuracy": extra})
+                     {t: extra for t in inputs.STAGE_ROW_TABLES})
 
 
 def _summaries(runs: list[dict], keys=FIGURE_METRICS) -> dict:

@@ -150,7 +150,7 @@ def _in_order(o: Outcome) -> tuple[int, int]:
 def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Grid:
     rows = []
     for res in results:
-        paper, ours, notes = [], [], []
+        paper, ours = [], []
         good = total = 0
         for o in res.outcomes:
             desc = f"{_name(o.high)} vs {_name(o.low)}"

@@ -118,6 +118,7 @@ def examples_figure(folder: Path, records: list[dict], path: Path, n: int = 3) -
 def augmentations_figure(folder: Path, rec: dict, path: Path, seed: int) -> None:
     """One training image under each photometric effect of the augmentation stage."""
     import matplotlib.pyplot as plt
+
     from socialnav_moe.data.augment import EFFECTS, augment_image
 
     img = _image(folder, rec)

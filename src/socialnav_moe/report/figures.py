@@ -22,7 +22,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from socialnav_moe.evaluate.actions import DIRECTIONS, parse_action
+from socialnav_moe.data.scene_model import DIRECTIONS
+from socialnav_moe.evaluate.actions import parse_action
 from socialnav_moe.io import atomic_path
 from socialnav_moe.report.stats import Summary
 

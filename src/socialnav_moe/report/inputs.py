@@ -163,6 +163,11 @@ def rft_summaries(cfg: dict, profile: str, recipe: Recipe) -> dict[int, dict]:
     return {s: d for s, d in found.items() if d is not None}
 
 
+# The tables that list the final recipe's earlier stages, its blank-image models and outside models
+# beside their recipes; the claims read them too.
+STAGE_ROW_TABLES = ("table1_efficiency", "table2_accuracy")
+
+
 def stage_metric_paths(cfg: dict, profile: str, *, optional: bool = True) -> dict[str, list[Path]]:
     """Where the evaluation writes the metrics of the final recipe's earlier stages and of its
     models fed blank images, per report row (the workflow builds these; with ``optional``, also

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from socialnav_moe import config
 from socialnav_moe.errors import InputError
+from socialnav_moe.train.rows import caption_rows
 
 # Tower config fields the VLM's vision config must share with the pretrained tower.
 TOWER_FIELDS = ("hidden_size", "intermediate_size", "num_hidden_layers", "num_attention_heads",
@@ -48,8 +49,7 @@ def tower_dir(path: str | Path) -> Path:
 
 def load_tower_into(model, path: str | Path) -> None:
     """Copy a saved SigLIP/CLIP tower into ``model.model.vision_tower`` (strict, same config)."""
-    from socialnav_moe.model import load_vision_tower
-    from socialnav_moe.model.build import family_of
+    from socialnav_moe.model.build import family_of, load_vision_tower
 
     path = tower_dir(path)
     tower = load_vision_tower(str(path))
@@ -72,7 +72,7 @@ def build_tiny(settings: dict, slm: str, vision: str, tokenizer_dir: str | Path,
     """``(model, processor)`` of a smoke/tiny profile, pretrained tower loaded when given."""
     from transformers import AutoTokenizer
 
-    from socialnav_moe.model import build, make_processor
+    from socialnav_moe.model.build import build, make_processor
     from socialnav_moe.train.common import image_mean_std, model_sizes
 
     tok_dir = Path(tokenizer_dir)
@@ -87,7 +87,7 @@ def build_tiny(settings: dict, slm: str, vision: str, tokenizer_dir: str | Path,
 
 
 def build_paper(settings: dict, slm: str, vision: str, seed: int):
-    from socialnav_moe.model import build_pretrained
+    from socialnav_moe.model.build import build_pretrained
 
     names = settings["model"]["checkpoints"]
     return build_pretrained(names[slm], names[vision], seed=seed)
@@ -122,7 +122,7 @@ def main(args) -> int:
     set_trainable(model, bool(stage["train_lm"]))
     counts = common.trainable_counts(model)
     ctx.timer.mark("start")
-    rows = common.caption_rows(args.corpus, stage["max_samples"])
+    rows = caption_rows(args.corpus, stage["max_samples"])
     ctx.timer.mark("data")
     params = {"stage": stage, "slm": args.slm, "vision": args.vision, "seed": seed,
               "samples": len(rows), "threads": ctx.threads, **counts,

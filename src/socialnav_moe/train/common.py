@@ -11,14 +11,13 @@
   (SFT, GRPO, DPO) in a scratch folder.
 * **Tracking**: :class:`MetricLogger` sends ``loss`` (and grad norm, learning rate, token
   accuracy, aux loss) per step to the MLflow run, batched.
-* **Timing**: :class:`Timer` (:mod:`socialnav_moe.train.timing`, re-exported here) splits the
+* **Timing**: :class:`Timer` (:mod:`socialnav_moe.proc`, re-exported here) splits the
   wall time since the process started into ``start`` (imports, config, model build/load,
   trainer set-up), ``data``, ``steps`` and ``save``, and prints it to stderr at the end.
 """
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 import tempfile
@@ -27,50 +26,13 @@ from dataclasses import dataclass
 from typing import Callable
 
 from socialnav_moe import config
-# Re-exported: the rows (socialnav_moe.train.rows), the timer (socialnav_moe.train.timing) and
-# the trainer (socialnav_moe.train.trainer).
-from socialnav_moe.train.rows import (IMAGE_TOKEN, caption_rows, dialogue_messages, dialogue_rows,
-                                      load_image, load_split, row_length, strip_image_token,
-                                      to_dataset)
-from socialnav_moe.train.timing import Stopwatch, Timer
-from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args
-
-__all__ = [
-    "IMAGE_TOKEN", "STAGE_DEFAULTS", "LOGGED_KEYS", "Timer", "quiet", "set_threads",
-    "stage_settings", "model_sizes", "parse_bool", "freeze", "unfreeze", "trainable_counts",
-    "strip_image_token", "load_image", "dialogue_messages", "dialogue_rows", "load_split", "row_length",
-    "caption_rows", "to_dataset", "training_args", "trainer_class", "metric_logger",
-    "plain_causal_lm_loss", "run_trainer", "train", "image_mean_std", "StageContext", "stage_context",
-]
+from socialnav_moe.proc import Stopwatch, Timer, quiet, set_threads
+from socialnav_moe.train.rows import row_length, to_dataset
+from socialnav_moe.train.trainer import trainer_class, training_args
 
 STAGE_DEFAULTS = {"weight_decay": 0.0, "warmup_ratio": 0.03, "max_samples": None,
                   "aux_loss_coef": 0.01, "renormalize": False, "train_lm": False,
                   "gradient_checkpointing": False, "group_by_length": False}
-
-
-def quiet() -> None:
-    """No progress bars from transformers / datasets (weights loading, shard writing, map)."""
-    from transformers.utils import logging as hf_logging
-
-    hf_logging.disable_progress_bar()
-    try:
-        import datasets
-
-        datasets.disable_progress_bars()
-    except ImportError:  # pragma: no cover
-        pass
-
-
-def set_threads() -> int:
-    """``torch.set_num_threads($OMP_NUM_THREADS)`` (all cores if unset); returns the count.
-
-    The workflow runs two jobs side by side on two cores and gives each ``OMP_NUM_THREADS=1``.
-    """
-    import torch
-
-    n = int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
-    torch.set_num_threads(max(1, n))
-    return max(1, n)
 
 
 # ----------------------------------------------------------------------------- settings
@@ -235,7 +197,7 @@ def train(model, processor, rows: list[dict], settings: dict, seed: int, *, ml=N
 
 def image_mean_std(vision: str):
     """The normalisation the tiny towers were pretrained with (shared with the VLM processor)."""
-    from socialnav_moe.train.vision_tower import IMAGE_MEAN_STD
+    from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD
 
     mean, std = IMAGE_MEAN_STD[vision]
     return list(mean), list(std)
@@ -268,7 +230,7 @@ class StageContext:
                        ) -> tuple[list[tuple[int, float]], dict[str, float]]:
         """In the stage's MLflow run: :func:`train`, save the model to ``out`` and report the
         timing; returns ``(losses, times)``."""
-        from socialnav_moe.model import save
+        from socialnav_moe.model.io import save
 
         with self.run(params, recipe) as ml:
             self.timer.mark("start")

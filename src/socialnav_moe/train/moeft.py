@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import sys
 
+from socialnav_moe.data.records import load_split
 from socialnav_moe.errors import InputError
+from socialnav_moe.train.rows import dialogue_rows
 
 
 def set_trainable(model) -> int:
@@ -33,7 +35,8 @@ def set_trainable(model) -> int:
 
 
 def main(args) -> int:
-    from socialnav_moe.model import load, param_counts, upcycle
+    from socialnav_moe.model.io import load
+    from socialnav_moe.model.moe import param_counts, upcycle
     from socialnav_moe.train import common
 
     ctx = common.stage_context(args, "moeft")
@@ -47,8 +50,8 @@ def main(args) -> int:
     set_trainable(model)
     counts = {**common.trainable_counts(model), **{f"params_{k}": v for k, v in param_counts(model).items()}}
     ctx.timer.mark("start")
-    records = common.load_split(args.data, "train", ctx.cfg)
-    rows = common.dialogue_rows(records, f"{args.data}/images", args.turns)
+    records = load_split(args.data, "train", ctx.cfg)
+    rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     ctx.timer.mark("data")
     params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "experts": args.experts, "top_k": args.top_k,
               "seed": seed, "records": len(records), "samples": len(rows), "threads": ctx.threads,

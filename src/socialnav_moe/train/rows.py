@@ -7,8 +7,6 @@
 supervised; ``turns="single"``: one sample per question/answer pair, no history, the image
 with every sample) and :func:`caption_rows` (Step I: instruction + caption); :func:`to_dataset`
 turns them into the trainer's dataset and :func:`row_length` gives the length its sampler groups by.
-
-The public names are also importable from :mod:`socialnav_moe.train.common`.
 """
 
 from __future__ import annotations
@@ -16,23 +14,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Iterable
 
-from socialnav_moe import config
+from socialnav_moe.data.records import load_image, strip_image_token
 from socialnav_moe.errors import InputError
-
-IMAGE_TOKEN = "<image>"
-
-
-def strip_image_token(text: str) -> str:
-    """The question without the literal ``<image>`` (and the newline after it)."""
-    return text.replace(IMAGE_TOKEN + "\n", "").replace(IMAGE_TOKEN, "").strip()
-
-
-def load_image(images_dir: str | Path, rel: str):
-    """An RGB PIL image, fully loaded (the file is closed)."""
-    from PIL import Image
-
-    with Image.open(Path(images_dir) / rel) as im:
-        return im.convert("RGB")
 
 
 def dialogue_messages(record: dict, turns: str) -> list[list[dict]]:
@@ -58,15 +41,6 @@ def dialogue_rows(records: Iterable[dict], images_dir: str | Path, turns: str = 
         for msgs in dialogue_messages(rec, turns):
             rows.append({"messages": msgs, "images": [image]})
     return rows
-
-
-def load_split(data_dir: str | Path, split: str = "train", cfg: dict | None = None) -> list[dict]:
-    """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``)."""
-    from socialnav_moe.data import snei
-
-    data_dir = Path(data_dir)
-    return snei.load_dataset(data_dir / f"{split}.jsonl", data_dir / "images",
-                             config.action_question_regex(cfg))
 
 
 def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import sys
 
+from socialnav_moe.data.records import load_split
+from socialnav_moe.train.rows import dialogue_rows
+
 
 def set_trainable(model, vision_frozen: bool) -> None:
     from socialnav_moe.train.common import freeze, unfreeze
@@ -27,7 +30,7 @@ def set_trainable(model, vision_frozen: bool) -> None:
 
 
 def main(args) -> int:
-    from socialnav_moe.model import load
+    from socialnav_moe.model.io import load
     from socialnav_moe.train import common
 
     ctx = common.stage_context(args, "sft")
@@ -37,8 +40,8 @@ def main(args) -> int:
     set_trainable(model, frozen)
     counts = common.trainable_counts(model)
     ctx.timer.mark("start")
-    records = common.load_split(args.data, "train", ctx.cfg)
-    rows = common.dialogue_rows(records, f"{args.data}/images", args.turns)
+    records = load_split(args.data, "train", ctx.cfg)
+    rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     ctx.timer.mark("data")
     params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "vision_frozen": frozen, "seed": ctx.seed,
               "records": len(records), "samples": len(rows), "threads": ctx.threads, **counts,

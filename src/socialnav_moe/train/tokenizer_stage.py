@@ -58,7 +58,7 @@ def training_texts(data_dir: str | Path, corpus: str | Path | None) -> list[str]
 def main(args) -> int:
     from socialnav_moe import tracking
     from socialnav_moe.io import atomic_path
-    from socialnav_moe.model import train_tokenizer
+    from socialnav_moe.model.tokenizer import train_tokenizer
 
     cfg = config.load(args.config)
     profile = args.profile or cfg["profile"]

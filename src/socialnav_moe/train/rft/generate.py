@@ -1,11 +1,11 @@
 """Answers of the RFT policy: batched greedy or seeded sampled generation, and the mean rewards
 before and after training. The public names are also importable from
-:mod:`socialnav_moe.train.rft`.
+:mod:`socialnav_moe.train.rft.stage`.
 """
 
 from __future__ import annotations
 
-from socialnav_moe.train.rft_rewards import RewardAdapter
+from socialnav_moe.train.rft.adapters import RewardAdapter
 
 
 def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool = False,
@@ -18,7 +18,7 @@ def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool 
     """
     import torch
 
-    from socialnav_moe.evaluate.decode import with_image
+    from socialnav_moe.model.decode import with_image
 
     tok = processor.tokenizer
     per_batch = max(1, batch_size // max(1, n))

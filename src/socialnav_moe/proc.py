@@ -1,4 +1,7 @@
-"""Wall and CPU time of the training stages.
+"""Process helpers of every stage (the ground floor: imports nothing of the package).
+
+* :func:`quiet` turns off the progress bars of transformers and datasets; :func:`set_threads`
+  gives torch ``$OMP_NUM_THREADS`` threads.
 
 * :class:`Timer` splits the wall time since the process started into ``start`` (imports,
   config, model build/load, trainer set-up), ``data``, ``steps`` and ``save``, and prints it to
@@ -7,9 +10,6 @@
   phase (RFT's ``rft.json``).
 * :class:`Stopwatch` accumulates the wall and CPU seconds of a repeated phase (RFT's
   generation, reward, update).
-
-``Timer`` is also importable from :mod:`socialnav_moe.train.common`, ``Stopwatch`` from
-:mod:`socialnav_moe.train.rft`.
 """
 
 from __future__ import annotations
@@ -17,6 +17,31 @@ from __future__ import annotations
 import os
 import sys
 import time
+
+
+def quiet() -> None:
+    """No progress bars from transformers / datasets (weights loading, shard writing, map)."""
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()
+    try:
+        import datasets
+
+        datasets.disable_progress_bars()
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def set_threads() -> int:
+    """``torch.set_num_threads($OMP_NUM_THREADS)`` (all cores if unset); returns the count.
+
+    The workflow runs two jobs side by side on two cores and gives each ``OMP_NUM_THREADS=1``.
+    """
+    import torch
+
+    n = int(os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
+    torch.set_num_threads(max(1, n))
+    return max(1, n)
 
 
 def _process_start() -> float:

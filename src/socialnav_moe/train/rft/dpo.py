@@ -1,8 +1,8 @@
-"""DPO on pairs sampled from the SFT policy (see :mod:`socialnav_moe.train.rft`).
+"""DPO on pairs sampled from the SFT policy (see :mod:`socialnav_moe.train.rft.stage`).
 
 :func:`build_dpo_pairs` (chosen = the annotated answer, rejected = the lowest-SSR sample),
 :func:`dpo_config` and :func:`train_dpo` (TRL's ``DPOTrainer``). The public names are also
-importable from :mod:`socialnav_moe.train.rft`.
+importable from :mod:`socialnav_moe.train.rft.stage`.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import sys
 from pathlib import Path
 from typing import Callable
 
+from socialnav_moe.proc import Stopwatch
 from socialnav_moe.train.common import metric_logger, run_trainer
-from socialnav_moe.train.rft_base import RFT_DEFAULTS, _common_kwargs, _logger, to_dataset
-from socialnav_moe.train.rft_generate import generate
-from socialnav_moe.train.timing import Stopwatch
+from socialnav_moe.train.rft.base import RFT_DEFAULTS, _common_kwargs, _logger, to_dataset
+from socialnav_moe.train.rft.generate import generate
 
 
 def build_dpo_pairs(model, processor, prompts: list[dict], references: list[str], group_size: int,
@@ -25,13 +25,13 @@ def build_dpo_pairs(model, processor, prompts: list[dict], references: list[str]
 
     chosen = the annotated answer; rejected = the sample with the lowest SSR (``scorer``: a
     BERTScore scorer, or any ``(responses, references) -> list[float]``) against it, among the
-    samples that differ from the answer after :func:`~socialnav_moe.train.rewards.normalize`
+    samples that differ from the answer after :func:`~socialnav_moe.train.rft.rewards.normalize`
     (ties: the first). A prompt whose samples all equal the answer is skipped. ``sampler(rows,
     n) -> n texts per row`` replaces the model's sampling (tests). Returns ``(pairs, stats)``;
     each pair is the prompt row plus ``chosen``/``rejected`` (conversational) and ``ssr``;
     ``stats`` holds ``built``, ``skipped``, ``samples`` and the seconds spent sampling and scoring.
     """
-    from socialnav_moe.train.rewards import normalize, ssr_reward
+    from socialnav_moe.train.rft.rewards import normalize, ssr_reward
 
     if len(prompts) != len(references):
         raise ValueError(f"{len(prompts)} prompts but {len(references)} references")

@@ -14,7 +14,7 @@ with captions, against a small caption encoder:
 The projection heads and the caption encoder are training scaffolding: only the tower is saved
 (``tower/``, safetensors, loadable by ``<Siglip|CLIP>VisionModel.from_pretrained``).
 
-The tower is then judged by a linear probe (:mod:`socialnav_moe.train.probe`): multinomial
+The tower is then judged by a linear probe (:mod:`socialnav_moe.train.vision.probe`): multinomial
 logistic regression on its frozen pooled features of the fine-tuning train images, predicting
 the annotated action (direction x speed, 18-way, and direction, 6-way), scored on the test
 images, beside the same probe on the same architecture at its random initialisation (same seed)
@@ -29,7 +29,7 @@ acceptable actions), ``corpus_probe_*`` (the same probe fitted on 4,000 labelled
 scored on the test images and, ``*_heldout_*``, on 1,000 held-out corpus scenes),
 ``by_features`` (every feature kind) and the image normalisation.
 
-The caption encoder (:mod:`socialnav_moe.train.caption_encoder`) reads only the scene captions
+The caption encoder (:mod:`socialnav_moe.train.vision.caption_encoder`) reads only the scene captions
 (never the annotated action), as a published encoder knows nothing of the robot's task.
 
 Public API: :data:`IMAGE_MEAN_STD` / :func:`normalize_images` (the one image preprocessing the
@@ -37,8 +37,8 @@ VLM must share), :func:`build_tower`, :func:`load_tower`, :func:`tower_features`
 :func:`pretrain` (pure: returns the tower, a metrics dict and the (step, loss) list, for the
 tracking hook), :func:`load_corpus`, :func:`load_probe_split`, :func:`linear_probe`,
 :func:`probe_report`, :func:`write_outputs`, and the CLI handler :func:`main`. The tower, the
-caption encoder and the probe are defined in :mod:`~socialnav_moe.train.vision_tower`,
-:mod:`~socialnav_moe.train.caption_encoder` and :mod:`~socialnav_moe.train.probe`; their
+caption encoder and the probe are defined in :mod:`~socialnav_moe.train.vision.tower`,
+:mod:`~socialnav_moe.train.vision.caption_encoder` and :mod:`~socialnav_moe.train.vision.probe`; their
 public names are re-exported here.
 """
 
@@ -58,27 +58,18 @@ from torch import nn
 
 from socialnav_moe import config, io
 from socialnav_moe.errors import InputError
-# Re-exported: the caption encoder, the linear probe and the tower (see the module docstring).
-from socialnav_moe.train.caption_encoder import (MAX_CAPTION_TOKENS, CaptionEncoder, build_vocab,
-                                                 encode_captions, tokenize)
-from socialnav_moe.train.losses_contrastive import (CLIP_INIT_LOGIT_SCALE, CLIP_MAX_LOGIT_SCALE,
-                                                    SIGLIP_INIT_BIAS, SIGLIP_INIT_T_PRIME,
-                                                    clip_infonce_loss, siglip_sigmoid_loss)
-from socialnav_moe.train.probe import (DIRECTIONS, PROBE_L2_GRID, SPEEDS, ProbeSplit, action_id,
-                                       corpus_probe_splits, fit_logistic, linear_probe,
-                                       load_probe_split, probe_report)
-from socialnav_moe.train.vision_tower import (IMAGE_MEAN_STD, VISIONS, build_tower, load_tower,
-                                              normalize_images, pooled_embedding, tower_config,
-                                              tower_features)
-
-__all__ = [
-    "VISIONS", "IMAGE_MEAN_STD", "DIRECTIONS", "SPEEDS", "MAX_CAPTION_TOKENS", "PROBE_L2_GRID",
-    "normalize_images", "tower_config", "build_tower", "load_tower", "pooled_embedding",
-    "tower_features", "tokenize", "build_vocab", "encode_captions", "CaptionEncoder",
-    "ContrastivePair", "PretrainResult", "lr_at", "pretrain", "fit_logistic", "linear_probe",
-    "ProbeSplit", "action_id", "probe_report", "Corpus", "load_corpus", "corpus_probe_splits",
-    "load_probe_split", "write_outputs", "main",
-]
+from socialnav_moe.train.vision.caption_encoder import CaptionEncoder, build_vocab, encode_captions
+from socialnav_moe.train.vision.corpus import load_corpus
+from socialnav_moe.train.vision.losses import (
+    CLIP_INIT_LOGIT_SCALE,
+    CLIP_MAX_LOGIT_SCALE,
+    SIGLIP_INIT_BIAS,
+    SIGLIP_INIT_T_PRIME,
+    clip_infonce_loss,
+    siglip_sigmoid_loss,
+)
+from socialnav_moe.train.vision.probe import corpus_probe_splits, load_probe_split, probe_report
+from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD, VISIONS, build_tower, normalize_images, pooled_embedding
 
 
 # ----------------------------------------------------------------------------- objective
@@ -193,54 +184,6 @@ def pretrain(vision: str, vcfg: dict, pv: dict, images: np.ndarray, captions: Se
         scale = model.logit_scale.detach().clamp(max=CLIP_MAX_LOGIT_SCALE).exp()
         metrics.update(logit_scale=float(scale))
     return PretrainResult(tower.eval(), metrics, losses)
-
-# ----------------------------------------------------------------------------- inputs
-class Corpus(NamedTuple):
-    images: np.ndarray            # uint8 N x H x W x 3
-    captions: list                # N strings
-    actions: list | None          # N (direction, speed) where every line has an "action"
-
-
-def load_corpus(folder: str | Path, image_size: int | None = None) -> Corpus:
-    """``images.npy`` (uint8 N x H x W x 3) and the ``caption`` (and ``action``, if every line
-    has a valid one) of each ``captions.jsonl`` line."""
-    folder = Path(folder)
-    npy, jsonl = folder / "images.npy", folder / "captions.jsonl"
-    try:
-        images = np.load(npy)
-    except (OSError, ValueError) as exc:
-        raise InputError(npy, f"cannot read images: {exc}".splitlines()[0]) from None
-    if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
-        raise InputError(npy, f"expected uint8 N x H x W x 3, got {images.dtype} {images.shape}")
-    if image_size is not None and images.shape[1:3] != (image_size, image_size):
-        raise InputError(npy, f"images are {images.shape[1]}x{images.shape[2]}, the profile's "
-                              f"tower takes {image_size}x{image_size}")
-    captions, actions = [], []
-    try:
-        lines = jsonl.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(jsonl, f"cannot read captions: {exc}".splitlines()[0]) from None
-    for i, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-            cap = rec["caption"]
-        except (json.JSONDecodeError, KeyError, TypeError):
-            raise InputError(jsonl, "expected a JSON object with a \"caption\"",
-                             record=f"line {i}") from None
-        if not isinstance(cap, str) or not cap.strip():
-            raise InputError(jsonl, "caption must be a non-empty string", record=f"line {i}")
-        captions.append(cap)
-        act = rec.get("action")
-        ok = isinstance(act, dict) and act.get("direction") in DIRECTIONS \
-            and act.get("speed") in SPEEDS
-        actions.append((act["direction"], act["speed"]) if ok else None)
-    if len(captions) != len(images):
-        raise InputError(jsonl, f"{len(captions)} captions for {len(images)} images in {npy.name}")
-    return Corpus(images, captions, None if None in actions else actions)
-
-
 
 # ----------------------------------------------------------------------------- CLI
 def write_outputs(out: str | Path, result: PretrainResult, probe: dict) -> dict:

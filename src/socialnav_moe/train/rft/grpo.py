@@ -1,8 +1,8 @@
-"""GRPO / GSPO with TRL's ``GRPOTrainer`` (paper eqs. 2-5; see :mod:`socialnav_moe.train.rft`).
+"""GRPO / GSPO with TRL's ``GRPOTrainer`` (paper eqs. 2-5; see :mod:`socialnav_moe.train.rft.stage`).
 
 :func:`grpo_config` (token-level ratios for GRPO, sequence-level for GSPO),
 :func:`grpo_trainer_class` (our reference model, timed generation and rollout) and
-:func:`train_grpo`. The public names are also importable from :mod:`socialnav_moe.train.rft`.
+:func:`train_grpo`. The public names are also importable from :mod:`socialnav_moe.train.rft.stage`.
 """
 
 from __future__ import annotations
@@ -10,11 +10,10 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
+from socialnav_moe.proc import Stopwatch
 from socialnav_moe.train.common import metric_logger, run_trainer
-from socialnav_moe.train.rft_base import (IMPORTANCE_LEVEL, RFT_DEFAULTS, _common_kwargs, _logger,
-                                          to_dataset)
-from socialnav_moe.train.rft_rewards import RewardAdapter
-from socialnav_moe.train.timing import Stopwatch
+from socialnav_moe.train.rft.adapters import RewardAdapter
+from socialnav_moe.train.rft.base import IMPORTANCE_LEVEL, RFT_DEFAULTS, _common_kwargs, _logger, to_dataset
 
 
 def _split(parts: dict[str, Stopwatch], total: Stopwatch, rest: str) -> tuple[dict, dict]:

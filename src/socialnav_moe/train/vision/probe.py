@@ -6,28 +6,25 @@ scored on the test images, beside the same probe on the same architecture at its
 initialisation (same seed) and the constant majority answer (:func:`probe_report`);
 optionally also fitted on many more labelled corpus scenes (:func:`corpus_probe_splits`).
 
-The public names are also importable from :mod:`socialnav_moe.train.pretrain_vision`.
+The public names are also importable from :mod:`socialnav_moe.train.vision.pretrain`.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from socialnav_moe import config
+from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
 from socialnav_moe.errors import InputError
-from socialnav_moe.train.vision_tower import tower_features
+from socialnav_moe.train.vision.corpus import Corpus
+from socialnav_moe.train.vision.tower import tower_features
 
-if TYPE_CHECKING:  # pretrain_vision re-exports this module's names: no import at run time
-    from socialnav_moe.train.pretrain_vision import Corpus
-
-DIRECTIONS = ("move forward", "slight left", "slight right", "turn left", "turn right", "stop")
-SPEEDS = ("slow", "moderate", "fast")
 PROBE_L2_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
 
 

@@ -1,14 +1,14 @@
 """The RFT rewards as TRL reward functions, and the cached SSR (BERTScore) scorer.
 
-:class:`RewardAdapter` wraps one of :data:`socialnav_moe.train.rewards.REWARDS` (hard, char,
+:class:`RewardAdapter` wraps one of :data:`socialnav_moe.train.rft.rewards.REWARDS` (hard, char,
 SSR) as ``(prompts, completions, reference, **kw) -> list[float]`` and times it;
 :class:`CachedScorer` embeds each distinct text once. The public names are also importable from
-:mod:`socialnav_moe.train.rft`.
+:mod:`socialnav_moe.train.rft.stage`.
 """
 
 from __future__ import annotations
 
-from socialnav_moe.train.timing import Stopwatch
+from socialnav_moe.proc import Stopwatch
 
 
 def completion_text(completion) -> str:
@@ -50,24 +50,24 @@ class CachedScorer:
         return out
 
     def score(self, candidates: list[str], references: list[str]):
-        from socialnav_moe.evaluate.bertscore import score_pairs
+        from socialnav_moe.model.bertscore import score_pairs
 
         return score_pairs(self.embed, candidates, references)
 
 
 def cached_scorer(model: str = "minilm", num_layers: int = 6) -> CachedScorer:
     """The process-wide scorer of ``(model, num_layers)`` behind a :class:`CachedScorer`."""
-    from socialnav_moe.evaluate.bertscore import get_scorer
+    from socialnav_moe.model.bertscore import get_scorer
 
     return CachedScorer(get_scorer(str(model), int(num_layers)))
 
 
 class RewardAdapter:
     """TRL reward function ``(prompts, completions, reference, **kw) -> list[float]`` of one of
-    :data:`socialnav_moe.train.rewards.REWARDS`; keeps the time spent and the number of calls."""
+    :data:`socialnav_moe.train.rft.rewards.REWARDS`; keeps the time spent and the number of calls."""
 
     def __init__(self, name: str, *, scorer=None, ssr_model: str = "minilm", ssr_layers: int = 6):
-        from socialnav_moe.train.rewards import REWARDS
+        from socialnav_moe.train.rft.rewards import REWARDS
 
         if name not in REWARDS:
             raise ValueError(f"unknown reward {name!r}; expected one of {sorted(REWARDS)}")

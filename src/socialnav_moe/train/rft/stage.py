@@ -25,7 +25,7 @@ every training dialogue (the next-step action the paper evaluates):
 * **DPO** (``--method dpo``, no reward argument): :func:`build_dpo_pairs` samples G answers per
   prompt from the SFT policy; chosen = the annotated answer, rejected = the sample with the
   lowest SSR against it; a prompt whose samples all equal the answer (after
-  :func:`~socialnav_moe.train.rewards.normalize`) is skipped, and chosen never equals rejected.
+  :func:`~socialnav_moe.train.rft.rewards.normalize`) is skipped, and chosen never equals rejected.
   Then TRL's ``DPOTrainer`` (sigmoid loss, ``dpo_beta``; the paper gives no DPO
   hyper-parameters: we take DPO's own beta = 0.1 and RFT's learning rate and epochs).
 
@@ -46,10 +46,10 @@ as parameters and, per step, TRL's logged metrics (reward mean and std, KL, clip
 completion length, loss, ...).
 
 Layout: this module is the CLI handler (:func:`main`, :func:`add_arguments`); the settings and
-prompts are in :mod:`~socialnav_moe.train.rft_base`, the rewards in
-:mod:`~socialnav_moe.train.rft_rewards`, generation and the before/after rewards in
-:mod:`~socialnav_moe.train.rft_generate`, GRPO / GSPO in :mod:`~socialnav_moe.train.rft_grpo`
-and DPO in :mod:`~socialnav_moe.train.rft_dpo`. Their public names are re-exported here.
+prompts are in :mod:`~socialnav_moe.train.rft.base`, the rewards in
+:mod:`~socialnav_moe.train.rft.adapters`, generation and the before/after rewards in
+:mod:`~socialnav_moe.train.rft.generate`, GRPO / GSPO in :mod:`~socialnav_moe.train.rft.grpo`
+and DPO in :mod:`~socialnav_moe.train.rft.dpo`. Their public names are re-exported here.
 """
 
 from __future__ import annotations
@@ -58,31 +58,20 @@ import json
 import sys
 from pathlib import Path
 
-# Re-exported: the pieces of the RFT stage (see the module docstring).
-from socialnav_moe.train.rft_base import (IMPORTANCE_LEVEL, LOGGED_KEYS, METHODS, METRIC_DEFAULTS,
-                                          RFT_DEFAULTS, metric_settings, rft_prompts, rft_settings,
-                                          select_prompts, to_dataset)
-from socialnav_moe.train.rft_dpo import build_dpo_pairs, dpo_config, train_dpo
-from socialnav_moe.train.rft_generate import generate, mean_rewards
-from socialnav_moe.train.rft_grpo import grpo_config, grpo_trainer_class, train_grpo
-from socialnav_moe.train.rft_rewards import (CachedScorer, RewardAdapter, cached_scorer,
-                                             completion_text)
-from socialnav_moe.train.timing import PhaseTimer, Stopwatch
-
-__all__ = [
-    "METHODS", "IMPORTANCE_LEVEL", "RFT_DEFAULTS", "METRIC_DEFAULTS", "LOGGED_KEYS", "Stopwatch",
-    "rft_settings", "metric_settings", "rft_prompts", "select_prompts", "to_dataset",
-    "completion_text", "CachedScorer", "cached_scorer", "RewardAdapter", "grpo_config",
-    "grpo_trainer_class", "train_grpo", "generate", "mean_rewards", "build_dpo_pairs",
-    "dpo_config", "train_dpo", "main", "add_arguments",
-]
+from socialnav_moe.data.records import load_split
+from socialnav_moe.proc import PhaseTimer
+from socialnav_moe.train.rft.adapters import RewardAdapter
+from socialnav_moe.train.rft.base import METHODS, metric_settings, rft_prompts, rft_settings, select_prompts
+from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
+from socialnav_moe.train.rft.generate import mean_rewards
+from socialnav_moe.train.rft.grpo import grpo_trainer_class, train_grpo
 
 
 # ----------------------------------------------------------------------------- CLI
 def main(args) -> int:
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import atomic_path
-    from socialnav_moe.model import load, save
+    from socialnav_moe.model.io import load, save
     from socialnav_moe.train import common
 
     # the timer also keeps the process CPU seconds of every phase
@@ -107,7 +96,7 @@ def main(args) -> int:
     counts = common.trainable_counts(model)
     timer.mark("start")
 
-    records = common.load_split(args.data, "train", cfg)
+    records = load_split(args.data, "train", cfg)
     rows = select_prompts(rft_prompts(records, args.turns, Path(args.data) / "images"),
                           settings["max_prompts"], seed)
     eval_rows = rows if settings.get("eval_prompts") is None else rows[:int(settings["eval_prompts"])]
@@ -200,12 +189,12 @@ def add_arguments(p) -> None:
                    help="stop after this many optimiser steps (tests, profiling)")
 
 
-if __name__ == "__main__":  # python -m socialnav_moe.train.rft ... (same as python -m socialnav_moe rft)
+if __name__ == "__main__":  # python -m socialnav_moe.train.rft.stage ... (same as python -m socialnav_moe rft)
     import argparse
 
     from socialnav_moe.errors import InputError
 
-    parser = argparse.ArgumentParser(prog="socialnav_moe.train.rft", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="socialnav_moe.train.rft.stage", description=__doc__.splitlines()[0])
     add_arguments(parser)
     try:
         sys.exit(main(parser.parse_args()))

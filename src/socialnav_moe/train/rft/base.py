@@ -1,4 +1,4 @@
-"""Settings, prompts and shared trainer arguments of the RFT stage (:mod:`socialnav_moe.train.rft`).
+"""Settings, prompts and shared trainer arguments of the RFT stage (:mod:`socialnav_moe.train.rft.stage`).
 
 * :func:`rft_settings` / :func:`metric_settings`: ``profiles.<p>.train.rft`` and
   ``profiles.<p>.metrics`` with their defaults.
@@ -8,7 +8,7 @@
 * The ``TrainingArguments`` both RFT trainers share (:func:`_common_kwargs`) and the per-step
   log forwarding (:func:`_logger`).
 
-The public names are also importable from :mod:`socialnav_moe.train.rft`.
+The public names are also importable from :mod:`socialnav_moe.train.rft.stage`.
 """
 
 from __future__ import annotations
@@ -61,8 +61,7 @@ def rft_prompts(records: Sequence[dict], turns: str, images_dir: str | Path | No
     ``images: [PIL image]`` (TRL's vision column).
     """
     from socialnav_moe.data import snei
-    from socialnav_moe.evaluate.quick import action_prompt
-    from socialnav_moe.train.common import load_image
+    from socialnav_moe.data.records import action_prompt, load_image
 
     if turns not in ("multi", "single"):
         raise ValueError(f"turns must be 'multi' or 'single', got {turns!r}")

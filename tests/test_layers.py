@@ -1,0 +1,109 @@
+"""The package's floors import one way: ground -> data -> model -> train -> evaluate -> report
+-> cli (docs/architecture.md), with no import circle, counting imports inside functions too;
+no source file is much over 400 lines."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
+GROUND = {"errors", "io", "proc", "config", "tracking"}
+FLOORS = ["ground", "data", "model", "train", "evaluate", "report", "cli"]
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PKG.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def floor(module: str) -> str:
+    top = module.split(".")[1] if "." in module else ""
+    if top in GROUND or top == "":
+        return "ground"
+    if top in ("cli", "__main__"):
+        return "cli"
+    return top
+
+
+def imports(path: Path) -> set[str]:
+    """The package modules ``path`` imports (a module, or the module a name comes from)."""
+    mod = module_name(path)
+    package = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package.split(".")[:len(package.split(".")) - node.level + 1]
+                base = ".".join(parent + ([base] if base else []))
+            if not base.startswith("socialnav_moe"):
+                continue
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                is_module = (PKG.parent / (sub.replace(".", "/") + ".py")).exists() or \
+                    (PKG.parent / sub.replace(".", "/")).is_dir()
+                out.add(sub if is_module else base)
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("socialnav_moe")}
+    return out - {mod}
+
+
+def graph() -> dict[str, set[str]]:
+    return {module_name(p): imports(p) for p in sorted(PKG.rglob("*.py"))}
+
+
+def test_no_import_goes_up_a_floor():
+    upward = [f"{m} ({floor(m)}) imports {d} ({floor(d)})" for m, deps in graph().items() for d in deps
+              if FLOORS.index(floor(d)) > FLOORS.index(floor(m))]
+    assert upward == []
+
+
+def test_ground_floor_modules_import_nothing_above_the_ground():
+    g = graph()
+    assert {m for m in g if floor(m) == "ground"} >= {f"socialnav_moe.{n}" for n in GROUND}
+
+
+def cycles(g: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected component of more than one module (Tarjan)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in g.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in g:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle():
+    assert cycles(graph()) == []
+
+
+def test_the_circle_finder_finds_a_circle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+@pytest.mark.parametrize("path", sorted(PKG.rglob("*.py")), ids=lambda p: str(p.relative_to(PKG)))
+def test_no_source_file_much_over_400_lines(path):
+    assert len(path.read_text().splitlines()) <= 420
