@@ -7,7 +7,7 @@
 1. SSR (eq. 10) of a group of G = 8 answers against one reference, after warm-up, one thread:
    the cached scorer of ``train/rft/stage.py`` (fresh answers every group, the reference embedded once
    as in a GRPO group) and the plain BERTScore scorer (8 + 8 texts). Median wall and CPU ms.
-2. Each run of ``--runs`` as its own process (``python -m socialnav_moe.train.rft.stage``, so the
+2. Each run of ``--runs`` as its own process (``python -m socialnav_moe rft``, so the
    time counts the process start), ``OMP_NUM_THREADS=1`` unless set: wall time of the
    process, and from its ``rft.json`` the wall / CPU split (start-up, data, the before/after
    evaluation, generation, reward, other rollout forwards, update, trainer set-up, save), the
@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 
 from socialnav_moe.data.records import load_split
+from socialnav_moe.settings import profile_settings
 from socialnav_moe.train.rft.adapters import CachedScorer
-from socialnav_moe.train.rft.base import metric_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,7 +43,7 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
     from socialnav_moe.model.bertscore import get_scorer
 
     cfg = config.load(config_file)
-    m = metric_settings(cfg, profile)
+    m = profile_settings(cfg, profile).metrics
     records = load_split(data, "train", cfg)
     answers = [snei.action_turn(r)[1] for r in records]
     need = (groups + 3) * (g + 1)
@@ -52,7 +52,7 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
     cands = [[f"{a} ({i}.{j})" for j, a in enumerate(answers[i * (g + 1):i * (g + 1) + g])]
              for i in range(groups + 3)]
     refs = [answers[i * (g + 1) + g] for i in range(groups + 3)]
-    plain = get_scorer(str(m["ssr_model"]), int(m["ssr_layers"]))
+    plain = get_scorer(m.ssr_model, m.ssr_layers)
     cached = CachedScorer(plain)
     out = {}
     for name, scorer in (("cached", cached), ("plain", plain)):
@@ -68,14 +68,14 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
             cpus.append(time.process_time() - c)
         out[name] = {"wall_ms": round(1e3 * statistics.median(walls), 1),
                      "cpu_ms": round(1e3 * statistics.median(cpus), 1)}
-    out["model"], out["layers"], out["group"] = m["ssr_model"], m["ssr_layers"], g
+    out["model"], out["layers"], out["group"] = m.ssr_model, m.ssr_layers, g
     return out
 
 
 def run_one(slug: str, args) -> dict:
     method, _, reward = slug.partition("-")
     out = Path(args.out) / slug
-    cmd = [sys.executable, "-m", "socialnav_moe.train.rft.stage", "--config", args.config, "--profile",
+    cmd = [sys.executable, "-m", "socialnav_moe", "rft", "--config", args.config, "--profile",
            args.profile, "--init", args.init, "--data", args.data, "--turns", args.turns,
            "--method", method, "--seed", str(args.seed), "--out", str(out), "--recipe", f"bench/{slug}"]
     if reward:

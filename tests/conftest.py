@@ -7,7 +7,6 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
-import copy  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
@@ -22,8 +21,9 @@ def smoke_data(tmp_path_factory):
     from socialnav_moe.data import synth
 
     root = tmp_path_factory.mktemp("smoke-data")
-    settings = copy.deepcopy(config.profile_settings(config.load(CONFIG), "smoke"))
-    synth.generate(settings, root / "data", None, workers=1)
+    from socialnav_moe.settings import profile_settings
+
+    synth.generate(profile_settings(config.load(CONFIG), "smoke").data, root / "data", None, workers=1)
     return root / "data"
 
 

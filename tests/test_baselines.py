@@ -159,8 +159,8 @@ def test_api_error_is_one_error_line_without_the_key(server, data, tmp_path, mon
 def test_baselines_come_from_the_config():
     cfg = config.load(CONFIG)
     s = B.baseline_settings(cfg, "gpt-4o")
-    assert (s["model"], s["api_key_env"], s["params_total"]) == ("gpt-4o", "OPENAI_API_KEY", 2.0e11)
-    assert B.baseline_settings(cfg, "gpt-4o", model="gpt-4o-mini")["model"] == "gpt-4o-mini"
+    assert (s.model, s.api_key_env, s.params_total) == ("gpt-4o", "OPENAI_API_KEY", 2.0e11)
+    assert B.baseline_settings(cfg, "gpt-4o", model="gpt-4o-mini").model == "gpt-4o-mini"
     from socialnav_moe.errors import InputError
 
     with pytest.raises(InputError, match="no baseline named"):

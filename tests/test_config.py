@@ -58,6 +58,29 @@ def test_recipes_share_prefixes(cfg):
     assert {r.rft for r in t4} == {"none"} and len({r.moe_slug for r in t4}) == 10
 
 
+def test_stage_tags_and_wildcards(cfg):
+    """Each stage's recipe tag (MLflow, metrics.json) is the one before it plus a part, and the
+    rules' wildcards give the same recipe and tags."""
+    final = C.final_recipe(cfg)
+    assert (final.backbone, final.sft_tag, final.rft_tag, final.slug, final.align_eval_tag) == (
+        "phi-siglip", "phi-siglip/frozen-multi-augmented", "phi-siglip/frozen-multi-augmented/gspo-ssr",
+        "phi-siglip/frozen-multi-augmented/gspo-ssr/moe-e4k1", "phi-siglip/align")
+
+    class W:  # a rule's wildcards: attributes, strings
+        def __init__(self, **kw):
+            self.__dict__.update({k: str(v) for k, v in kw.items()})
+
+    for r in C.all_recipes(cfg):
+        w = dict(slm=r.slm, vision=r.vision, frozen="frozen" if r.vision_frozen else "trained",
+                 turns=r.turns, dataset=r.dataset)
+        assert C.Recipe.from_wildcards(W(**w, rft=r.rft, experts=r.experts, top_k=r.top_k)) == r
+        assert C.Recipe.from_wildcards(W(**w)).sft_tag == r.sft_tag            # the SFT rule
+        assert C.Recipe.from_wildcards(W(**w, rft=r.rft)).rft_tag == r.rft_tag  # the RFT rule
+        assert C.Recipe.from_wildcards(W(slm=r.slm, vision=r.vision)).align_eval_tag == r.align_eval_tag
+    with pytest.raises(ValueError, match="frozen"):
+        C.Recipe.from_wildcards(W(slm="phi", vision="clip", frozen="yes"))
+
+
 @pytest.mark.parametrize("value, parsed", [
     ("none", ("none", None)), ("dpo", ("dpo", None)), ("gspo-ssr", ("gspo", "ssr")),
     ({"method": "grpo", "reward": "hard"}, ("grpo", "hard"))])

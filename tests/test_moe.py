@@ -185,8 +185,27 @@ def test_gradients_reach_the_router(tokenizer):
     (out.loss + aux).backward()
     for b in blocks:
         assert b.router.weight.grad is not None and b.router.weight.grad.abs().sum() > 0
-    routing = moe.routing_by_layer(model)
+    routing = routing_by_layer(model)
     assert sorted(routing) == [0, 2] and routing[0].shape == batch["input_ids"].shape
+
+
+def routing_by_layer(model: nn.Module) -> dict[int, torch.Tensor]:
+    """``{layer index: top-1 expert per token [B, T]}`` of the last forward pass."""
+    return {i: layer.mlp.last_routing for i, layer in enumerate(moe.decoder_layers(model))
+            if isinstance(layer.mlp, moe.MoEBlock) and layer.mlp.last_routing is not None}
+
+
+def add_aux_loss_to_output(model: nn.Module):
+    """A forward hook adding :func:`moe.collect_aux_loss` to ``output.loss`` in training mode
+    (as a trainer that uses the model's own loss would); returns the hook handle."""
+    def hook(module, args, output):
+        if module.training and getattr(output, "loss", None) is not None:
+            aux = moe.collect_aux_loss(module)
+            if aux is not None:
+                output.loss = output.loss + aux.to(output.loss.dtype)
+        return output
+
+    return model.register_forward_hook(hook)
 
 
 def test_aux_loss_hook_adds_to_model_loss(tokenizer):
@@ -196,7 +215,7 @@ def test_aux_loss_hook_adds_to_model_loss(tokenizer):
     batch = _inputs(model)
     torch.manual_seed(0)
     plain = model(**batch, labels=batch["input_ids"]).loss
-    handle = moe.add_aux_loss_to_output(model)
+    handle = add_aux_loss_to_output(model)
     with_aux = model(**batch, labels=batch["input_ids"]).loss
     handle.remove()
     assert with_aux.item() == pytest.approx(plain.item() + moe.collect_aux_loss(model).item(), rel=1e-5)

@@ -3,7 +3,6 @@ gives the text of re-encoding from scratch and of ``model.generate``; single-tur
 the action question; the action-turn timer; routing shares; the ``predict`` CLI and the
 ``quick-eval`` helpers that now run on it."""
 
-import copy
 import json
 import time
 from pathlib import Path
@@ -18,7 +17,7 @@ from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E4
 from socialnav_moe.evaluate import predict as P  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.model import decode as D  # noqa: E402
-from socialnav_moe.train import common  # noqa: E402
+from socialnav_moe.settings import profile_settings  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 CAPS = {"max_new_tokens": 6, "history_max_new_tokens": 10}
@@ -33,12 +32,12 @@ def env(tmp_path_factory):
     from socialnav_moe.model.tokenizer import train_tokenizer
 
     root = tmp_path_factory.mktemp("predict")
-    settings = copy.deepcopy(config.profile_settings(config.load(CONFIG), "smoke"))
-    synth.generate(settings, root / "data", None, workers=1)
+    settings = profile_settings(config.load(CONFIG), "smoke")
+    synth.generate(settings.data, root / "data", None, workers=1)
     records = load_split(root / "data", "train")
     tok = train_tokenizer([c["value"] for r in records for c in r["conversations"]],
-                          settings["model"]["text"]["vocab_size"])
-    model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
+                          settings.model.text.vocab_size)
+    model = build("phi", "siglip", settings.model.sizes(), tok, seed=0)
     processor = make_processor(tok, model.config)
     save(model, processor, root / "dense")
     upcycle(model, experts=2, top_k=1, seed=0)

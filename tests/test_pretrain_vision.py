@@ -1,5 +1,6 @@
 import argparse
 import csv
+import dataclasses
 import json
 import math
 
@@ -10,14 +11,14 @@ import yaml
 from PIL import Image
 
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import PretrainVisionSettings, VisionSizes, load_context  # noqa: E402
 from socialnav_moe.train.vision import losses as L
 from socialnav_moe.train.vision import pretrain as pv
 from socialnav_moe.train.vision.probe import PROBE_L2_GRID, fit_logistic, linear_probe  # noqa: E402
 from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD, build_tower, load_tower, normalize_images  # noqa: E402
 
-TINY_V = {"image_size": 16, "patch": 8, "hidden": 16, "layers": 1, "heads": 2, "intermediate": 32}
-TINY_PV = {"steps": 40, "batch_size": 16, "lr": 3e-3, "weight_decay": 0.01, "caption_hidden": 16,
-           "seed": 3}
+TINY_V = VisionSizes(image_size=16, patch=8, hidden=16, layers=1, heads=2, intermediate=32)
+TINY_PV = PretrainVisionSettings(steps=40, batch_size=16, lr=3e-3, weight_decay=0.01, caption_hidden=16, seed=3)
 SIDES = ("left", "centre", "right")
 COLOURS = {"red": (230, 30, 30), "green": (30, 200, 40), "blue": (40, 60, 230)}
 
@@ -98,7 +99,7 @@ def test_sincos_positions_by_hand():
 def test_tower_positions_start_from_sincos(vision):
     from socialnav_moe.train.vision.tower import sincos_2d
 
-    vcfg = dict(hidden=32, intermediate=64, layers=1, heads=2, image_size=32, patch=8)
+    vcfg = VisionSizes(hidden=32, intermediate=64, layers=1, heads=2, image_size=32, patch=8)
     w = build_tower(vision, vcfg, seed=0).get_submodule("embeddings").position_embedding.weight
     assert torch.equal(w[-16:], sincos_2d(4, 32))
     assert w.requires_grad and (w.shape[0] == 16 or not w[0].any())  # CLIP's CLS position: 0
@@ -124,17 +125,17 @@ def test_short_run_lowers_loss_deterministically(vision):
     a = pv.pretrain(vision, TINY_V, TINY_PV, images, captions, log=None)
     b = pv.pretrain(vision, TINY_V, TINY_PV, images, captions, log=None)
     losses = [l for _, l in a.losses]
-    assert len(losses) == TINY_PV["steps"] and a.losses[0][0] == 1
+    assert len(losses) == TINY_PV.steps and a.losses[0][0] == 1
     assert np.mean(losses[-5:]) < np.mean(losses[:5]) - 0.05
     assert a.metrics["final_loss"] == b.metrics["final_loss"]
     assert a.losses == b.losses
     for p, q in zip(a.tower.parameters(), b.tower.parameters()):
         assert torch.equal(p, q)
     # the random tower of the same seed is the pretrained tower's starting point
-    r = build_tower(vision, TINY_V, TINY_PV["seed"])
+    r = build_tower(vision, TINY_V, TINY_PV.seed)
     assert any(not torch.equal(p, q) for p, q in zip(a.tower.parameters(), r.parameters()))
     assert torch.equal(next(r.parameters()),
-                       next(build_tower(vision, TINY_V, TINY_PV["seed"]).parameters()))
+                       next(build_tower(vision, TINY_V, TINY_PV.seed).parameters()))
 
 
 @pytest.mark.parametrize("vision", ["siglip", "clip"])
@@ -206,8 +207,8 @@ def _write_dataset(folder, n, size, seed):
 
 def _config(tmp_path):
     cfg = yaml.safe_load(open("config.yaml"))
-    cfg["profiles"]["smoke"]["model"]["vision"] = dict(TINY_V)
-    cfg["profiles"]["smoke"]["pretrain_vision"] = dict(TINY_PV, steps=20)
+    cfg["profiles"]["smoke"]["model"]["vision"] = dataclasses.asdict(TINY_V)
+    cfg["profiles"]["smoke"]["pretrain_vision"] = dataclasses.asdict(dataclasses.replace(TINY_PV, steps=20))
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
@@ -226,7 +227,8 @@ def test_main_writes_tower_probe_and_loss(tmp_path):
     out = tmp_path / "out"
     args = argparse.Namespace(config=str(_config(tmp_path)), profile="smoke", vision="siglip",
                               corpus=str(corpus), data=str(tmp_path / "data"), out=str(out))
-    assert pv.main(args) == 0
+    ctx = load_context(args.config, args.profile)
+    assert pv.main(args, ctx) == 0
     probe = json.loads((out / "probe.json").read_text())
     for key in ("vision", "steps", "seconds", "final_loss", "probe_action_accuracy",
                 "probe_direction_accuracy", "random_tower_probe_action_accuracy",
@@ -249,5 +251,5 @@ def test_main_writes_tower_probe_and_loss(tmp_path):
         lines = fh.readlines()
     (corpus / "captions.jsonl").write_text("".join(lines[:-1]))
     with pytest.raises(InputError, match="95 captions for 96 images"):
-        pv.main(args)
+        pv.main(args, ctx)
     assert json.loads((out / "probe.json").read_text()) == probe

@@ -4,6 +4,7 @@ reward on its training prompts, and the CLI handler (outputs, determinism)."""
 
 import argparse
 import copy
+import dataclasses
 import json
 from pathlib import Path
 
@@ -15,9 +16,10 @@ pytest.importorskip("trl")
 from socialnav_moe import config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
 from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
+from socialnav_moe.settings import MetricSettings, StageSettings, load_context, profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rft.adapters import RewardAdapter  # noqa: E402
-from socialnav_moe.train.rft.base import RFT_DEFAULTS, metric_settings, rft_prompts, rft_settings, select_prompts  # noqa: E402
+from socialnav_moe.train.rft.base import rft_prompts, select_prompts  # noqa: E402
 from socialnav_moe.train.rft.dpo import build_dpo_pairs  # noqa: E402
 from socialnav_moe.train.rft.generate import mean_rewards  # noqa: E402
 from socialnav_moe.train.rft.grpo import grpo_config, train_grpo  # noqa: E402
@@ -35,7 +37,7 @@ def cfg():
 # ----------------------------------------------------------------------------- trainer config
 @pytest.mark.parametrize("method, level", [("gspo", "sequence"), ("grpo", "token")])
 def test_grpo_config_importance_level(cfg, method, level, tmp_path):
-    settings = rft_settings(cfg, "paper")
+    settings = profile_settings(cfg, "paper").rft
     args = grpo_config(method, settings, seed=3, output_dir=tmp_path)
     assert args.importance_sampling_level == level
     assert args.loss_type == "grpo"           # one clipped term per response (eq. 2)
@@ -47,45 +49,45 @@ def test_grpo_config_importance_level(cfg, method, level, tmp_path):
     assert args.seed == 3
     assert args.report_to == [] or args.report_to == "none"
     if method == "gspo":
-        assert args.epsilon == args.epsilon_high == settings["epsilon_gspo"]  # eq. 2: (1-e, 1+e)
+        assert args.epsilon == args.epsilon_high == settings.epsilon_gspo  # eq. 2: (1-e, 1+e)
     else:
-        assert args.epsilon == args.epsilon_high == settings["epsilon_grpo"]
+        assert args.epsilon == args.epsilon_high == settings.epsilon_grpo
 
 
 def test_asymmetric_gspo_clip_and_kl_bias_correction_are_settings(cfg, tmp_path):
-    settings = {**rft_settings(cfg, "paper"), "epsilon_high_gspo": 4e-4, "kl_bias_correction": True}
+    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, epsilon_high_gspo=4e-4, kl_bias_correction=True)
     args = grpo_config("gspo", settings, output_dir=tmp_path)
     assert (args.epsilon, args.epsilon_high, args.use_bias_correction_kl) == (3e-4, 4e-4, True)
-    assert grpo_config("gspo", rft_settings(cfg, "paper"), output_dir=tmp_path).use_bias_correction_kl \
+    assert grpo_config("gspo", profile_settings(cfg, "paper").rft, output_dir=tmp_path).use_bias_correction_kl \
         is False                                  # eq. 5 as the paper writes it: plain k3
 
 
 def test_grpo_config_rejects_zero_beta_and_bad_batch(cfg, tmp_path):
-    settings = rft_settings(cfg, "smoke")
+    settings = profile_settings(cfg, "smoke").rft
     with pytest.raises(ValueError, match="beta"):
-        grpo_config("gspo", {**settings, "beta": 0.0}, output_dir=tmp_path)
+        grpo_config("gspo", dataclasses.replace(settings, beta=0.0), output_dir=tmp_path)
     with pytest.raises(ValueError, match="multiple"):
-        grpo_config("grpo", {**settings, "batch_size": 12}, output_dir=tmp_path)
+        grpo_config("grpo", dataclasses.replace(settings, batch_size=12), output_dir=tmp_path)
     with pytest.raises(ValueError):
         grpo_config("dpo", settings, output_dir=tmp_path)
 
 
 def test_every_profile_has_rft_and_ssr_settings(cfg):
     for profile in ("smoke", "tiny", "paper"):
-        s = rft_settings(cfg, profile)
-        assert s["num_generations"] == 8 and s["beta"] > 0
-        assert s["batch_size"] % s["num_generations"] == 0
-        assert metric_settings(cfg, profile)["ssr_layers"] >= 1
-    assert metric_settings(cfg, "paper") == {"ssr_model": "bert-base-uncased", "ssr_layers": 9}
+        s = profile_settings(cfg, profile).rft
+        assert s.num_generations == 8 and s.beta > 0
+        assert s.batch_size % s.num_generations == 0
+        assert profile_settings(cfg, profile).metrics.ssr_layers >= 1
+    assert profile_settings(cfg, "paper").metrics == MetricSettings("bert-base-uncased", 9)
 
 
 # ----------------------------------------------------------------------------- data
 @pytest.fixture(scope="module")
 def env(tmp_path_factory, cfg):
     root = tmp_path_factory.mktemp("rft")
-    settings = copy.deepcopy(config.profile_settings(cfg, "smoke"))
+    settings = profile_settings(cfg, "smoke")
     data = root / "data"
-    synth.generate(settings, data, None, workers=1)
+    synth.generate(settings.data, data, None, workers=1)
     records = load_split(data, "train", cfg)
     return {"root": root, "data": data, "records": records, "settings": settings}
 
@@ -194,14 +196,13 @@ def sft_model(env, cfg):
 
     settings = env["settings"]
     texts = [c["value"] for r in env["records"] for c in r["conversations"]]
-    tok = train_tokenizer(texts, settings["model"]["text"]["vocab_size"])
-    model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
+    tok = train_tokenizer(texts, settings.model.text.vocab_size)
+    model = build("phi", "siglip", settings.model.sizes(), tok, seed=0)
     processor = make_processor(tok, model.config)
     rows = rft_prompts(env["records"], "single", env["data"] / "images")
     sft_rows = [{"messages": r["prompt"] + [{"role": "assistant", "content": r["reference"]}],
                  "images": r["images"]} for r in rows]
-    common.train(model, processor, sft_rows, {**common.STAGE_DEFAULTS, "epochs": 8, "lr": 3e-3,
-                                              "batch_size": 8}, seed=0)
+    common.train(model, processor, sft_rows, StageSettings(epochs=8, lr=3e-3, batch_size=8), seed=0)
     out = env["root"] / "sft"
     save(model, processor, out)
     return out
@@ -213,8 +214,8 @@ def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
     model, processor = load(sft_model)
     rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
     reward = RewardAdapter("ssr")
-    settings = {**RFT_DEFAULTS, **env["settings"]["train"]["rft"], "lr": 1e-3, "epochs": 8,
-                "max_completion_length": 16, "batch_size": 8, "steps_per_generation": 2, "eval_samples": 16}
+    settings = dataclasses.replace(env["settings"].rft, lr=1e-3, epochs=8, max_completion_length=16,
+                                   batch_size=8, steps_per_generation=2, eval_samples=16)
     before = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
     out = train_grpo(model, processor, rows, "gspo", reward, settings, seed=0)
     after = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
@@ -237,6 +238,11 @@ def small_config(env, cfg):
     path = env["root"] / "config.yaml"
     path.write_text(yaml.safe_dump(small), encoding="utf-8")
     return str(path)
+
+
+def run_rft(args):
+    """The rft handler as the CLI calls it (with the context of its config and profile)."""
+    return main(args, load_context(args.config, args.profile))
 
 
 def _cli_args(env, sft_model, out, method="gspo", reward="ssr", seed=0, steps=2, config_file=CONFIG):
@@ -263,7 +269,7 @@ def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, smal
     keep.parent.mkdir(parents=True)
     keep.write_text("x")
     for out in outs:
-        assert main(_cli_args(env, sft_model, out, config_file=small_config)) == 0
+        assert run_rft(_cli_args(env, sft_model, out, config_file=small_config)) == 0
     reports = [json.loads((o / "rft.json").read_text()) for o in outs]
     r = reports[0]
     assert (r["method"], r["reward"], r["steps"], r["rft"]) == ("gspo", "ssr", 2, "gspo-ssr")
@@ -290,7 +296,7 @@ def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, smal
 
 def test_cli_dpo_reports_pairs(env, sft_model, small_config, mlflow_store):
     out = env["root"] / "dpo"
-    assert main(_cli_args(env, sft_model, out, method="dpo", reward=None, steps=1,
+    assert run_rft(_cli_args(env, sft_model, out, method="dpo", reward=None, steps=1,
                               config_file=small_config)) == 0
     r = json.loads((out / "rft.json").read_text())
     assert r["method"] == "dpo" and r["reward"] is None and r["steps"] == 1
@@ -302,7 +308,7 @@ def test_cli_rejects_bad_method_reward_combinations(env, sft_model):
     from socialnav_moe.errors import InputError
 
     with pytest.raises(InputError):
-        main(_cli_args(env, sft_model, env["root"] / "bad", method="dpo", reward="ssr"))
+        run_rft(_cli_args(env, sft_model, env["root"] / "bad", method="dpo", reward="ssr"))
     with pytest.raises(InputError):
-        main(_cli_args(env, sft_model, env["root"] / "bad", method="grpo", reward=None))
+        run_rft(_cli_args(env, sft_model, env["root"] / "bad", method="grpo", reward=None))
     assert not (env["root"] / "bad").exists()

@@ -13,6 +13,7 @@ tokens; each response's terms are averaged over its tokens, then over the group 
 Eq. 4's std is the sample standard deviation of the group's rewards (TRL adds 1e-4).
 """
 
+import dataclasses
 import math
 import statistics
 from collections import defaultdict
@@ -25,7 +26,7 @@ torch = pytest.importorskip("torch")
 trl = pytest.importorskip("trl")
 
 from socialnav_moe import config  # noqa: E402
-from socialnav_moe.train.rft.base import rft_settings  # noqa: E402
+from socialnav_moe.settings import profile_settings  # noqa: E402
 from socialnav_moe.train.rft.grpo import grpo_config  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
@@ -99,7 +100,7 @@ def trl_loss(args):
 def test_trl_loss_with_our_config_is_eqs_2_to_5(method, tmp_path):
     cfg = config.load(CONFIG)
     # a larger clip than the paper profile's so that some ratios of the fixed numbers fall inside
-    settings = {**rft_settings(cfg, "paper"), "epsilon_gspo": 0.02, "epsilon_grpo": 0.2}
+    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, epsilon_gspo=0.02, epsilon_grpo=0.2)
     args = grpo_config(method, settings, output_dir=tmp_path)
     eps = args.epsilon
     assert args.epsilon_high == eps                                    # eq. 2: symmetric clip
@@ -110,7 +111,7 @@ def test_trl_loss_with_our_config_is_eqs_2_to_5(method, tmp_path):
 def test_the_bias_corrected_kl_is_not_eq_5(tmp_path):
     """The check can fail: TRL's default importance-weighted k3 gives another loss."""
     cfg = config.load(CONFIG)
-    settings = {**rft_settings(cfg, "paper"), "beta": 0.5, "kl_bias_correction": True}
+    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, beta=0.5, kl_bias_correction=True)
     args = grpo_config("gspo", settings, output_dir=tmp_path)
     expected = hand_loss("sequence", args.beta, args.epsilon, args.epsilon)
     assert trl_loss(args) != pytest.approx(expected, rel=1e-3)

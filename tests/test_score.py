@@ -4,6 +4,7 @@ exact keys of metrics.json, bad predictions files, and the ``evaluate`` subcomma
 SBERT-cos and SMS are checked against their definitions in test_metrics.py; the parser's main
 table is in test_actions.py (here: answers in the style of API models)."""
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -18,14 +19,14 @@ from socialnav_moe.data.records import load_split  # noqa: E402
 from socialnav_moe.data.scenes import Pedestrian, Scene  # noqa: E402
 from socialnav_moe.evaluate import score as S  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
-from socialnav_moe.train import common  # noqa: E402
+from socialnav_moe.settings import EvalSettings, profile_settings  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 PREDS = ["The robot should make a slight right turn at a slow speed.", "Stop and wait.",
          "Move forward at a fast pace.", "Turn left slowly to pass the group."]
 REFS = ["The robot should make a slight right turn at a moderate speed.", "The robot should stop.",
         "The robot should move forward at a fast speed.", "The robot needs to turn right slowly."]
-SETTINGS = {**S.EVAL_DEFAULTS, "bertscore_model": "minilm", "bertscore_layers": 6}
+SETTINGS = EvalSettings(bertscore_model="minilm", bertscore_layers=6)
 
 
 # ----------------------------------------------------------------------------- BERTScore
@@ -45,7 +46,7 @@ def _bert_score_means(tmp_path, rescale: dict | None):
 
 
 def test_bertscore_means_equal_bert_score(tmp_path):
-    raw = S.bertscore_metrics(PREDS, REFS, {**SETTINGS, "rescale_with_baseline": False})
+    raw = S.bertscore_metrics(PREDS, REFS, dataclasses.replace(SETTINGS, rescale_with_baseline=False))
     assert raw["bertscore"]["baseline"] is None
     want = _bert_score_means(tmp_path, None)
     assert [raw["bertscore_p"], raw["bertscore_r"], raw["bertscore_f1"]] == pytest.approx(want, abs=1e-5)
@@ -74,8 +75,8 @@ def test_paper_profile_uses_bert_scores_roberta_large_baseline():
     import pandas as pd
 
     cfg = config.load(CONFIG)
-    paper = S.eval_settings(cfg, "paper")
-    assert (paper["bertscore_model"], paper["bertscore_layers"], paper["rescale_with_baseline"]) == \
+    paper = profile_settings(cfg, "paper").eval
+    assert (paper.bertscore_model, S.bertscore_layers(paper), paper.rescale_with_baseline) == \
         ("roberta-large", 17, True)
     from importlib import resources
 
@@ -84,8 +85,8 @@ def test_paper_profile_uses_bert_scores_roberta_large_baseline():
     base = S.rescale_baseline("roberta-large", 17)
     assert base["source"] == "bert_score"
     assert [base["p"], base["r"], base["f"]] == pytest.approx(list(want), abs=1e-7)
-    tiny = S.eval_settings(cfg, "tiny")
-    assert (tiny["bertscore_model"], tiny["bertscore_layers"]) == ("minilm", 6)
+    tiny = profile_settings(cfg, "tiny").eval
+    assert (tiny.bertscore_model, tiny.bertscore_layers) == ("minilm", 6)
     assert S.bert_score_file_baseline("minilm", 6) is None
 
 
@@ -237,11 +238,11 @@ def model_dir(data, tmp_path_factory):
     from socialnav_moe.model.moe import upcycle
     from socialnav_moe.model.tokenizer import train_tokenizer
 
-    settings = config.profile_settings(config.load(CONFIG), "smoke")
+    settings = profile_settings(config.load(CONFIG), "smoke")
     records = load_split(data, "train")
     tok = train_tokenizer([c["value"] for r in records for c in r["conversations"]],
-                          settings["model"]["text"]["vocab_size"])
-    model = build("phi", "siglip", common.model_sizes(settings), tok, seed=0)
+                          settings.model.text.vocab_size)
+    model = build("phi", "siglip", settings.model.sizes(), tok, seed=0)
     upcycle(model, experts=2, top_k=1, seed=0)
     out = tmp_path_factory.mktemp("model") / "model"
     save(model, make_processor(tok, model.config), out)
@@ -261,7 +262,7 @@ def test_evaluate_writes_both_files_and_logs_to_mlflow(data, model_dir, tmp_path
     rows = [json.loads(line) for line in (out / "predictions.jsonl").read_text().splitlines()]
     assert set(m) == EXPECTED and m["profile"] == "smoke" and m["n"] == len(rows) == 8
     assert m["params_active"] < m["params_total"] and set(m["routing"]) >= {"action", "perception"}
-    again = S.score_rows(rows, S.eval_settings(config.load(CONFIG), "smoke"), recipe="a/b", seed=1,
+    again = S.score_rows(rows, profile_settings(config.load(CONFIG), "smoke").eval, recipe="a/b", seed=1,
                          profile="smoke")
     for k in S.REQUIRED_KEYS + S.SYNTHETIC_KEYS:              # score of the file = evaluate's
         assert again[k] == (pytest.approx(m[k]) if isinstance(m[k], float) else m[k]), k

@@ -101,10 +101,11 @@ def test_normalised_records_keep_meta_and_drop_extra_keys(ds):
     assert set(out) == {"id", "image", "conversations", "meta"}
 
 
-def test_config_phrases(ds, capsys):
+def test_config_phrases(ds, capsys, tmp_path, monkeypatch):
     rec = record(meta=False)
     rec["conversations"][2]["value"] = "What action should the robot take?"
     f = ds([rec])
+    monkeypatch.chdir(tmp_path)  # no ./config.yaml: the default phrase only
     assert_error(capsys, f, ds.images, "no action turn")
     rc, out, _ = validate(capsys, f, ds.images, "--config", str(ROOT / "config.yaml"))
     assert (rc, out) == (0, "ok: 1 records\n")

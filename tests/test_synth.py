@@ -1,5 +1,6 @@
 """The `synth` stage: record format, split sizes, determinism, atomicity, pretraining corpus."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,9 +10,9 @@ from PIL import Image
 
 from socialnav_moe import cli
 from socialnav_moe.data import render, scenes, synth
+from socialnav_moe.settings import SyntheticData
 
-SETTINGS = {"data": {"source": "synthetic", "n_train": 6, "n_test": 3, "image_size": 32,
-                     "pretrain_scenes": 40, "seed": 5}}
+SETTINGS = SyntheticData(source="synthetic", n_train=6, n_test=3, image_size=32, pretrain_scenes=40, seed=5)
 
 
 def read_jsonl(path):
@@ -65,7 +66,7 @@ def test_same_seed_gives_identical_bytes(generated, tmp_path, monkeypatch):
 
 
 def test_other_seed_gives_other_data(generated, tmp_path):
-    other = {"data": {**SETTINGS["data"], "seed": 6, "pretrain_scenes": 0}}
+    other = dataclasses.replace(SETTINGS, seed=6, pretrain_scenes=0)
     synth.generate(other, tmp_path / "data")
     assert (tmp_path / "data" / "train.jsonl").read_bytes() != (
         generated[0] / "train.jsonl").read_bytes()

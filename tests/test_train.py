@@ -2,7 +2,7 @@
 MoE round trip, MLflow runs, the quick action check. Everything runs in this process (the CLI
 handlers are called through ``cli.main``), a few optimiser steps each."""
 
-import copy
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -24,6 +24,7 @@ from socialnav_moe.model.moe import (  # noqa: E402
     moe_blocks,
     upcycle,  # noqa: E402
 )
+from socialnav_moe.settings import StageSettings, profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rows import caption_rows, dialogue_rows, row_length, to_dataset  # noqa: E402
 from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args  # noqa: E402
@@ -42,13 +43,12 @@ def env(tmp_path_factory):
     old = os.environ.get("MLFLOW_TRACKING_URI")
     os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{root / 'mlflow.db'}"
     cfg = config.load(CONFIG)
-    settings = copy.deepcopy(config.profile_settings(cfg, "smoke"))
-    settings["data"]["pretrain_scenes"] = 96
+    settings = profile_settings(cfg, "smoke")
     data, pre = root / "data", root / "pretrain"
-    synth.generate(settings, data, pre, workers=1)
+    synth.generate(dataclasses.replace(settings.data, pretrain_scenes=96), data, pre, workers=1)
     assert run_cli("tokenizer", "--config", CONFIG, "--profile", "smoke", "--data", data,
                    "--corpus", pre, "--out", root / "tok") == 0
-    tower = build_tower("siglip", settings["model"]["vision"], seed=3)
+    tower = build_tower("siglip", settings.model.vision, seed=3)
     tower.save_pretrained(str(root / "pv" / "tower"))
     assert run_cli("align", "--config", CONFIG, "--profile", "smoke", "--slm", "phi",
                    "--vision", "siglip", "--tower", root / "pv", "--tokenizer", root / "tok",
@@ -132,7 +132,7 @@ def test_cpu_loss_equals_trl_fused_head_and_a_hand_computation(env, tmp_path):
     model, processor = load(env["align"])
     rows = dialogue_rows(records(env)[:3], env["data"] / "images", "multi")
     batch = collate(processor, rows)
-    args = training_args(common.stage_settings(config.load(CONFIG), "smoke", "sft"), 0,
+    args = training_args(profile_settings(config.load(CONFIG), "smoke").sft, 0,
                                 tmp_path, max_steps=1)
     trainer = trainer_class()(model=model, args=args, train_dataset=to_dataset(rows),
                                      processing_class=processor)
@@ -155,7 +155,7 @@ def test_batches_are_grouped_by_row_length(env, tmp_path):
     rows = dialogue_rows(records(env), env["data"] / "images", "single") * 2
     lengths = [row_length(r) for r in rows]
     assert lengths[0] == sum(len(m["content"]) for m in rows[0]["messages"])
-    settings = {**common.stage_settings(config.load(CONFIG), "smoke", "sft"), "batch_size": 4}
+    settings = dataclasses.replace(profile_settings(config.load(CONFIG), "smoke").sft, batch_size=4)
 
     def order(seed, grouped=True):
         args = training_args(settings, seed, tmp_path, max_steps=1)
@@ -271,7 +271,7 @@ def test_moe_model_reloads_with_identical_logits(env, sft_frozen, tmp_path):
 
     moeft.set_trainable(model)
     rows = dialogue_rows(records(env)[:4], env["data"] / "images", "multi")
-    settings = {**common.STAGE_DEFAULTS, "epochs": 1, "lr": 1e-3, "batch_size": 2}
+    settings = StageSettings(epochs=1, lr=1e-3, batch_size=2)
     common.train(model, processor, rows, settings, seed=0, max_steps=2)
     save(model, processor, tmp_path / "m")
     again, _ = load(tmp_path / "m")
@@ -322,10 +322,10 @@ def test_clip_tower_loads_strictly_and_mismatch_is_an_input_error(env, tmp_path)
     from socialnav_moe.errors import InputError
     from socialnav_moe.train import align
 
-    vcfg = env["settings"]["model"]["vision"]
+    vcfg = env["settings"].model.vision
     clip = build_tower("clip", vcfg, seed=4)
     clip.save_pretrained(str(tmp_path / "clip" / "tower"))
-    model, processor = align.build_tiny(env["settings"], "qwen", "clip", env["root"] / "tok",
+    model, processor = align.build_tiny(env["settings"].model, "qwen", "clip", env["root"] / "tok",
                                         tmp_path / "clip", seed=0)
     got = {k: v for k, v in model.model.vision_tower.state_dict().items()}
     assert same(got, dict(clip.state_dict()))
@@ -336,11 +336,11 @@ def test_clip_tower_loads_strictly_and_mismatch_is_an_input_error(env, tmp_path)
     got = processor.image_processor([Image.fromarray(x) for x in images], return_tensors="pt")
     assert torch.allclose(got["pixel_values"], normalize_images(images, "clip"), atol=1e-5)
     with pytest.raises(InputError, match="tower is clip"):
-        align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "clip", 0)
-    other = build_tower("siglip", {**vcfg, "hidden": vcfg["hidden"] * 2}, seed=4)
+        align.build_tiny(env["settings"].model, "phi", "siglip", env["root"] / "tok", tmp_path / "clip", 0)
+    other = build_tower("siglip", dataclasses.replace(vcfg, hidden=vcfg.hidden * 2), seed=4)
     other.save_pretrained(str(tmp_path / "wide" / "tower"))
     with pytest.raises(InputError, match="hidden_size"):
-        align.build_tiny(env["settings"], "phi", "siglip", env["root"] / "tok", tmp_path / "wide", 0)
+        align.build_tiny(env["settings"].model, "phi", "siglip", env["root"] / "tok", tmp_path / "wide", 0)
 
 
 def test_llava_format_alignment_corpus(env, tmp_path):

@@ -1,8 +1,10 @@
 """``python -m socialnav_moe <stage> ...``: one subcommand per pipeline stage.
 
-Each Snakemake rule calls exactly one of these. Arguments are declared here; the handler
-(``module:function`` taking the parsed namespace) is imported only when its subcommand runs,
-so that ``--help`` and light stages never pay for torch, transformers or trl.
+Each Snakemake rule calls exactly one of these. Arguments are declared here, in shared groups;
+the handler (``module:function``) is imported only when its subcommand runs, so that ``--help``
+and light stages never pay for torch, transformers or trl. The config and the profile are
+resolved here once (:func:`socialnav_moe.settings.load_context`) and the handler is called as
+``handler(args, ctx)`` with that :class:`~socialnav_moe.settings.Context`.
 """
 
 from __future__ import annotations
@@ -17,69 +19,40 @@ from socialnav_moe.errors import InputError
 Adder = Callable[[argparse.ArgumentParser], None]
 COMMANDS: dict[str, tuple[str, str, Adder]] = {}
 TRACKED: set[str] = set()  # subcommands the dispatcher wraps in one MLflow run
+CONFIG: dict[str, str] = {}  # subcommand -> "required" | "optional" (absent: takes no config)
 
 
-def command(name: str, handler: str, help: str, track: bool = False):
-    """Register a subcommand: ``handler`` is ``'module:function'``.
+def command(name: str, handler: str, help: str, track: bool = False, config: str | None = "required"):
+    """Register a subcommand: ``handler`` is ``'module:function'``, called ``handler(args, ctx)``.
 
-    ``track=True``: the handler logs nothing itself, so the dispatcher records the job as one
-    MLflow run (rule = the subcommand, params = its arguments); the training, evaluation and
-    report stages open their own runs with their metrics.
+    ``config``: ``"required"`` (``--config``, default ./config.yaml, must exist), ``"optional"``
+    (./config.yaml if present, else the defaults of :mod:`socialnav_moe.settings`) or None (no
+    config; ``ctx`` is None). ``track=True``: the handler logs nothing itself, so the dispatcher
+    records the job as one MLflow run (rule = the subcommand, params = its arguments); the
+    training, evaluation and report stages open their own runs with their metrics.
     """
     def deco(add: Adder) -> Adder:
-        COMMANDS[name] = (handler, help, add)
+        def add_all(p: argparse.ArgumentParser) -> None:
+            if config is not None:
+                _profile_args(p, config == "required")
+            add(p)
+        COMMANDS[name] = (handler, help, add_all)
+        if config is not None:
+            CONFIG[name] = config
         if track:
             TRACKED.add(name)
         return add
     return deco
 
 
-def _profile_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default="config.yaml", help="config file (default: config.yaml)")
+def _profile_args(p: argparse.ArgumentParser, required: bool = True) -> None:
+    p.add_argument("--config", default=None,
+                   help="config file (default: ./config.yaml" + ("" if required else ", if present") + ")")
     p.add_argument("--profile", default=None, help="profile (default: the config's `profile`)")
 
 
-@command("synth", "socialnav_moe.data.synth:main",
-         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True)
-def _synth(p):
-    _profile_args(p)
-    p.add_argument("--out", required=True, help="dataset folder: train.jsonl, test.jsonl, images/")
-    p.add_argument("--pretrain-out", default=None, help="pretraining corpus folder (smoke/tiny)")
-
-
-@command("import-snei", "socialnav_moe.data.snei_import:import_main",
-         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True)
-def _import(p):
-    _profile_args(p)
-    p.add_argument("--out", required=True, help="dataset folder to write")
-    p.add_argument("--annotations", default=None, help="override the config's annotation file")
-    p.add_argument("--images", default=None, help="override the config's image folder")
-
-
-@command("validate-data", "socialnav_moe.data.snei:validate_main",
-         "check a conversation file: prints `ok: N records` or one `error:` line (exit 2)")
-def _validate(p):
-    p.add_argument("file", help="JSON array or JSON Lines, project or raw LLaVA format")
-    p.add_argument("--images", required=True, help="the folder image paths are relative to")
-    p.add_argument("--config", default=None, help="config whose action_question phrases to use")
-
-
-@command("augment", "socialnav_moe.data.augment:main",
-         "photometric weather and lighting augmentation of the training set", track=True)
-def _augment(p):
-    _profile_args(p)
-    p.add_argument("--src", required=True, help="original dataset folder")
-    p.add_argument("--out", required=True, help="augmented dataset folder to write")
-
-
-@command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
-         "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)")
-def _pretrain_vision(p):
-    _profile_args(p)
-    p.add_argument("--vision", required=True, choices=["siglip", "clip"])
-    p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
-    p.add_argument("--data", required=True, help="SNEI-like dataset folder, for the linear probe")
-    p.add_argument("--out", required=True, help="output folder: tower/ (safetensors), probe.json")
+def _out(p, what: str = "model folder to write") -> None:
+    p.add_argument("--out", required=True, help=what)
 
 
 def _seed_arg(p, default=None):
@@ -92,27 +65,10 @@ def _max_steps_arg(p):
                    help="stop after this many optimiser steps (tests, profiling)")
 
 
-@command("tokenizer", "socialnav_moe.train.tokenizer_stage:main",
-         "train the smoke/tiny byte-level BPE tokenizer on the training dialogues and captions")
-def _tokenizer(p):
-    _profile_args(p)
-    p.add_argument("--data", required=True, help="dataset folder (its train.jsonl is read)")
-    p.add_argument("--corpus", default=None, help="pretraining corpus folder (captions.jsonl)")
-    p.add_argument("--out", required=True, help="tokenizer folder to write (save_pretrained)")
-
-
-@command("align", "socialnav_moe.train.align:main",
-         "Step I: image-text alignment by captioning (vision frozen, projector trained)")
-def _align(p):
-    _profile_args(p)
-    p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
-    p.add_argument("--vision", required=True, choices=["siglip", "clip"])
-    p.add_argument("--tower", default=None, help="pretrain-vision output folder (smoke/tiny)")
-    p.add_argument("--tokenizer", default=None, help="tokenizer folder (smoke/tiny)")
-    p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
-    p.add_argument("--out", required=True, help="model folder to write")
-    _seed_arg(p, default=0)
-    _max_steps_arg(p)
+def _turns_arg(p):
+    p.add_argument("--turns", default="multi", choices=["multi", "single"],
+                   help="multi: the whole dialogue (training: one sample; inference: every question "
+                        "in order, own answers as history); single: each question/answer pair alone")
 
 
 def _split_args(p):
@@ -123,75 +79,115 @@ def _split_args(p):
     p.add_argument("--blank-images", action="store_true", help="feed a constant grey image")
 
 
-def _turns_arg(p):
-    p.add_argument("--turns", default="multi", choices=["multi", "single"],
-                   help="multi: the whole dialogue (training: one sample; inference: every question "
-                        "in order, own answers as history); single: each question/answer pair alone")
+def _training_args(p, init: str, out: str = "model folder to write"):
+    """What every training stage after Step I takes: the model to start from, the dialogues, how
+    they are turned into samples, the seed, the output, the recipe (MLflow tag), a step cap."""
+    p.add_argument("--init", required=True, help=f"model folder to start from ({init})")
+    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
+    _turns_arg(p)
+    _seed_arg(p)
+    _out(p, out)
+    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
+    _max_steps_arg(p)
+
+
+def _vision_frozen_arg(p):
+    p.add_argument("--vision-frozen", default="true", choices=["true", "false"],
+                   help="true: keep the vision tower frozen (default); false: train it")
+
+
+@command("synth", "socialnav_moe.data.synth:main",
+         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True)
+def _synth(p):
+    _out(p, "dataset folder: train.jsonl, test.jsonl, images/")
+    p.add_argument("--pretrain-out", default=None, help="pretraining corpus folder (smoke/tiny)")
+
+
+@command("import-snei", "socialnav_moe.data.snei_import:import_main",
+         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True)
+def _import(p):
+    _out(p, "dataset folder to write")
+    p.add_argument("--annotations", default=None, help="override the config's annotation file")
+    p.add_argument("--images", default=None, help="override the config's image folder")
+
+
+@command("validate-data", "socialnav_moe.data.snei:validate_main",
+         "check a conversation file: prints `ok: N records` or one `error:` line (exit 2)", config="optional")
+def _validate(p):
+    p.add_argument("file", help="JSON array or JSON Lines, project or raw LLaVA format")
+    p.add_argument("--images", required=True, help="the folder image paths are relative to")
+
+
+@command("augment", "socialnav_moe.data.augment:main",
+         "photometric weather and lighting augmentation of the training set", track=True)
+def _augment(p):
+    p.add_argument("--src", required=True, help="original dataset folder")
+    _out(p, "augmented dataset folder to write")
+
+
+@command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
+         "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)")
+def _pretrain_vision(p):
+    p.add_argument("--vision", required=True, choices=["siglip", "clip"])
+    p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
+    p.add_argument("--data", required=True, help="SNEI-like dataset folder, for the linear probe")
+    _out(p, "output folder: tower/ (safetensors), probe.json")
+
+
+@command("tokenizer", "socialnav_moe.train.tokenizer_stage:main",
+         "train the smoke/tiny byte-level BPE tokenizer on the training dialogues and captions")
+def _tokenizer(p):
+    p.add_argument("--data", required=True, help="dataset folder (its train.jsonl is read)")
+    p.add_argument("--corpus", default=None, help="pretraining corpus folder (captions.jsonl)")
+    _out(p, "tokenizer folder to write (save_pretrained)")
+
+
+@command("align", "socialnav_moe.train.align:main",
+         "Step I: image-text alignment by captioning (vision frozen, projector trained)")
+def _align(p):
+    p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
+    p.add_argument("--vision", required=True, choices=["siglip", "clip"])
+    p.add_argument("--tower", default=None, help="pretrain-vision output folder (smoke/tiny)")
+    p.add_argument("--tokenizer", default=None, help="tokenizer folder (smoke/tiny)")
+    p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
+    _out(p)
+    _seed_arg(p, default=0)
+    _max_steps_arg(p)
 
 
 @command("sft", "socialnav_moe.train.sft:main",
          "Step II: supervised fine-tuning on the dialogues (assistant-only loss)")
 def _sft(p):
-    _profile_args(p)
-    p.add_argument("--init", required=True, help="model folder to start from (align output)")
-    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
-    _turns_arg(p)
-    p.add_argument("--vision-frozen", default="true", choices=["true", "false"],
-                   help="true: freeze the vision tower (default); false: train it")
-    _seed_arg(p)
-    p.add_argument("--out", required=True, help="model folder to write")
-    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
-    _max_steps_arg(p)
+    _training_args(p, "align output")
+    _vision_frozen_arg(p)
 
 
 @command("rft", "socialnav_moe.train.rft.stage:main",
          "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward")
 def _rft(p):
-    _profile_args(p)
-    p.add_argument("--init", required=True, help="model folder to start from (SFT output)")
-    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
-    _turns_arg(p)
+    _training_args(p, "SFT output", "output folder: model/ and rft.json")
     p.add_argument("--method", required=True, choices=["dpo", "grpo", "gspo"])
     p.add_argument("--reward", default=None, choices=["hard", "char", "ssr", "none"],
                    help="GRPO/GSPO reward: hard (eq. 6), char (eq. 7), ssr (eq. 10); none for dpo")
-    p.add_argument("--vision-frozen", default="true", choices=["true", "false"],
-                   help="true: keep the vision tower frozen (default); false: train it too")
-    _seed_arg(p)
-    p.add_argument("--out", required=True, help="output folder: model/ and rft.json")
-    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
-    _max_steps_arg(p)
+    _vision_frozen_arg(p)
 
 
 @command("moeft", "socialnav_moe.train.moeft:main",
          "MoE fine-tuning: upcycle alternating FFNs into E experts, train experts + routers")
 def _moeft(p):
-    _profile_args(p)
-    p.add_argument("--init", required=True, help="model folder to start from (RFT or SFT output)")
-    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
-    _turns_arg(p)
+    _training_args(p, "RFT or SFT output")
     p.add_argument("--experts", type=int, required=True, help="experts per MoE layer")
     p.add_argument("--top-k", type=int, required=True, help="experts per token")
-    _seed_arg(p)
-    p.add_argument("--out", required=True, help="model folder to write")
-    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
-    _max_steps_arg(p)
 
 
 @command("quick-eval", "socialnav_moe.evaluate.quick:main",
-         "quick action accuracy of a model on a split (greedy action answers, parsed)")
+         "quick action accuracy of a model on a split (greedy action answers, parsed)", config="optional")
 def _quick_eval(p):
     p.add_argument("--model", required=True, help="model folder")
     _split_args(p)
     p.add_argument("--history", default="truth", choices=["truth", "generated"],
                    help="earlier answers: ground truth (default) or the model's own")
     p.add_argument("--out", default=None, help="write the result as JSON here")
-
-
-def _eval_config_args(p):
-    p.add_argument("--config", default=None,
-                   help="config file (default: ./config.yaml if present); given: log to MLflow")
-    p.add_argument("--profile", default=None,
-                   help="profile of the metric settings (default: the config's); given: log to MLflow")
 
 
 def _predict_args(p):
@@ -208,46 +204,44 @@ def _predict_args(p):
                         "of Table I (default: 8; 0: none)")
 
 
-@command("predict", "socialnav_moe.evaluate.predict:main",
-         "multi-turn greedy inference on a split: predictions.jsonl (action-turn timing, routing)")
-def _predict(p):
-    _predict_args(p)
-    p.add_argument("--out", required=True, help="predictions.jsonl to write")
-    p.add_argument("--config", default=None,
-                   help="config whose action_question phrases to use (default: ./config.yaml if present)")
-
-
 def _run_args(p):
     p.add_argument("--recipe", default=None, help="recipe slug (metrics.json, MLflow tag)")
     p.add_argument("--seed", type=int, default=None, help="seed of the run (metrics.json, MLflow tag)")
 
 
+@command("predict", "socialnav_moe.evaluate.predict:main",
+         "multi-turn greedy inference on a split: predictions.jsonl (action-turn timing, routing)",
+         config="optional")
+def _predict(p):
+    _predict_args(p)
+    _out(p, "predictions.jsonl to write")
+
+
 @command("score", "socialnav_moe.evaluate.score:main",
-         "metrics of a predictions.jsonl: BERTScore, SBERT-cos, SMS, FPS, action and safety scores")
+         "metrics of a predictions.jsonl: BERTScore, SBERT-cos, SMS, FPS, action and safety scores "
+         "(logged to MLflow when --config or --profile is given)", config="optional")
 def _score(p):
     p.add_argument("--predictions", required=True, help="predictions.jsonl (predict or baseline)")
-    p.add_argument("--out", required=True, help="metrics.json to write")
+    _out(p, "metrics.json to write")
     _run_args(p)
-    _eval_config_args(p)
 
 
 @command("evaluate", "socialnav_moe.evaluate.score:evaluate_main",
-         "predict then score in one process: OUT/predictions.jsonl and OUT/metrics.json")
+         "predict then score in one process: OUT/predictions.jsonl and OUT/metrics.json "
+         "(logged to MLflow when --config or --profile is given)", config="optional")
 def _evaluate(p):
     _predict_args(p)
     _run_args(p)
-    p.add_argument("--out", required=True, help="folder for predictions.jsonl and metrics.json")
-    _eval_config_args(p)
+    _out(p, "folder for predictions.jsonl and metrics.json")
 
 
 @command("baseline", "socialnav_moe.evaluate.baselines:main",
-         "an OpenAI-compatible API model on the multi-turn protocol: predictions.jsonl")
+         "an OpenAI-compatible API model on the multi-turn protocol: predictions.jsonl", config="optional")
 def _baseline(p):
     p.add_argument("--name", required=True, help="a `baselines:` entry of the config")
     _split_args(p)
     p.add_argument("--limit", type=int, default=None, help="only the first N records")
-    p.add_argument("--out", required=True, help="predictions.jsonl to write")
-    p.add_argument("--config", default=None, help="config file (default: ./config.yaml if present)")
+    _out(p, "predictions.jsonl to write")
     p.add_argument("--base-url", default=None, help="override the entry's base_url")
     p.add_argument("--api-model", default=None, help="override the entry's model")
     p.add_argument("--api-key-env", default=None, help="override the entry's api_key_env")
@@ -257,17 +251,15 @@ def _baseline(p):
 @command("report-data", "socialnav_moe.report.dataset:main",
          "dataset report: example-scenes figure, augmentation figure, statistics table", track=True)
 def _report_data(p):
-    _profile_args(p)
     p.add_argument("--original", required=True, help="original dataset folder")
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
-    p.add_argument("--out", required=True, help="report folder to write")
+    _out(p, "report folder to write")
 
 
 @command("report", "socialnav_moe.report.build:main",
          "the paper's tables (paper vs reproduced), its claims checked, figures and index.html")
 def _report(p):
-    _profile_args(p)
-    p.add_argument("--out", required=True, help="report folder (reports/<profile>)")
+    _out(p, "report folder (reports/<profile>)")
     p.add_argument("--tables", nargs="+", default=None, metavar="TABLE",
                    help="build only these tables (e.g. table4_topk; `claims` for the claims table): "
                         "no figures or page; one MLflow run, rule report_table")
@@ -276,13 +268,23 @@ def _report(p):
                         " {seed} and {profile} expand); repeatable")
 
 
-def _tracked(args, handler):
-    from socialnav_moe import config, tracking
+def _tracked(args, ctx, handler):
+    from socialnav_moe import tracking
 
-    profile = args.profile or config.load(args.config)["profile"]
     params = {k: v for k, v in vars(args).items() if k != "command"}
-    with tracking.run(args.command.replace("-", "_"), profile, params=params):
-        return handler(args)
+    with tracking.run(args.command.replace("-", "_"), ctx.profile, params=params):
+        return handler(args, ctx)
+
+
+def context(args):
+    """The subcommand's :class:`~socialnav_moe.settings.Context` (None: it takes no config)."""
+    from socialnav_moe.settings import load_context
+
+    kind = CONFIG.get(args.command)
+    if kind is None:
+        return None
+    return load_context(args.config, args.profile, required=kind == "required",
+                        explicit=args.config is not None or args.profile is not None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -297,11 +299,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module, func = COMMANDS[args.command][0].split(":")
     try:
+        ctx = context(args)
         handler = getattr(importlib.import_module(module), func)
         if args.command in TRACKED:
-            result = _tracked(args, handler)
+            result = _tracked(args, ctx, handler)
         else:
-            result = handler(args)
+            result = handler(args, ctx)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

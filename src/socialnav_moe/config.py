@@ -64,11 +64,6 @@ def load(path: str | Path = "config.yaml", overrides: dict | None = None) -> dic
     return validate(cfg, path)
 
 
-def profile_settings(cfg: dict, profile: str | None = None) -> dict:
-    """The settings block of one profile (the active one by default)."""
-    return cfg["profiles"][profile or cfg["profile"]]
-
-
 def parse_rft(value: str | dict) -> tuple[str, str | None]:
     """``"gspo-ssr"`` or ``{"method": "gspo", "reward": "ssr"}`` -> ``("gspo", "ssr")``."""
     if isinstance(value, dict):
@@ -83,6 +78,11 @@ def parse_rft(value: str | dict) -> tuple[str, str | None]:
     if method in ("none", "dpo") and reward is not None:
         raise ValueError(f"RFT method {method} takes no reward, got {reward!r}")
     return method, reward
+
+
+def backbone(slm: str, vision: str) -> str:
+    """``phi-siglip``: the language model and vision encoder of a recipe (Step I's folder)."""
+    return f"{slm}-{vision}"
 
 
 @dataclasses.dataclass(frozen=True, order=True)
@@ -116,7 +116,7 @@ class Recipe:
 
     @property
     def backbone(self) -> str:
-        return f"{self.slm}-{self.vision}"
+        return backbone(self.slm, self.vision)
 
     @property
     def sft_setting(self) -> str:
@@ -126,9 +126,39 @@ class Recipe:
     def moe_slug(self) -> str:
         return f"moe-e{self.experts}k{self.top_k}"
 
+    # The recipe tags of the stages (MLflow ``recipe`` tag, metrics.json ``recipe``), each the
+    # one before it plus a part: Step I ``backbone``, SFT ``sft_tag``, RFT ``rft_tag``, MoEFT
+    # ``slug``; the workflow's rules build them with :meth:`from_wildcards`.
+    @property
+    def sft_tag(self) -> str:
+        return f"{self.backbone}/{self.sft_setting}"
+
+    @property
+    def rft_tag(self) -> str:
+        return f"{self.sft_tag}/{self.rft}"
+
     @property
     def slug(self) -> str:
-        return "/".join((self.backbone, self.sft_setting, self.rft, self.moe_slug))
+        return f"{self.rft_tag}/{self.moe_slug}"
+
+    @property
+    def align_eval_tag(self) -> str:
+        """The tag of the evaluation of the Step I (alignment-only) model."""
+        return f"{self.backbone}/align"
+
+    @classmethod
+    def from_wildcards(cls, w) -> "Recipe":
+        """The recipe of a rule's wildcards (``slm``, ``vision``, ``frozen``, ``turns``,
+        ``dataset``, ``rft``, ``experts``, ``top_k``). Those a rule lacks take placeholders
+        (``frozen``/``turns``/``dataset``: ``frozen-multi-original``, ``rft``: none, experts and
+        top_k: 0), so only the tags of the stages up to the rule's own are meaningful."""
+        frozen = getattr(w, "frozen", "frozen")
+        if frozen not in ("frozen", "trained"):
+            raise ValueError(f"frozen wildcard must be 'frozen' or 'trained', got {frozen!r}")
+        return cls(slm=w.slm, vision=w.vision, vision_frozen=frozen == "frozen",
+                   turns=getattr(w, "turns", "multi"), dataset=getattr(w, "dataset", "original"),
+                   rft=getattr(w, "rft", "none"), experts=int(getattr(w, "experts", 0)),
+                   top_k=int(getattr(w, "top_k", 0)))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

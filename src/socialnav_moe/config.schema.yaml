@@ -1,5 +1,6 @@
 # JSON Schema of config.yaml (workflow/schemas/config.schema.yaml links here, so that the
-# Snakefile and the package validate against one file).
+# Snakefile and the package validate against one file). Types and ranges only: the defaults of
+# optional keys live in the dataclasses of socialnav_moe/settings.py.
 $schema: "https://json-schema.org/draft/2020-12/schema"
 title: socialnav-moe config
 type: object
@@ -238,7 +239,7 @@ $defs:
       # clip above 1 for sequence ratios; unset or null: epsilon_gspo, the paper's symmetric clip of eq. 2
       # (the GSPO paper's own runs use 3e-4 / 4e-4)
       epsilon_high_gspo: {type: [number, "null"], exclusiveMinimum: 0, maximum: 1}
-      # false (default): the KL of eq. 5 as the paper writes it (plain k3); true: TRL's importance-
+      # false: the KL of eq. 5 as the paper writes it (plain k3); true: TRL's importance-
       # weighted k3 (use_bias_correction_kl)
       kl_bias_correction: {type: boolean}
       temperature: {type: number, exclusiveMinimum: 0}
@@ -257,13 +258,13 @@ $defs:
       ssr_model: {type: string, minLength: 1}          # "minilm" = the bundled all-MiniLM-L6-v2
       ssr_layers: {type: integer, minimum: 1}
 
-  eval:                        # evaluation metrics (evaluate/score.py); defaults in the comments
+  eval:                        # evaluation metrics (evaluate/score.py); defaults: settings.EvalSettings
     type: object
     additionalProperties: false
     properties:
-      bertscore_model: {type: string, minLength: 1}    # default: metrics.ssr_model
-      bertscore_layers: {type: integer, minimum: 1}    # default: metrics.ssr_layers, or bert_score's layer of the model
-      rescale_with_baseline: {type: boolean}           # default true: bert_score's baseline file, else the project's
-      baseline_pairs: {type: integer, minimum: 10}     # project baseline: unrelated pairs (default 2000)
-      sbert_model: {type: string, minLength: 1}        # SBERT-cos and SMS word vectors (default minilm)
-      horizon_s: {type: number, exclusiveMinimum: 0}   # closed-loop check (default 2.0)
+      bertscore_model: {type: string, minLength: 1}    # unset: metrics.ssr_model
+      bertscore_layers: {type: integer, minimum: 1}    # unset: metrics.ssr_layers, or bert_score's layer of the model
+      rescale_with_baseline: {type: boolean}           # bert_score's baseline file, else the project's
+      baseline_pairs: {type: integer, minimum: 10}     # project baseline: unrelated pairs
+      sbert_model: {type: string, minLength: 1}        # SBERT-cos and SMS word vectors
+      horizon_s: {type: number, exclusiveMinimum: 0}   # closed-loop check

@@ -1,4 +1,5 @@
-"""Atomic outputs: every file or folder a stage writes appears whole or not at all."""
+"""Atomic outputs (every file or folder a stage writes appears whole or not at all) and the one
+reader of JSON / JSON Lines inputs (a bad file is one ``InputError`` naming the line)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Any, Iterable, Iterator
+
+from socialnav_moe.errors import InputError
 
 
 def _umask() -> int:
@@ -62,3 +65,86 @@ def write_json(path: str | os.PathLike, obj: object) -> None:
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(obj, indent=2, sort_keys=True, ensure_ascii=False) + "\n",
                              encoding="utf-8")
+
+
+# ----------------------------------------------------------------------------- reading
+# The one reader of JSON and JSON Lines files: every bad file is one InputError naming the file,
+# the line and the problem. Callers check the records' contents themselves.
+def json_type(value: object) -> str:
+    """``an object``, ``an array``, ``a string``, ... : the JSON kind of a parsed value."""
+    return {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
+            int: "a number", float: "a number", type(None): "null"}.get(type(value),
+                                                                        type(value).__name__)
+
+
+def read_text(path: str | os.PathLike, *, missing: str = "file not found",
+              expected: str = "a file") -> str:
+    """A file's UTF-8 text (a leading BOM dropped); an InputError for a folder (``is a
+    directory, expected <expected>``), a missing file (``missing``), an unreadable one or bytes
+    that are not UTF-8 (naming the line)."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, f"is a directory, expected {expected}")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(path, missing) from None
+    except OSError as exc:
+        raise InputError(path, f"cannot read file: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InputError(path, f"not UTF-8 text (byte 0x{data[exc.start]:02x})",
+                         record=f"line {line}") from None
+    return text.removeprefix("\ufeff")
+
+
+def parse_json(text: str, path: str | os.PathLike) -> Any:
+    """One JSON document; a syntax error is an InputError naming ``path`` and the line."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"malformed JSON: {exc.msg} (column {exc.colno})",
+                         record=f"line {exc.lineno}") from None
+
+
+def parse_jsonl(text: str, path: str | os.PathLike, *, objects: bool = True) -> list[tuple[int, Any]]:
+    """``(line number, value)`` of each non-blank line of JSON Lines ``text``; a bad line is an
+    InputError naming ``path`` and the line, and so (with ``objects``) is a value that is not a
+    JSON object."""
+    out = []
+    for n, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError as exc:
+            hint = " (a JSON file must be an array of records or one object per line)" \
+                if n == 1 and line.lstrip().startswith("{") else ""
+            raise InputError(path, f"malformed JSON line: {exc.msg} (column {exc.colno}){hint}",
+                             record=f"line {n}") from None
+        if objects and not isinstance(value, dict):
+            raise InputError(path, f"a JSON Lines record must be an object, got {json_type(value)}",
+                             record=f"line {n}")
+        out.append((n, value))
+    return out
+
+
+def read_json(path: str | os.PathLike, *, missing: str = "file not found") -> Any:
+    """The JSON document in ``path`` (see :func:`read_text` for the file errors)."""
+    return parse_json(read_text(path, missing=missing, expected="a JSON file"), path)
+
+
+def read_jsonl_lines(path: str | os.PathLike, *, missing: str = "file not found",
+                     objects: bool = True) -> list[tuple[int, Any]]:
+    """``(line number, record)`` of each non-blank line of a JSON Lines file, for callers whose
+    own checks name the line (:func:`parse_jsonl`, :func:`read_text`)."""
+    return parse_jsonl(read_text(path, missing=missing, expected="a JSON Lines file"), path,
+                       objects=objects)
+
+
+def read_jsonl(path: str | os.PathLike, *, missing: str = "file not found",
+               objects: bool = True) -> list:
+    """The records of a JSON Lines file, blank lines skipped (:func:`read_jsonl_lines`)."""
+    return [value for _, value in read_jsonl_lines(path, missing=missing, objects=objects)]

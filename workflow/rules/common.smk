@@ -30,7 +30,10 @@ def cli(stage):
 
 
 def settings(profile):
-    return C.profile_settings(config, profile)
+    """The typed settings of ``profile`` (socialnav_moe.settings)."""
+    from socialnav_moe.settings import profile_settings
+
+    return profile_settings(config, profile)
 
 
 wildcard_constraints:

@@ -3,7 +3,7 @@
 DATA = "results/{profile}/data"
 
 
-if settings(PROFILE)["data"]["source"] == "synthetic":
+if settings(PROFILE).synthetic:
 
     rule synth:
         input: ancient(STORE),

@@ -10,12 +10,12 @@ ALIGN = "results/{profile}/{slm}-{vision}/align"
 def eval_recipe(kind):
     """The recipe slug a stage's metrics.json and MLflow run are tagged with."""
     def slug(w):
+        recipe = C.Recipe.from_wildcards(w)
         if kind == "align":
-            return f"{w.slm}-{w.vision}/align"
-        sft = f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}"
+            return recipe.align_eval_tag
         if kind == "sft":
-            return sft
-        return recipe_slug(w) + (f"/{C.BLANK_IMAGES}" if kind == "blank" else "")
+            return recipe.sft_tag
+        return recipe.slug + (f"/{C.BLANK_IMAGES}" if kind == "blank" else "")
     return slug
 
 
@@ -58,7 +58,7 @@ def stage_metrics(profile):
 def metrics_targets(profile):
     """metrics.json of every recipe and seed, and :func:`stage_metrics`."""
     runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config)
-            for s in settings(profile)["seeds"]]
+            for s in settings(profile).seeds]
     return [f"{r}/metrics.json" for r in runs] + stage_metrics(profile)
 
 

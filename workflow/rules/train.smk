@@ -16,7 +16,7 @@ wildcard_constraints:
 
 
 def synthetic(wildcards):
-    return settings(wildcards.profile)["data"]["source"] == "synthetic"
+    return settings(wildcards.profile).synthetic
 
 
 def foundation_inputs(wildcards):
@@ -33,11 +33,13 @@ def foundation_inputs(wildcards):
 def foundation_args(wildcards, input):
     if synthetic(wildcards):
         return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}"
-    return f"--corpus {settings(wildcards.profile)['train']['align']['corpus']}"
+    return f"--corpus {settings(wildcards.profile).align.corpus}"
 
 
 def recipe_slug(w):
-    return f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}/{w.rft}/moe-e{w.experts}k{w.top_k}"
+    """The MoEFT stage's recipe tag (the whole slug); :class:`socialnav_moe.config.Recipe`
+    spells every stage's tag."""
+    return C.Recipe.from_wildcards(w).slug
 
 
 def moeft_init(w):
@@ -99,7 +101,7 @@ rule sft:
     output: directory(f"{RUN}/model"),
     params:
         frozen=lambda w: str(w.frozen == "frozen").lower(),
-        recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}",
+        recipe=lambda w: C.Recipe.from_wildcards(w).sft_tag,
         settings=stage_params("sft"),
     log: f"{RUN}/sft.log",
     shell: cli("sft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
@@ -124,7 +126,7 @@ rule rft:
     params:
         method=rft_args,
         frozen=lambda w: str(w.frozen == "frozen").lower(),
-        recipe=lambda w: f"{w.slm}-{w.vision}/{w.frozen}-{w.turns}-{w.dataset}/{w.rft}",
+        recipe=lambda w: C.Recipe.from_wildcards(w).rft_tag,
         settings=stage_params("rft"),
     log: f"{RUN}/{{rft}}/rft.log",
     shell: cli("rft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
@@ -150,12 +152,12 @@ rule moeft:
 def model_targets(profile, rft_methods=None):
     """The MoEFT model folder of every recipe and seed (optionally only some RFT methods)."""
     return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
-            for s in settings(profile)["seeds"]
+            for s in settings(profile).seeds
             if rft_methods is None or r.rft_method in rft_methods]
 
 
 rule final_model:
-    input: [f"{C.run_dir(PROFILE, C.final_recipe(config), s)}/model" for s in settings(PROFILE)["seeds"]],
+    input: [f"{C.run_dir(PROFILE, C.final_recipe(config), s)}/model" for s in settings(PROFILE).seeds],
 
 
 rule models_without_rft:

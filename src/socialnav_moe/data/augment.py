@@ -26,7 +26,7 @@ import albumentations as A
 import numpy as np
 from PIL import Image
 
-from socialnav_moe import config, io
+from socialnav_moe import io
 from socialnav_moe.data import snei
 
 DEFAULT_SIZE = 64
@@ -196,9 +196,8 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
     return summary
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     """``augment --config --profile --src --out``: settings ``profiles.<p>.augment``."""
-    cfg = config.load(args.config)
-    settings = config.profile_settings(cfg, args.profile)["augment"]
-    augment_dataset(Path(args.src), Path(args.out), int(settings["seed"]), int(settings["copies"]))
+    settings = ctx.settings.augment
+    augment_dataset(Path(args.src), Path(args.out), settings.seed, settings.copies)
     return 0

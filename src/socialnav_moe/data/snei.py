@@ -26,7 +26,6 @@ The ``import-snei`` stage (:func:`import_main`, :func:`split_records`) lives in
 
 from __future__ import annotations
 
-import json
 import re
 import shutil
 from pathlib import Path, PurePosixPath
@@ -46,56 +45,19 @@ def read_records(path: str | Path) -> list:
 
     The elements are returned as parsed; :func:`validate_records` checks them.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(path, "is a directory, expected a JSON or JSON Lines file")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot read file: {exc.strerror or exc}") from None
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        raise InputError(path, f"not UTF-8 text (byte 0x{data[exc.start]:02x})",
-                         record=f"line {line}") from None
-    text = text.removeprefix("\ufeff")
+    text = io.read_text(path, expected="a JSON or JSON Lines file")
     stripped = text.lstrip()
     if not stripped:
         return []
     if stripped[0] == "[":
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"malformed JSON: {exc.msg} (column {exc.colno})",
-                             record=f"line {exc.lineno}") from None
+        obj = io.parse_json(text, path)
         if not isinstance(obj, list):  # pragma: no cover - '[' always parses to a list
             raise InputError(path, "top level must be a JSON array of records")
         return obj
-    records = []
-    for n, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            obj = json.loads(line)
-        except json.JSONDecodeError as exc:
-            hint = " (a JSON file must be an array of records or one object per line)" \
-                if n == 1 and stripped[0] == "{" else ""
-            raise InputError(path, f"malformed JSON line: {exc.msg} (column {exc.colno}){hint}",
-                             record=f"line {n}") from None
-        if not isinstance(obj, dict):
-            raise InputError(path, f"a JSON Lines record must be an object, got {_type(obj)}",
-                             record=f"line {n}")
-        records.append(obj)
-    return records
+    return [obj for _, obj in io.parse_jsonl(text, path)]
 
 
-def _type(value: object) -> str:
-    return {dict: "an object", list: "an array", str: "a string", bool: "a boolean",
-            int: "a number", float: "a number", type(None): "null"}.get(type(value),
-                                                                        type(value).__name__)
+_type = io.json_type
 
 
 # ----------------------------------------------------------------------------- images
@@ -334,9 +296,8 @@ def copy_images(records: Iterable[dict], src_images: str | Path, dst_images: str
 
 
 # ----------------------------------------------------------------------------- CLI
-def validate_main(args) -> int:
+def validate_main(args, ctx) -> int:
     """``validate-data FILE --images DIR [--config CFG]``: prints ``ok: N records``."""
-    cfg = config.load(args.config) if args.config else None
-    records = load_dataset(args.file, args.images, config.action_question_regex(cfg))
+    records = load_dataset(args.file, args.images, config.action_question_regex(ctx.cfg))
     print(f"ok: {len(records)} records")
     return 0

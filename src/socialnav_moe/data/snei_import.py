@@ -15,16 +15,8 @@ from socialnav_moe.errors import InputError
 
 
 def _read_test_ids(path: Path, known: dict[str, int]) -> set[str]:
-    if path.is_dir():
-        raise InputError(path, "is a directory, expected a file of test ids (one per line)")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(path, "test-id file not found") from None
-    except UnicodeDecodeError:
-        raise InputError(path, "test-id file is not UTF-8 text") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot read test-id file: {exc.strerror or exc}") from None
+    text = io.read_text(path, missing="test-id file not found",
+                        expected="a file of test ids (one per line)")
     ids: dict[str, int] = {}
     for n, line in enumerate(text.splitlines(), start=1):
         tid = line.strip()
@@ -56,39 +48,35 @@ def split_records(records: list[dict], n_test: int, split_seed: int,
     return [r for r in records if r["id"] not in test_set], test
 
 
-def import_main(args) -> int:
+def import_main(args, ctx) -> int:
     """``import-snei --config --profile --out [--annotations A] [--images I]``."""
-    # imported here: snei re-exports this module's names, so a top-level import would be circular
     from socialnav_moe.data.snei import copy_images, load_dataset, write_records
 
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    data = config.profile_settings(cfg, profile)["data"]
-    settings = data.get("snei")
-    if settings is None:
-        raise InputError(args.config, f"profile {profile!r} has no data.snei settings "
-                         f"(data.source is {data.get('source')!r})",
-                         record=f"profiles.{profile}.data")
-    annotations = Path(args.annotations or settings["annotations"])
-    images = Path(args.images or settings["images"])
+    cfg, profile, data = ctx.cfg, ctx.profile, ctx.settings.data
+    if data.source != "snei":
+        raise InputError(ctx.config_file, f"profile {profile!r} has no data.snei settings "
+                         f"(data.source is {data.source!r})", record=f"profiles.{profile}.data")
+    settings = data.snei
+    annotations = Path(args.annotations or settings.annotations)
+    images = Path(args.images or settings.images)
     records = load_dataset(annotations, images, config.action_question_regex(cfg))
     for rec in records:
         rec["meta"].setdefault("source_id", rec["id"])
         rec["meta"].setdefault("source", "snei")
 
     test_ids = None
-    if settings.get("test_ids"):
-        test_ids = _read_test_ids(Path(settings["test_ids"]),
+    if settings.test_ids:
+        test_ids = _read_test_ids(Path(settings.test_ids),
                                   {r["id"]: i for i, r in enumerate(records)})
     else:
-        n_test, n_images = settings["n_test"], len({r["image"] for r in records})
+        n_test, n_images = settings.n_test, len({r["image"] for r in records})
         if n_test >= n_images:
-            raise InputError(args.config, f"n_test {n_test} leaves no training images "
+            raise InputError(ctx.config_file, f"n_test {n_test} leaves no training images "
                              f"({annotations} has {n_images})",
                              record=f"profiles.{profile}.data.snei.n_test")
-    train, test = split_records(records, settings["n_test"], settings["split_seed"], test_ids)
+    train, test = split_records(records, settings.n_test, settings.split_seed, test_ids)
     if not train:
-        raise InputError(settings["test_ids"], "every record is a test id: no training records")
+        raise InputError(settings.test_ids, "every record is a test id: no training records")
 
     out = Path(args.out)
     with io.atomic_path(out, is_dir=True) as tmp:

@@ -27,6 +27,7 @@ from PIL import Image
 
 from socialnav_moe import io
 from socialnav_moe.data import conversations, render, scenes
+from socialnav_moe.settings import Context, SyntheticData
 
 FINETUNE, PRETRAIN = 0, 1      # spawn-key streams
 CHUNK = 2500                   # pretraining scenes per worker task
@@ -53,11 +54,6 @@ def draw_scene(seed: int, stream: int, index: int,
             return scene, rng
 
 
-def annotator(data: dict) -> str:
-    """``data.annotator`` of a profile (see :func:`socialnav_moe.data.planner.annotate`)."""
-    return data.get("annotator", "sampled")
-
-
 def _action(a: tuple[str, str]) -> dict:
     return {"direction": a[0], "speed": a[1]}
 
@@ -78,16 +74,16 @@ def split_ids(n_train: int, n_test: int) -> list[str]:
     return [f"train-{i:04d}" for i in range(n_train)] + [f"test-{i:04d}" for i in range(n_test)]
 
 
-def write_finetune(data: dict, out: Path) -> set[str]:
+def write_finetune(data: SyntheticData, out: Path) -> set[str]:
     """Write the train/test set into ``out``; return the keys of its scenes."""
     taken: set[str] = set()
     records = {"train": [], "test": []}
     (out / "images").mkdir(parents=True)
-    for i, rid in enumerate(split_ids(data["n_train"], data["n_test"])):
-        scene, rng = draw_scene(data["seed"], FINETUNE, i, taken)
+    for i, rid in enumerate(split_ids(data.n_train, data.n_test)):
+        scene, rng = draw_scene(data.seed, FINETUNE, i, taken)
         taken.add(scene_key(scene))
-        records[rid.split("-")[0]].append(finetune_record(scene, rng, rid, annotator(data)))
-        img = render.render(scene, data["image_size"])
+        records[rid.split("-")[0]].append(finetune_record(scene, rng, rid, data.annotator))
+        img = render.render(scene, data.image_size)
         Image.fromarray(img).save(out / "images" / f"{rid}.png", format="PNG")
     for split, recs in records.items():
         io.write_jsonl(out / f"{split}.jsonl", recs)
@@ -112,14 +108,14 @@ def pretrain_chunk(job: tuple) -> list[dict]:
     return captions
 
 
-def write_pretrain(data: dict, out: Path, taken: set[str], workers: int) -> None:
+def write_pretrain(data: SyntheticData, out: Path, taken: set[str], workers: int) -> None:
     """Write ``captions.jsonl`` and ``images.npy`` of the pretraining corpus into ``out``."""
-    n, size = data["pretrain_scenes"], data["image_size"]
+    n, size = data.pretrain_scenes, data.image_size
     out.mkdir(parents=True, exist_ok=True)
     npy = out / "images.npy"
     np.lib.format.open_memmap(npy, mode="w+", dtype=np.uint8, shape=(n, size, size, 3)).flush()
-    jobs = [(data["seed"], s, min(s + CHUNK, n), size, str(npy), frozenset(taken),
-             annotator(data)) for s in range(0, n, CHUNK)]
+    jobs = [(data.seed, s, min(s + CHUNK, n), size, str(npy), frozenset(taken), data.annotator)
+            for s in range(0, n, CHUNK)]
     captions: list[dict] = []
     with _pool(workers if len(jobs) > 1 else 1) as pool:
         for chunk in pool.imap(pretrain_chunk, jobs):
@@ -146,10 +142,9 @@ def _pool(workers: int):
     return multiprocessing.Pool(workers) if workers > 1 else _Serial()
 
 
-def generate(settings: dict, out: Path, pretrain_out: Path | None = None,
+def generate(data: SyntheticData, out: Path, pretrain_out: Path | None = None,
              workers: int | None = None) -> None:
     """Write a profile's synthetic set into ``out`` and its corpus into ``pretrain_out``."""
-    data = settings["data"]
     workers = workers or min(2, os.cpu_count() or 1)
     with io.atomic_path(out, is_dir=True) as tmp:
         taken = write_finetune(data, Path(tmp))
@@ -158,18 +153,16 @@ def generate(settings: dict, out: Path, pretrain_out: Path | None = None,
                 write_pretrain(data, Path(pre), taken, workers)
 
 
-def main(args) -> int:
+def main(args, ctx: Context) -> int:
     from socialnav_moe import config
 
-    cfg = config.load(args.config)
-    settings = config.profile_settings(cfg, args.profile)
-    if settings["data"].get("source", "synthetic") != "synthetic":
-        raise config.ConfigError(args.config, "profile data.source is not 'synthetic'",
-                                 record=f"profiles.{args.profile or cfg['profile']}.data.source")
+    data = ctx.settings.data
+    if not ctx.settings.synthetic:
+        raise config.ConfigError(ctx.config_file, "profile data.source is not 'synthetic'",
+                                 record=f"profiles.{ctx.profile}.data.source")
     pretrain = Path(args.pretrain_out) if args.pretrain_out else None
-    generate(settings, Path(args.out), pretrain)
-    n = settings["data"]
-    print(f"synth: {n['n_train']} train + {n['n_test']} test scenes -> {args.out}"
-          + (f"; {n['pretrain_scenes']} pretraining scenes -> {pretrain}" if pretrain else ""),
+    generate(data, Path(args.out), pretrain)
+    print(f"synth: {data.n_train} train + {data.n_test} test scenes -> {args.out}"
+          + (f"; {data.pretrain_scenes} pretraining scenes -> {pretrain}" if pretrain else ""),
           file=sys.stderr)
     return 0

@@ -22,22 +22,20 @@ import time
 from pathlib import Path
 
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import BaselineSettings
 
-DEFAULTS = {"max_tokens": 256, "timeout_s": 60.0, "params_total": None}
 
-
-def baseline_settings(cfg: dict | None, name: str | None, **overrides) -> dict:
+def baseline_settings(cfg: dict | None, name: str | None, **overrides) -> BaselineSettings:
     """The ``baselines`` entry called ``name`` with the non-None ``overrides`` applied."""
     entries = {b["name"]: b for b in (cfg or {}).get("baselines") or []}
     if name is not None and name not in entries and not overrides.get("base_url"):
         raise InputError("config", f"no baseline named {name!r} (known: {sorted(entries)})",
                          record="baselines")
-    out = {**DEFAULTS, "name": name, **entries.get(name, {}),
-           **{k: v for k, v in overrides.items() if v is not None}}
+    out = {**entries.get(name, {}), "name": name, **{k: v for k, v in overrides.items() if v is not None}}
     for key in ("base_url", "model", "api_key_env"):
         if not out.get(key):
             raise InputError("config", f"baseline {name!r} has no {key!r}", record="baselines")
-    return out
+    return BaselineSettings(**out)
 
 
 def data_url(image) -> str:
@@ -47,15 +45,15 @@ def data_url(image) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def make_client(settings: dict):
+def make_client(settings: BaselineSettings):
     """An ``openai.OpenAI`` client; the key comes from ``$api_key_env``."""
     from openai import OpenAI
 
-    key = os.environ.get(settings["api_key_env"])
+    key = os.environ.get(settings.api_key_env)
     if not key:
-        raise InputError("environment", f"variable {settings['api_key_env']} (the API key of "
-                         f"baseline {settings['name']!r}) is not set")
-    return OpenAI(base_url=settings["base_url"], api_key=key, timeout=float(settings["timeout_s"]),
+        raise InputError("environment", f"variable {settings.api_key_env} (the API key of "
+                         f"baseline {settings.name!r}) is not set")
+    return OpenAI(base_url=settings.base_url, api_key=key, timeout=settings.timeout_s,
                   max_retries=2)
 
 
@@ -67,19 +65,19 @@ def user_message(question: str, image_url: str | None = None) -> dict:
                                         {"type": "image_url", "image_url": {"url": image_url}}]}
 
 
-def ask(client, settings: dict, messages: list[dict]) -> str:
+def ask(client, settings: BaselineSettings, messages: list[dict]) -> str:
     """One greedy chat completion: the assistant's answer text."""
-    reply = client.chat.completions.create(model=settings["model"], messages=messages,
-                                           temperature=0, max_tokens=int(settings["max_tokens"]))
+    reply = client.chat.completions.create(model=settings.model, messages=messages,
+                                           temperature=0, max_tokens=settings.max_tokens)
     return (reply.choices[0].message.content or "").strip()
 
 
-def _redacted(text: str, settings: dict) -> str:
-    key = os.environ.get(settings["api_key_env"]) or ""
+def _redacted(text: str, settings: BaselineSettings) -> str:
+    key = os.environ.get(settings.api_key_env) or ""
     return text.replace(key, "***") if key else text
 
 
-def predict_record(client, settings: dict, record: dict, image, turns: str = "multi") -> dict:
+def predict_record(client, settings: BaselineSettings, record: dict, image, turns: str = "multi") -> dict:
     """The prediction row of one record (the format of ``predict``)."""
     import openai
 
@@ -95,7 +93,7 @@ def predict_record(client, settings: dict, record: dict, image, turns: str = "mu
             answer = ask(client, settings, messages)
         except openai.OpenAIError as exc:  # a client or server failure: one clear line
             msg = _redacted(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, settings)
-            raise InputError(settings["base_url"], f"API request failed: {msg}",
+            raise InputError(settings.base_url, f"API request failed: {msg}",
                              record=record["id"]) from None
         if kind == ACTION:
             seconds = time.perf_counter() - start
@@ -110,18 +108,18 @@ def predict_record(client, settings: dict, record: dict, image, turns: str = "mu
     return row
 
 
-def system_info(settings: dict, turns: str, blank_images: bool) -> dict:
+def system_info(settings: BaselineSettings, turns: str, blank_images: bool) -> dict:
     """What produced the predictions (no key, only the name of its variable)."""
     import platform
 
-    return {"model": f"api:{settings['name'] or settings['model']}", "api_model": settings["model"],
-            "base_url": settings["base_url"], "params_total": settings["params_total"],
-            "params_active": settings["params_total"], "turns": turns, "cache": False,
+    return {"model": f"api:{settings.name or settings.model}", "api_model": settings.model,
+            "base_url": settings.base_url, "params_total": settings.params_total,
+            "params_active": settings.params_total, "turns": turns, "cache": False,
             "batch_size": 1, "blank_images": bool(blank_images),
             "hardware": {"device": "api", "platform": platform.platform()}}
 
 
-def run(settings: dict, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
+def run(settings: BaselineSettings, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
         blank_images: bool = False, limit: int | None = None, cfg: dict | None = None,
         client=None) -> list[dict]:
     """Prediction rows of the split's records (the first ``limit``) from the API model."""
@@ -136,18 +134,17 @@ def run(settings: dict, data_dir: str | Path, *, split: str = "test", turns: str
             for rec, img in zip(records, images)]
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     """``baseline``: an API model's predictions.jsonl on a split."""
-    from socialnav_moe.evaluate.predict import load_config
     from socialnav_moe.io import write_jsonl
 
-    cfg = load_config(args.config)
+    cfg = ctx.cfg
     settings = baseline_settings(cfg, args.name, base_url=args.base_url, model=args.api_model,
                                  api_key_env=args.api_key_env, max_tokens=args.max_tokens)
     rows = run(settings, args.data, split=args.split, turns=args.turns,
                blank_images=args.blank_images, limit=args.limit, cfg=cfg)
     write_jsonl(args.out, rows)
     mean = sum(r["seconds"] for r in rows) / len(rows)
-    print(f"baseline {settings['name']}: {len(rows)} records, action-turn FPS "
+    print(f"baseline {settings.name}: {len(rows)} records, action-turn FPS "
           f"{(1 / mean if mean > 0 else float('nan')):.3f} -> {args.out}", file=sys.stderr)
     return 0

@@ -177,14 +177,6 @@ def frame_latency(model, processor, records: list[dict], images_dir: str | Path,
             "fps": 1.0 / mean if mean > 0 else None}
 
 
-def load_config(path: str | None) -> dict | None:
-    """The config at ``path``, else ``./config.yaml`` if present, else None (built-in defaults)."""
-    from socialnav_moe import config
-
-    path = path or ("config.yaml" if Path("config.yaml").is_file() else None)
-    return config.load(path) if path else None
-
-
 def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
         blank_images: bool = False, use_cache: bool = True, batch_size: int = 60,
         max_new_tokens: int = 64, history_max_new_tokens: int = 128, cfg: dict | None = None,
@@ -224,7 +216,7 @@ def predict_args(args) -> dict:
                 history_max_new_tokens=args.history_max_new_tokens, fps_frames=args.fps_frames)
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     """``predict``: a split's predictions.jsonl."""
     import sys
 
@@ -233,7 +225,7 @@ def main(args) -> int:
 
     set_threads()
     quiet()
-    rows = run(args.model, args.data, cfg=load_config(args.config), **predict_args(args))
+    rows = run(args.model, args.data, cfg=ctx.cfg, **predict_args(args))
     write_jsonl(args.out, rows)
     batched = len(rows) / max(sum(r["seconds"] for r in rows), 1e-9)
     frame = (rows[0]["system"]["frame_latency"] or {}).get("fps") if rows else None

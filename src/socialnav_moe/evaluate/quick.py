@@ -58,13 +58,13 @@ def generate_answers(model, processor, records: list[dict], images_dir: str | Pa
 def action_accuracy(model_dir: str | Path, data_dir: str | Path, split: str = "test",
                     blank_images: bool = False, max_new_tokens: int = 40, turns: str = "multi",
                     batch_size: int = 16, return_answers: bool = False,
-                    history: str = "truth", history_max_new_tokens: int = 96) -> dict:
+                    history: str = "truth", history_max_new_tokens: int = 96, cfg: dict | None = None) -> dict:
     """``{"n", "exact", "direction", "speed"}`` of the model's greedy action answers on a split."""
     from socialnav_moe.data.records import load_split
     from socialnav_moe.model.io import load
 
     model, processor = load(model_dir)
-    records = load_split(data_dir, split)
+    records = load_split(data_dir, split, cfg)
     answers = generate_answers(model, processor, records, Path(data_dir) / "images", turns=turns,
                                blank_images=blank_images, max_new_tokens=max_new_tokens,
                                batch_size=batch_size, history=history,
@@ -85,15 +85,15 @@ def constant_answer_accuracy(train: list[dict], test: list[dict]) -> dict:
     return result
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe.data.records import load_split
     from socialnav_moe.proc import set_threads
 
     set_threads()
     result = action_accuracy(args.model, args.data, args.split, blank_images=args.blank_images,
-                             turns=args.turns, return_answers=True, history=args.history)
-    result["constant"] = constant_answer_accuracy(load_split(args.data, "train"),
-                                                  load_split(args.data, args.split))
+                             turns=args.turns, return_answers=True, history=args.history, cfg=ctx.cfg)
+    result["constant"] = constant_answer_accuracy(load_split(args.data, "train", ctx.cfg),
+                                                  load_split(args.data, args.split, ctx.cfg))
     text = json.dumps({k: v for k, v in result.items() if k != "answers"}, indent=2, sort_keys=True)
     if args.out:
         from socialnav_moe.io import write_json

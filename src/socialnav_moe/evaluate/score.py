@@ -16,8 +16,8 @@ moving forward at a moderate speed (``forward_*``). An answer without a directio
 ``stop`` (a controller given no usable command stays still) and one without a speed at
 ``moderate``; unparseable answers are never acceptable.
 
-BERTScore settings come from ``profiles.<p>.eval`` (defaults: the SSR scorer of
-``profiles.<p>.metrics``, i.e. the bundled MiniLM at ``ssr_layers``). The rescaling baseline is
+BERTScore settings come from ``profiles.<p>.eval`` (:class:`~socialnav_moe.settings.EvalSettings`;
+unset: the SSR scorer of ``profiles.<p>.metrics``, i.e. the bundled MiniLM at ``ssr_layers``). The rescaling baseline is
 ``bert_score``'s own file for models it ships one for (roberta-large, the paper profile), else
 the project's: the mean raw P/R/F of unrelated sentence pairs drawn with a fixed seed from the
 dialogues of generated scenes (:func:`project_baseline_texts`), so that every run of a profile
@@ -26,12 +26,14 @@ shares one baseline whatever its data.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import sys
 from pathlib import Path
 
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import Context, EvalSettings
 
 REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
                  "params_active", "fps", "fps_batched", "action_accuracy", "direction_accuracy", "speed_accuracy",
@@ -41,35 +43,32 @@ SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotat
                                        for k in SAFETY), "forward_acceptable_rate")
 EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system")
 FORWARD = ("move forward", "moderate")
-EVAL_DEFAULTS = {"sbert_model": "minilm", "rescale_with_baseline": True, "horizon_s": 2.0,
-                 "baseline_pairs": 2000}
 
 
-# ----------------------------------------------------------------------------- settings
-def eval_settings(cfg: dict | None, profile: str | None) -> dict:
-    """``profiles.<profile>.eval`` with defaults: BERTScore model/layer of the SSR scorer."""
-    p = cfg["profiles"][profile] if cfg and profile else {}
-    metrics, ev = p.get("metrics") or {}, p.get("eval") or {}
-    out = {**EVAL_DEFAULTS, **ev}
-    if "bertscore_model" not in ev:
-        out["bertscore_model"] = metrics.get("ssr_model", "minilm")
-        out.setdefault("bertscore_layers", metrics.get("ssr_layers", 6))
-    elif "bertscore_layers" not in ev:
-        from bert_score.utils import model2layers
+def eval_settings(ctx: Context | None) -> EvalSettings:
+    """The evaluation settings of the CLI's context; the defaults of
+    :class:`~socialnav_moe.settings.EvalSettings` without a config."""
+    return ctx.settings.eval if ctx is not None and ctx.settings is not None else EvalSettings()
 
-        if ev["bertscore_model"] not in model2layers:
-            raise InputError("config", f"no default layer for {ev['bertscore_model']!r}: set "
-                             "bertscore_layers", record=f"profiles.{profile}.eval")
-        out["bertscore_layers"] = model2layers[ev["bertscore_model"]]
-    return out
+
+def bertscore_layers(settings: EvalSettings) -> int:
+    """The BERTScore layer: the configured one, else bert_score's default layer of the model."""
+    if settings.bertscore_layers is not None:
+        return settings.bertscore_layers
+    from bert_score.utils import model2layers
+
+    if settings.bertscore_model not in model2layers:
+        raise InputError("config", f"no default layer for {settings.bertscore_model!r}: set "
+                         "bertscore_layers", record="eval")
+    return model2layers[settings.bertscore_model]
 
 
 # ----------------------------------------------------------------------------- predictions
 def read_predictions(path: str | Path) -> list[dict]:
     """Rows of a ``predictions.jsonl``, checked: one ``InputError`` naming the bad record."""
-    from socialnav_moe.data.snei import read_records
+    from socialnav_moe.io import read_jsonl
 
-    rows = read_records(path)
+    rows = read_jsonl(path, objects=False)
     if not rows:
         raise InputError(path, "no predictions")
     seen = set()
@@ -173,28 +172,27 @@ def _mean(values) -> float:
     return float(sum(values) / len(values)) if values else float("nan")
 
 
-def bertscore_metrics(preds: list[str], refs: list[str], settings: dict) -> dict:
+def bertscore_metrics(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     """Mean BERTScore P, R, F1 (rescaled when configured) and the settings used."""
     from socialnav_moe.evaluate.metrics import bertscore
 
-    model, layers = settings["bertscore_model"], int(settings["bertscore_layers"])
-    base = rescale_baseline(model, layers, int(settings["baseline_pairs"])) \
-        if settings["rescale_with_baseline"] else None
+    model, layers = settings.bertscore_model, bertscore_layers(settings)
+    base = rescale_baseline(model, layers, settings.baseline_pairs) if settings.rescale_with_baseline else None
     s = bertscore(preds, refs, model, layers, base)
     return {"bertscore_p": _mean(s["p"]), "bertscore_r": _mean(s["r"]), "bertscore_f1": _mean(s["f"]),
             "bertscore": {"model": model, "num_layers": layers, "baseline": base}}
 
 
-def sbert_metric(preds: list[str], refs: list[str], settings: dict) -> dict:
+def sbert_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     from socialnav_moe.evaluate.metrics import sbert_cos
 
-    return {"sbert_cos": _mean(sbert_cos(preds, refs, settings["sbert_model"]))}
+    return {"sbert_cos": _mean(sbert_cos(preds, refs, settings.sbert_model))}
 
 
-def sms_metric(preds: list[str], refs: list[str], settings: dict) -> dict:
+def sms_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     from socialnav_moe.evaluate.metrics import sms
 
-    return {"sms": _mean(sms(preds, refs, settings["sbert_model"]))}
+    return {"sms": _mean(sms(preds, refs, settings.sbert_model))}
 
 
 # ----------------------------------------------------------------------------- actions
@@ -275,7 +273,7 @@ def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
 
 
 # ----------------------------------------------------------------------------- all together
-def score_rows(rows: list[dict], settings: dict, *, recipe: str | None = None,
+def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None = None,
                seed: int | None = None, profile: str | None = None) -> dict:
     """``metrics.json`` of prediction rows (see the module docstring for the keys)."""
     from socialnav_moe.evaluate.actions import parse_action
@@ -292,18 +290,8 @@ def score_rows(rows: list[dict], settings: dict, *, recipe: str | None = None,
         out.update(metric(preds, refs, settings))
     out.update(action_metrics(parsed, [truth_action(r) for r in rows]))
     if synthetic(rows):
-        out.update(closed_loop_metrics(parsed, rows, float(settings["horizon_s"])))
+        out.update(closed_loop_metrics(parsed, rows, settings.horizon_s))
     return out
-
-
-def config_and_profile(args) -> tuple[dict | None, str, bool]:
-    """``(cfg, profile, track)``: the config (``--config``, else ./config.yaml if present), the
-    profile, and whether to log to MLflow (``--config`` or ``--profile`` given)."""
-    from socialnav_moe.evaluate.predict import load_config
-
-    cfg = load_config(args.config)
-    profile = args.profile or (cfg["profile"] if cfg else "tiny")
-    return cfg, profile, args.config is not None or args.profile is not None
 
 
 def log_metrics(metrics: dict, profile: str, params: dict) -> None:
@@ -324,26 +312,26 @@ def _summary(m: dict) -> str:
                      for k in keys if k in m)
 
 
-def main(args) -> int:
-    """``score``: predictions.jsonl -> metrics.json."""
+def main(args, ctx: Context) -> int:
+    """``score``: predictions.jsonl -> metrics.json (logged to MLflow when ``ctx.explicit``)."""
     from socialnav_moe.io import write_json
     from socialnav_moe.proc import quiet, set_threads
 
     set_threads()
     quiet()
-    cfg, profile, track = config_and_profile(args)
+    profile = ctx.profile
     rows = read_predictions(args.predictions)
-    metrics = score_rows(rows, eval_settings(cfg, profile), recipe=args.recipe, seed=args.seed,
-                         profile=profile)
+    metrics = score_rows(rows, eval_settings(ctx), recipe=args.recipe, seed=args.seed, profile=profile)
     write_json(args.out, metrics)
-    if track:
+    if ctx.explicit:
         log_metrics(metrics, profile, {"predictions": args.predictions, "rule": "score"})
     print(f"score: {_summary(metrics)} -> {args.out}", file=sys.stderr)
     return 0
 
 
-def evaluate_main(args) -> int:
-    """``evaluate``: predict then score in one process; DIR/predictions.jsonl, DIR/metrics.json."""
+def evaluate_main(args, ctx: Context) -> int:
+    """``evaluate``: predict then score in one process; DIR/predictions.jsonl, DIR/metrics.json
+    (logged to MLflow when ``ctx.explicit``)."""
     from socialnav_moe.evaluate import predict
     from socialnav_moe.io import write_json, write_jsonl
     from socialnav_moe.proc import Timer, quiet, set_threads
@@ -351,10 +339,9 @@ def evaluate_main(args) -> int:
     timer = Timer()
     set_threads()
     quiet()
-    cfg, profile, track = config_and_profile(args)
-    settings = eval_settings(cfg, profile)
+    profile, settings = ctx.profile, eval_settings(ctx)
     timer.mark("start")
-    rows = predict.run(args.model, args.data, cfg=cfg, **predict.predict_args(args))
+    rows = predict.run(args.model, args.data, cfg=ctx.cfg, **predict.predict_args(args))
     timer.mark("predict")
     metrics = score_rows(rows, settings, recipe=args.recipe, seed=args.seed, profile=profile)
     timer.mark("score")
@@ -362,9 +349,9 @@ def evaluate_main(args) -> int:
     write_jsonl(out / "predictions.jsonl", rows)
     write_json(out / "metrics.json", metrics)
     timer.mark("save")
-    if track:
+    if ctx.explicit:
         log_metrics(metrics, profile, {"model": args.model, "data": args.data, "turns": args.turns,
-                                       "cache": not args.no_cache, "eval": settings,
+                                       "cache": not args.no_cache, "eval": dataclasses.asdict(settings),
                                        "blank_images": args.blank_images})
     timer.report("evaluate")
     print(f"evaluate: {_summary(metrics)} -> {out}", file=sys.stderr)

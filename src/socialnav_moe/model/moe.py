@@ -220,28 +220,6 @@ def collect_aux_loss(model: nn.Module) -> torch.Tensor | None:
     return torch.stack(losses).sum() if losses else None
 
 
-def add_aux_loss_to_output(model: nn.Module):
-    """Register a forward hook adding :func:`collect_aux_loss` to ``output.loss`` in training mode.
-
-    For trainers that use the model's own loss (``labels`` given, e.g. TRL's SFTTrainer). Returns
-    the hook handle (``handle.remove()`` to undo). Not saved with the model.
-    """
-    def hook(module, args, output):
-        if module.training and getattr(output, "loss", None) is not None:
-            aux = collect_aux_loss(module)
-            if aux is not None:
-                output.loss = output.loss + aux.to(output.loss.dtype)
-        return output
-
-    return model.register_forward_hook(hook)
-
-
-def routing_by_layer(model: nn.Module) -> dict[int, torch.Tensor]:
-    """``{layer index: top-1 expert per token [B, T]}`` of the last forward pass."""
-    return {i: layer.mlp.last_routing for i, layer in enumerate(decoder_layers(model))
-            if isinstance(layer.mlp, MoEBlock) and layer.mlp.last_routing is not None}
-
-
 def _numel(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 

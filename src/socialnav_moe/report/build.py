@@ -139,13 +139,12 @@ def commit_text(limit: int = 10) -> str:
     return f"{tracking.git_commit()} (tracked files that differed: {', '.join(changed[:limit])}{more})"
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     import matplotlib
     matplotlib.use("Agg")
     from socialnav_moe import tracking
 
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
+    cfg, profile = ctx.cfg, ctx.profile
     out = Path(args.out)
     wanted = [t for spec in (args.tables or []) for t in spec.split(",") if t]
     inputs.selected_tables(cfg, wanted)  # unknown names fail here

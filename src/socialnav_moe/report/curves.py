@@ -22,10 +22,9 @@ Curves = dict[str, dict[str, list[tuple[int, float]]]]
 
 def stage_tags(recipe: Recipe) -> list[tuple[str, str]]:
     """(rule, recipe tag) of each training stage of ``recipe``, upstream first."""
-    sft = f"{recipe.backbone}/{recipe.sft_setting}"
-    stages = [("align", recipe.backbone), ("sft", sft)]
+    stages = [("align", recipe.backbone), ("sft", recipe.sft_tag)]
     if recipe.rft != "none":
-        stages.append(("rft", f"{sft}/{recipe.rft}"))
+        stages.append(("rft", recipe.rft_tag))
     return stages + [("moeft", recipe.slug)]
 
 

@@ -141,11 +141,9 @@ def build(original: Path, augmented: Path, out: Path, seed: int) -> None:
     augmentations_figure(original, splits["train"][0], out / "figures" / "augmentations.png", seed)
 
 
-def main(args) -> None:
+def main(args, ctx) -> None:
     import matplotlib
     matplotlib.use("Agg")
-    from socialnav_moe import config
 
-    cfg = config.load(args.config)
-    seed = config.profile_settings(cfg, args.profile)["augment"]["seed"]
+    seed = ctx.settings.augment.seed
     build(Path(args.original), Path(args.augmented), Path(args.out), seed)

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 from importlib import resources
 from pathlib import Path
 from typing import Iterable
 
 import yaml
 
-from socialnav_moe import config
+from socialnav_moe import config, io
 from socialnav_moe.config import Recipe
 from socialnav_moe.errors import InputError
 
@@ -39,7 +38,9 @@ def paper_results() -> dict:
 
 
 def seeds(cfg: dict, profile: str) -> list[int]:
-    return [int(s) for s in config.profile_settings(cfg, profile)["seeds"]]
+    from socialnav_moe.settings import profile_settings
+
+    return list(profile_settings(cfg, profile).seeds)
 
 
 def no_rft(recipe: Recipe) -> Recipe:
@@ -90,11 +91,14 @@ def required_inputs(cfg: dict, profile: str, out: str | Path,
     return list(dict.fromkeys(paths))
 
 
+MISSING = "missing input of the report (run the stage that writes it first)"
+
+
 def check_exists(paths: Iterable[Path]) -> None:
     """Raise one InputError naming the first missing file."""
     for p in paths:
         if not Path(p).is_file():
-            raise InputError(p, "missing input of the report (run the stage that writes it first)")
+            raise InputError(p, MISSING)
 
 
 def test_file(profile: str) -> Path:
@@ -106,33 +110,14 @@ def images_dir(profile: str) -> Path:
 
 
 def read_json(path: str | Path) -> dict:
-    path = Path(path)
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "missing input of the report (run the stage that writes it first)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"cannot read JSON: {exc}".splitlines()[0]) from None
+    obj = io.read_json(path, missing=MISSING)
     if not isinstance(obj, dict):
         raise InputError(path, "expected a JSON object")
     return obj
 
 
 def read_jsonl(path: str | Path) -> list[dict]:
-    path = Path(path)
-    rows = []
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise InputError(path, "missing input of the report (run the stage that writes it first)") from None
-    for i, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"bad JSON: {exc}", record=f"line {i}") from None
-    return rows
+    return io.read_jsonl(path, missing=MISSING)
 
 
 def load_runs(cfg: dict, profile: str, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict]]:

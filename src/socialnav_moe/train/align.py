@@ -25,11 +25,13 @@ Output: ``OUT`` is a model directory (``model.save``; ``model.load(OUT)`` restor
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 from socialnav_moe import config
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import ModelSettings
 from socialnav_moe.train.rows import caption_rows
 
 # Tower config fields the VLM's vision config must share with the pretrained tower.
@@ -67,29 +69,29 @@ def load_tower_into(model, path: str | Path) -> None:
         raise InputError(path, f"tower keys differ: {result}")
 
 
-def build_tiny(settings: dict, slm: str, vision: str, tokenizer_dir: str | Path,
+def build_tiny(settings: ModelSettings, slm: str, vision: str, tokenizer_dir: str | Path,
                tower: str | Path | None, seed: int):
     """``(model, processor)`` of a smoke/tiny profile, pretrained tower loaded when given."""
     from transformers import AutoTokenizer
 
     from socialnav_moe.model.build import build, make_processor
-    from socialnav_moe.train.common import image_mean_std, model_sizes
+    from socialnav_moe.train.common import image_mean_std
 
     tok_dir = Path(tokenizer_dir)
     if not (tok_dir / "tokenizer.json").is_file() and not (tok_dir / "tokenizer_config.json").is_file():
         raise InputError(tok_dir, "no tokenizer (run the tokenizer stage first)")
     tokenizer = AutoTokenizer.from_pretrained(str(tok_dir))
-    model = build(slm, vision, model_sizes(settings), tokenizer, seed=seed)
+    model = build(slm, vision, settings.sizes(), tokenizer, seed=seed)
     if tower is not None:
         load_tower_into(model, tower)
     mean, std = image_mean_std(vision)
     return model, make_processor(tokenizer, model.config, mean=mean, std=std)
 
 
-def build_paper(settings: dict, slm: str, vision: str, seed: int):
+def build_paper(settings: ModelSettings, slm: str, vision: str, seed: int):
     from socialnav_moe.model.build import build_pretrained
 
-    names = settings["model"]["checkpoints"]
+    names = settings.checkpoints
     return build_pretrained(names[slm], names[vision], seed=seed)
 
 
@@ -104,31 +106,30 @@ def set_trainable(model, train_lm: bool) -> None:
         unfreeze(model.lm_head)
 
 
-def main(args) -> int:
+def main(args, cli_ctx) -> int:
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, "align")
-    profile, seed = ctx.profile, ctx.seed
-    settings = config.profile_settings(ctx.cfg, profile)
+    ctx = common.stage_context(args, cli_ctx, "align")
+    profile, seed, model_settings = ctx.profile, ctx.seed, ctx.settings.model
     stage = ctx.stage_settings()
-    tiny = "text" in settings["model"]
+    tiny = model_settings.text is not None
     if tiny and (args.tokenizer is None or args.tower is None):
-        raise InputError(args.config, f"profile {profile!r} builds its models here: align needs "
+        raise InputError(cli_ctx.config_file, f"profile {profile!r} builds its models here: align needs "
                          "--tokenizer and --tower")
     if tiny:
-        model, processor = build_tiny(settings, args.slm, args.vision, args.tokenizer, args.tower, seed)
+        model, processor = build_tiny(model_settings, args.slm, args.vision, args.tokenizer, args.tower, seed)
     else:
-        model, processor = build_paper(settings, args.slm, args.vision, seed)
-    set_trainable(model, bool(stage["train_lm"]))
+        model, processor = build_paper(model_settings, args.slm, args.vision, seed)
+    set_trainable(model, stage.train_lm)
     counts = common.trainable_counts(model)
     ctx.timer.mark("start")
-    rows = caption_rows(args.corpus, stage["max_samples"])
+    rows = caption_rows(args.corpus, stage.max_samples)
     ctx.timer.mark("data")
-    params = {"stage": stage, "slm": args.slm, "vision": args.vision, "seed": seed,
+    params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "vision": args.vision, "seed": seed,
               "samples": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"tower": args.tower, "tokenizer": args.tokenizer, "corpus": args.corpus}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params,
-                                       recipe=f"{args.slm}-{args.vision}", out=args.out,
+                                       recipe=config.backbone(args.slm, args.vision), out=args.out,
                                        max_steps=args.max_steps)
     first, last = (losses[0][1], losses[-1][1]) if losses else (float("nan"), float("nan"))
     print(f"align {args.slm}-{args.vision}: {len(rows)} captions, {len(losses)} steps, loss "

@@ -25,37 +25,10 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from socialnav_moe import config
 from socialnav_moe.proc import Stopwatch, Timer, quiet, set_threads
+from socialnav_moe.settings import Context, ProfileSettings, StageSettings
 from socialnav_moe.train.rows import row_length, to_dataset
 from socialnav_moe.train.trainer import trainer_class, training_args
-
-STAGE_DEFAULTS = {"weight_decay": 0.0, "warmup_ratio": 0.03, "max_samples": None,
-                  "aux_loss_coef": 0.01, "renormalize": False, "train_lm": False,
-                  "gradient_checkpointing": False, "group_by_length": False}
-
-
-# ----------------------------------------------------------------------------- settings
-def stage_settings(cfg: dict, profile: str, stage: str) -> dict:
-    """``profiles.<profile>.train.<stage>`` with the defaults of :data:`STAGE_DEFAULTS` filled in."""
-    s = dict(config.profile_settings(cfg, profile)["train"][stage])
-    return {**STAGE_DEFAULTS, **s}
-
-
-def model_sizes(settings: dict) -> dict:
-    """The ``sizes`` argument of :func:`socialnav_moe.model.build` from a profile's ``model``."""
-    model = settings["model"]
-    if "text" not in model or "vision" not in model:
-        raise ValueError("this profile builds no tiny model (no model.text / model.vision)")
-    t, v = model["text"], model["vision"]
-    sizes = dict(hidden=t["hidden"], layers=t["layers"], heads=t["heads"],
-                 intermediate=t["intermediate"], max_positions=t["max_positions"],
-                 image_size=v["image_size"], patch=v["patch"], vision_hidden=v["hidden"],
-                 vision_layers=v["layers"], vision_heads=v["heads"],
-                 vision_intermediate=v["intermediate"])
-    if "kv_heads" in t:
-        sizes["kv_heads"] = t["kv_heads"]
-    return sizes
 
 
 def parse_bool(value: str | bool) -> bool:
@@ -171,7 +144,7 @@ def run_trainer(model, seed: int, prefix: str, build: Callable[[str], tuple], *,
     return trainer, logger, total
 
 
-def train(model, processor, rows: list[dict], settings: dict, seed: int, *, ml=None,
+def train(model, processor, rows: list[dict], settings: StageSettings, seed: int, *, ml=None,
           timer: Timer | None = None, max_steps: int | None = None) -> list[tuple[int, float]]:
     """Train ``model`` in place on ``rows`` with the stage ``settings``; return ``(step, loss)``.
 
@@ -188,7 +161,7 @@ def train(model, processor, rows: list[dict], settings: dict, seed: int, *, ml=N
         return trainer_class()(model=model, args=args, train_dataset=dataset,
                                processing_class=processor, callbacks=[logger],
                                lengths=([row_length(r) for r in rows]
-                                        if settings.get("group_by_length") else None)), logger
+                                        if settings.group_by_length else None)), logger
 
     _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build,
                                before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
@@ -211,13 +184,14 @@ class StageContext:
     stage: str       # the stage's name: MLflow rule, timing label, ``train.<stage>`` block
     cfg: dict        # the loaded config
     profile: str     # ``--profile``, else the config's ``profile``
+    settings: ProfileSettings
     seed: int
     threads: int     # torch threads (:func:`set_threads`)
     timer: Timer
 
-    def stage_settings(self) -> dict:
-        """``profiles.<profile>.train.<stage>`` with :data:`STAGE_DEFAULTS` (:func:`stage_settings`)."""
-        return stage_settings(self.cfg, self.profile, self.stage)
+    def stage_settings(self) -> StageSettings:
+        """``profiles.<profile>.train.<stage>`` of an SFT-style stage."""
+        return self.settings.stage(self.stage)
 
     def run(self, params: dict, recipe: str | None):
         """The stage's MLflow run (rule = the stage), tagged with the recipe and the seed."""
@@ -225,7 +199,7 @@ class StageContext:
 
         return tracking.run(self.stage, self.profile, params=params, recipe=recipe, seed=self.seed)
 
-    def train_and_save(self, model, processor, rows: list[dict], settings: dict, params: dict, *,
+    def train_and_save(self, model, processor, rows: list[dict], settings: StageSettings, params: dict, *,
                        recipe: str | None, out, max_steps: int | None = None
                        ) -> tuple[list[tuple[int, float]], dict[str, float]]:
         """In the stage's MLflow run: :func:`train`, save the model to ``out`` and report the
@@ -242,16 +216,14 @@ class StageContext:
         return losses, times
 
 
-def stage_context(args, stage: str, timer: Timer | None = None) -> StageContext:
+def stage_context(args, ctx: Context, stage: str, timer: Timer | None = None) -> StageContext:
     """The preamble of the ``align`` / ``sft`` / ``moeft`` / ``rft`` handlers.
 
     ``timer`` (default: a :class:`Timer` counting from the process start), torch threads from
-    ``$OMP_NUM_THREADS`` (:func:`set_threads`), no progress bars (:func:`quiet`), the config
-    ``args.config``, the profile ``args.profile`` (else the config's) and ``int(args.seed)``.
+    ``$OMP_NUM_THREADS`` (:func:`set_threads`), no progress bars (:func:`quiet`), the CLI's
+    config, profile and settings (``ctx``) and ``args.seed``.
     """
     timer = Timer() if timer is None else timer
     threads = set_threads()
     quiet()
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    return StageContext(stage, cfg, profile, int(args.seed), threads, timer)
+    return StageContext(stage, ctx.cfg, ctx.profile, ctx.settings, args.seed, threads, timer)

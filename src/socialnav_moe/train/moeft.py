@@ -15,6 +15,7 @@ identical logits.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from socialnav_moe.data.records import load_split
@@ -34,26 +35,27 @@ def set_trainable(model) -> int:
     return sum(p.numel() for b in blocks for p in b.parameters())
 
 
-def main(args) -> int:
+def main(args, cli_ctx) -> int:
     from socialnav_moe.model.io import load
     from socialnav_moe.model.moe import param_counts, upcycle
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, "moeft")
+    ctx = common.stage_context(args, cli_ctx, "moeft")
     stage = ctx.stage_settings()
     seed = ctx.seed
     if not 1 <= args.top_k <= args.experts:
-        raise InputError(args.config, f"--top-k {args.top_k} must be in 1..--experts {args.experts}")
+        raise InputError(cli_ctx.config_file, f"--top-k {args.top_k} must be in 1..--experts {args.experts}")
     model, processor = load(args.init)
-    upcycle(model, experts=args.experts, top_k=args.top_k, renormalize=bool(stage["renormalize"]),
-            layers="alternate", seed=seed, aux_loss_coef=float(stage["aux_loss_coef"]))
+    upcycle(model, experts=args.experts, top_k=args.top_k, renormalize=stage.renormalize,
+            layers="alternate", seed=seed, aux_loss_coef=stage.aux_loss_coef)
     set_trainable(model)
     counts = {**common.trainable_counts(model), **{f"params_{k}": v for k, v in param_counts(model).items()}}
     ctx.timer.mark("start")
     records = load_split(args.data, "train", ctx.cfg)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     ctx.timer.mark("data")
-    params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "experts": args.experts, "top_k": args.top_k,
+    params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,
+              "experts": args.experts, "top_k": args.top_k,
               "seed": seed, "records": len(records), "samples": len(rows), "threads": ctx.threads,
               **counts, "inputs": {"init": args.init, "data": args.data}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,

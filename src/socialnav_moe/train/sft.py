@@ -15,6 +15,7 @@ The projector and the language model are always trained; the vision tower is fro
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from socialnav_moe.data.records import load_split
@@ -29,11 +30,11 @@ def set_trainable(model, vision_frozen: bool) -> None:
         freeze(model.model.vision_tower)
 
 
-def main(args) -> int:
+def main(args, cli_ctx) -> int:
     from socialnav_moe.model.io import load
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, "sft")
+    ctx = common.stage_context(args, cli_ctx, "sft")
     stage = ctx.stage_settings()
     frozen = common.parse_bool(args.vision_frozen)
     model, processor = load(args.init)
@@ -43,7 +44,8 @@ def main(args) -> int:
     records = load_split(args.data, "train", ctx.cfg)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     ctx.timer.mark("data")
-    params = {"recipe": args.recipe, "stage": stage, "turns": args.turns, "vision_frozen": frozen, "seed": ctx.seed,
+    params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,
+              "vision_frozen": frozen, "seed": ctx.seed,
               "records": len(records), "samples": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,

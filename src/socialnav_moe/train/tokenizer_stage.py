@@ -9,32 +9,22 @@ stage: each published language model keeps its own tokenizer.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from socialnav_moe import config
+from socialnav_moe import config, io
 from socialnav_moe.errors import InputError
 
 
 def corpus_captions(corpus: str | Path) -> list[str]:
     """The captions of a pretraining corpus folder (``captions.jsonl``), in file order."""
     path = Path(corpus) / "captions.jsonl"
-    if not path.is_file():
-        raise InputError(path, "pretraining captions not found")
     out = []
-    with open(path, encoding="utf-8") as fh:
-        for n, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise InputError(path, f"malformed JSON line: {exc.msg}", record=f"line {n}") from None
-            cap = rec.get("caption") if isinstance(rec, dict) else None
-            if not isinstance(cap, str) or not cap.strip():
-                raise InputError(path, "record has no non-empty 'caption' string", record=f"line {n}")
-            out.append(cap)
+    for n, rec in io.read_jsonl_lines(path, missing="pretraining captions not found", objects=False):
+        cap = rec.get("caption") if isinstance(rec, dict) else None
+        if not isinstance(cap, str) or not cap.strip():
+            raise InputError(path, "record has no non-empty 'caption' string", record=f"line {n}")
+        out.append(cap)
     if not out:
         raise InputError(path, "no captions")
     return out
@@ -55,22 +45,20 @@ def training_texts(data_dir: str | Path, corpus: str | Path | None) -> list[str]
     return texts
 
 
-def main(args) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe import tracking
     from socialnav_moe.io import atomic_path
     from socialnav_moe.model.tokenizer import train_tokenizer
 
-    cfg = config.load(args.config)
-    profile = args.profile or cfg["profile"]
-    text = config.profile_settings(cfg, profile)["model"].get("text")
+    profile, text = ctx.profile, ctx.settings.model.text
     if text is None:
-        raise config.ConfigError(args.config, "this profile uses each checkpoint's own tokenizer "
+        raise config.ConfigError(ctx.config_file, "this profile uses each checkpoint's own tokenizer "
                                  "(no model.text settings)", record=f"profiles.{profile}.model")
     texts = training_texts(args.data, args.corpus)
-    params = {"vocab_size": int(text["vocab_size"]), "texts": len(texts),
+    params = {"vocab_size": text.vocab_size, "texts": len(texts),
               "inputs": {"data": args.data, "corpus": args.corpus}}
     with tracking.run("tokenizer", profile, params=params) as ml:
-        tok = train_tokenizer(texts, int(text["vocab_size"]))
+        tok = train_tokenizer(texts, text.vocab_size)
         with atomic_path(args.out, is_dir=True) as tmp:
             tok.save_pretrained(str(tmp))
         ml.log_metric("tokens", len(tok))

@@ -1,5 +1,5 @@
 """The TRL trainer of the SFT-style stages (``align``, ``sft``, ``moeft``): its arguments, the
-trainer class and its CPU loss. Re-exported by :mod:`socialnav_moe.train.common`.
+trainer class and its CPU loss.
 
 * **Trainer** (:func:`trainer_class`): TRL's ``SFTTrainer`` with ``assistant_only_loss=True``
   (the loss covers the assistant answers and their ``</s>`` only, through the chat template's
@@ -20,20 +20,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from socialnav_moe.settings import StageSettings
 
-def training_args(settings: dict, seed: int, output_dir: str | Path, max_steps: int | None = None):
+
+def training_args(settings: StageSettings, seed: int, output_dir: str | Path, max_steps: int | None = None):
     """``trl.SFTConfig`` of one stage (see the module docstring)."""
     import torch
     from trl import SFTConfig
 
     cuda = torch.cuda.is_available()
     bf16 = bool(cuda and torch.cuda.is_bf16_supported())
-    gc = bool(settings.get("gradient_checkpointing", False))
+    gc = settings.gradient_checkpointing
     kw = dict(
-        output_dir=str(output_dir), num_train_epochs=float(settings["epochs"]),
-        learning_rate=float(settings["lr"]), per_device_train_batch_size=int(settings["batch_size"]),
-        gradient_accumulation_steps=1, weight_decay=float(settings.get("weight_decay") or 0.0),
-        warmup_steps=float(settings.get("warmup_ratio") or 0.0), lr_scheduler_type="cosine",
+        output_dir=str(output_dir), num_train_epochs=settings.epochs,
+        learning_rate=settings.lr, per_device_train_batch_size=settings.batch_size,
+        gradient_accumulation_steps=1, weight_decay=settings.weight_decay,
+        warmup_steps=settings.warmup_ratio, lr_scheduler_type="cosine",
         optim="adamw_torch", max_grad_norm=1.0,
         bf16=bf16, fp16=False, use_cpu=not cuda,
         activation_checkpointing=gc,  # transformers >= 5.23 name of gradient checkpointing
@@ -41,12 +43,12 @@ def training_args(settings: dict, seed: int, output_dir: str | Path, max_steps: 
         max_length=None, assistant_only_loss=True, packing=False, padding_free=False,
         logging_strategy="steps", logging_steps=1, logging_first_step=True,
         save_strategy="no", eval_strategy="no", report_to=[], disable_tqdm=True,
-        seed=int(seed), data_seed=int(seed), dataloader_num_workers=0,
+        seed=seed, data_seed=seed, dataloader_num_workers=0,
         dataloader_pin_memory=False, dataloader_drop_last=False, push_to_hub=False,
         remove_unused_columns=False,  # rows carry exactly what the collator reads (to_dataset)
     )
     if max_steps is not None:
-        kw["max_steps"] = int(max_steps)
+        kw["max_steps"] = max_steps
     return SFTConfig(**kw)
 
 

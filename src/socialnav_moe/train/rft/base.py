@@ -1,14 +1,12 @@
 """Settings, prompts and shared trainer arguments of the RFT stage (:mod:`socialnav_moe.train.rft.stage`).
 
-* :func:`rft_settings` / :func:`metric_settings`: ``profiles.<p>.train.rft`` and
-  ``profiles.<p>.metrics`` with their defaults.
 * **Prompts** (:func:`rft_prompts`, :func:`select_prompts`, :func:`to_dataset`): the image and
   the dialogue up to the action question (or the action question alone), with the annotated
   action answer as ``reference``.
 * The ``TrainingArguments`` both RFT trainers share (:func:`_common_kwargs`) and the per-step
   log forwarding (:func:`_logger`).
 
-The public names are also importable from :mod:`socialnav_moe.train.rft.stage`.
+Settings: :class:`socialnav_moe.settings.RFTSettings` (``profiles.<p>.train.rft``).
 """
 
 from __future__ import annotations
@@ -17,17 +15,10 @@ import random
 from pathlib import Path
 from typing import Sequence
 
-from socialnav_moe import config
+from socialnav_moe.settings import RFTSettings
 
 METHODS = ("dpo", "grpo", "gspo")
 IMPORTANCE_LEVEL = {"grpo": "token", "gspo": "sequence"}
-RFT_DEFAULTS = {"steps_per_generation": 1, "max_prompts": None, "eval_samples": 4,
-                "eval_prompts": None, "dpo_batch_size": 4, "weight_decay": 0.0,
-                "epsilon_grpo": 0.2, "epsilon_gspo": 3.0e-4, "epsilon_high_gspo": None,
-                "kl_bias_correction": False,
-                "temperature": 1.0, "beta": 0.04, "dpo_beta": 0.1, "num_generations": 8,
-                "max_completion_length": 64}
-METRIC_DEFAULTS = {"ssr_model": "minilm", "ssr_layers": 6}
 # TRL's per-step log keys forwarded to MLflow (others, e.g. profiling, are left out).
 LOGGED_KEYS = (
     "loss", "grad_norm", "learning_rate", "reward", "reward_std", "kl", "entropy",
@@ -37,17 +28,6 @@ LOGGED_KEYS = (
     "rewards/chosen", "rewards/rejected", "rewards/accuracies", "rewards/margins",
     "logps/chosen", "logps/rejected", "mean_token_accuracy",
 )
-
-
-# ----------------------------------------------------------------------------- settings
-def rft_settings(cfg: dict, profile: str) -> dict:
-    """``profiles.<profile>.train.rft`` with :data:`RFT_DEFAULTS` filled in."""
-    return {**RFT_DEFAULTS, **config.profile_settings(cfg, profile)["train"]["rft"]}
-
-
-def metric_settings(cfg: dict, profile: str) -> dict:
-    """``profiles.<profile>.metrics`` (the SSR scorer) with :data:`METRIC_DEFAULTS` filled in."""
-    return {**METRIC_DEFAULTS, **(config.profile_settings(cfg, profile).get("metrics") or {})}
 
 
 # ----------------------------------------------------------------------------- prompts
@@ -83,7 +63,7 @@ def select_prompts(rows: list[dict], max_prompts: int | None, seed: int = 0) -> 
     """
     if max_prompts is None or max_prompts >= len(rows):
         return list(rows)
-    keep = sorted(random.Random(int(seed)).sample(range(len(rows)), int(max_prompts)))
+    keep = sorted(random.Random(seed).sample(range(len(rows)), max_prompts))
     return [rows[i] for i in keep]
 
 
@@ -107,17 +87,17 @@ def _device_kwargs() -> dict:
     return {"bf16": bool(cuda and torch.cuda.is_bf16_supported()), "fp16": False, "use_cpu": not cuda}
 
 
-def _common_kwargs(settings: dict, seed: int, output_dir, max_steps: int | None) -> dict:
-    kw = dict(output_dir=str(output_dir), num_train_epochs=float(settings["epochs"]),
-              learning_rate=float(settings["lr"]), gradient_accumulation_steps=1,
-              weight_decay=float(settings.get("weight_decay") or 0.0), lr_scheduler_type="constant",
+def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int | None) -> dict:
+    kw = dict(output_dir=str(output_dir), num_train_epochs=settings.epochs,
+              learning_rate=settings.lr, gradient_accumulation_steps=1,
+              weight_decay=settings.weight_decay, lr_scheduler_type="constant",
               optim="adamw_torch", max_grad_norm=1.0, logging_strategy="steps", logging_steps=1,
               logging_first_step=True, save_strategy="no", eval_strategy="no", report_to=[],
-              disable_tqdm=True, seed=int(seed), data_seed=int(seed), dataloader_num_workers=0,
+              disable_tqdm=True, seed=seed, data_seed=seed, dataloader_num_workers=0,
               dataloader_pin_memory=False, push_to_hub=False, remove_unused_columns=False,
               **_device_kwargs())
     if max_steps is not None:
-        kw["max_steps"] = int(max_steps)
+        kw["max_steps"] = max_steps
     return kw
 
 

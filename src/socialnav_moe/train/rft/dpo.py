@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Callable
 
 from socialnav_moe.proc import Stopwatch
+from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.common import metric_logger, run_trainer
-from socialnav_moe.train.rft.base import RFT_DEFAULTS, _common_kwargs, _logger, to_dataset
+from socialnav_moe.train.rft.base import _common_kwargs, _logger, to_dataset
 from socialnav_moe.train.rft.generate import generate
 
 
@@ -69,19 +70,18 @@ def build_dpo_pairs(model, processor, prompts: list[dict], references: list[str]
     return pairs, stats
 
 
-def dpo_config(settings: dict, *, seed: int = 0, output_dir: str | Path = "dpo-trainer",
+def dpo_config(settings: RFTSettings, *, seed: int = 0, output_dir: str | Path = "dpo-trainer",
                max_steps: int | None = None):
     """``trl.DPOConfig``: sigmoid loss, ``beta = dpo_beta``, RFT's lr and epochs."""
     from trl import DPOConfig
 
-    settings = {**RFT_DEFAULTS, **settings}
     return DPOConfig(**_common_kwargs(settings, seed, output_dir, max_steps),
-                     per_device_train_batch_size=int(settings["dpo_batch_size"]),
-                     beta=float(settings["dpo_beta"]), loss_type=["sigmoid"], max_length=None,
+                     per_device_train_batch_size=settings.dpo_batch_size,
+                     beta=settings.dpo_beta, loss_type=["sigmoid"], max_length=None,
                      precompute_ref_log_probs=False, disable_dropout=True)
 
 
-def train_dpo(model, processor, pairs: list[dict], settings: dict, seed: int, *, ml=None,
+def train_dpo(model, processor, pairs: list[dict], settings: RFTSettings, seed: int, *, ml=None,
               max_steps: int | None = None) -> dict:
     """DPO on ``pairs`` in place (reference: a frozen copy of the SFT policy)."""
     from trl import DPOTrainer

@@ -5,6 +5,7 @@ before and after training. The public names are also importable from
 
 from __future__ import annotations
 
+from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.rft.adapters import RewardAdapter
 
 
@@ -51,19 +52,19 @@ def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool 
     return out
 
 
-def mean_rewards(model, processor, rows: list[dict], reward: RewardAdapter, others: dict, settings: dict,
+def mean_rewards(model, processor, rows: list[dict], reward: RewardAdapter, others: dict, settings: RFTSettings,
                  seed: int) -> dict:
     """Mean rewards of the model on ``rows``: greedy answers under every reward in ``others``
     (name -> RewardAdapter, the run's included), and ``eval_samples`` sampled answers per row
     (the training temperature, seed ``seed``) under the run's reward."""
     refs = [r["reference"] for r in rows]
-    max_new = int(settings["max_completion_length"])
+    max_new = settings.max_completion_length
     greedy = [a[0] for a in generate(model, processor, rows, max_new_tokens=max_new)]
     result = {"greedy": {name: _mean(fn.score(greedy, refs)) for name, fn in others.items()}}
-    k = int(settings.get("eval_samples") or 0)
+    k = settings.eval_samples
     if k > 0:
         sampled = generate(model, processor, rows, n=k, do_sample=True,
-                           temperature=float(settings["temperature"]), max_new_tokens=max_new, seed=seed)
+                           temperature=settings.temperature, max_new_tokens=max_new, seed=seed)
         flat = [a for group in sampled for a in group]
         result["sampled"] = {reward.name: _mean(reward.score(flat, [g for g in refs for _ in range(k)]))}
         result["sampled_n"] = k

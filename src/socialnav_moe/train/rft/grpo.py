@@ -11,9 +11,10 @@ import copy
 from pathlib import Path
 
 from socialnav_moe.proc import Stopwatch
+from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.common import metric_logger, run_trainer
 from socialnav_moe.train.rft.adapters import RewardAdapter
-from socialnav_moe.train.rft.base import IMPORTANCE_LEVEL, RFT_DEFAULTS, _common_kwargs, _logger, to_dataset
+from socialnav_moe.train.rft.base import IMPORTANCE_LEVEL, _common_kwargs, _logger, to_dataset
 
 
 def _split(parts: dict[str, Stopwatch], total: Stopwatch, rest: str) -> tuple[dict, dict]:
@@ -25,7 +26,7 @@ def _split(parts: dict[str, Stopwatch], total: Stopwatch, rest: str) -> tuple[di
     return wall, cpu
 
 
-def grpo_config(method: str, settings: dict, *, seed: int = 0, output_dir: str | Path = "rft-trainer",
+def grpo_config(method: str, settings: RFTSettings, *, seed: int = 0, output_dir: str | Path = "rft-trainer",
                 max_steps: int | None = None):
     """``trl.GRPOConfig`` of GRPO (token-level ratio) or GSPO (sequence-level ratio, eq. 3).
 
@@ -40,25 +41,20 @@ def grpo_config(method: str, settings: dict, *, seed: int = 0, output_dir: str |
 
     if method not in IMPORTANCE_LEVEL:
         raise ValueError(f"GRPO-style method must be 'grpo' or 'gspo', got {method!r}")
-    settings = {**RFT_DEFAULTS, **settings}
-    beta = float(settings["beta"])
+    beta = settings.beta
     if beta <= 0:
         raise ValueError(f"rft.beta must be > 0 (the KL term of eq. 2), got {beta}")
-    g, bs = int(settings["num_generations"]), int(settings["batch_size"])
+    g, bs = settings.num_generations, settings.batch_size
     if bs % g:
         raise ValueError(f"rft.batch_size {bs} must be a multiple of num_generations {g}")
-    if method == "gspo":
-        eps = float(settings["epsilon_gspo"])
-        eps_high = eps if settings["epsilon_high_gspo"] is None else float(settings["epsilon_high_gspo"])
-    else:
-        eps = eps_high = float(settings["epsilon_grpo"])
+    eps, eps_high = settings.clip(method)
     return GRPOConfig(
         **_common_kwargs(settings, seed, output_dir, max_steps),
-        per_device_train_batch_size=bs, steps_per_generation=int(settings["steps_per_generation"]),
-        num_generations=g, num_iterations=1, max_completion_length=int(settings["max_completion_length"]),
-        temperature=float(settings["temperature"]), top_p=1.0, top_k=0,
+        per_device_train_batch_size=bs, steps_per_generation=settings.steps_per_generation,
+        num_generations=g, num_iterations=1, max_completion_length=settings.max_completion_length,
+        temperature=settings.temperature, top_p=1.0, top_k=0,
         beta=beta, epsilon=eps, epsilon_high=eps_high,
-        use_bias_correction_kl=bool(settings["kl_bias_correction"]),
+        use_bias_correction_kl=settings.kl_bias_correction,
         importance_sampling_level=IMPORTANCE_LEVEL[method], loss_type="grpo",
         scale_rewards="group", disable_dropout=True, shuffle_dataset=True,
         mask_truncated_completions=False, log_completions=False, pad_to_multiple_of=None,
@@ -111,7 +107,7 @@ def grpo_trainer_class():
     return _GRPO
 
 
-def train_grpo(model, processor, rows: list[dict], method: str, reward: RewardAdapter, settings: dict,
+def train_grpo(model, processor, rows: list[dict], method: str, reward: RewardAdapter, settings: RFTSettings,
                seed: int, *, ml=None, max_steps: int | None = None) -> dict:
     """GRPO / GSPO on ``rows`` in place; returns ``{"steps", "log", "times", "cpu"}``: the wall
     and CPU seconds of generation (sampling the groups), reward, the other rollout forwards

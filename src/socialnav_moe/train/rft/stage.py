@@ -31,7 +31,7 @@ every training dialogue (the next-step action the paper evaluates):
 
 Hyper-parameters: ``profiles.<p>.train.rft`` (paper profile: 3 epochs, lr 2e-6, G = 8, Sec.
 IV-A; the rest, which the paper does not give, from the GRPO / GSPO papers: beta 0.04, clip
-0.2 for token ratios and 3e-4 / 4e-4 for sequence ratios, temperature 1). The SSR scorer is
+0.2 for token ratios and 3e-4 for sequence ratios, symmetric as eq. 2 writes it, temperature 1). The SSR scorer is
 ``profiles.<p>.metrics.ssr_model`` at layer ``ssr_layers``.
 
 Output: ``OUT/model/`` (``model.load``), then ``OUT/rft.json``, each written atomically
@@ -45,15 +45,16 @@ seed) scored by the run's reward (DPO: SSR). One MLflow run (rule ``rft``) with 
 as parameters and, per step, TRL's logged metrics (reward mean and std, KL, clip fractions,
 completion length, loss, ...).
 
-Layout: this module is the CLI handler (:func:`main`, :func:`add_arguments`); the settings and
-prompts are in :mod:`~socialnav_moe.train.rft.base`, the rewards in
+Layout: this module is the CLI handler (:func:`main`); the prompts are in
+:mod:`~socialnav_moe.train.rft.base`, the settings in :class:`socialnav_moe.settings.RFTSettings`, the rewards in
 :mod:`~socialnav_moe.train.rft.adapters`, generation and the before/after rewards in
 :mod:`~socialnav_moe.train.rft.generate`, GRPO / GSPO in :mod:`~socialnav_moe.train.rft.grpo`
-and DPO in :mod:`~socialnav_moe.train.rft.dpo`. Their public names are re-exported here.
+and DPO in :mod:`~socialnav_moe.train.rft.dpo`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -61,33 +62,32 @@ from pathlib import Path
 from socialnav_moe.data.records import load_split
 from socialnav_moe.proc import PhaseTimer
 from socialnav_moe.train.rft.adapters import RewardAdapter
-from socialnav_moe.train.rft.base import METHODS, metric_settings, rft_prompts, rft_settings, select_prompts
+from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
 from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
 from socialnav_moe.train.rft.generate import mean_rewards
 from socialnav_moe.train.rft.grpo import grpo_trainer_class, train_grpo
 
 
 # ----------------------------------------------------------------------------- CLI
-def main(args) -> int:
+def main(args, cli_ctx) -> int:
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import atomic_path
     from socialnav_moe.model.io import load, save
     from socialnav_moe.train import common
 
     # the timer also keeps the process CPU seconds of every phase
-    ctx = common.stage_context(args, "rft", timer=PhaseTimer())
-    timer, cfg, profile, seed = ctx.timer, ctx.cfg, ctx.profile, ctx.seed
+    ctx = common.stage_context(args, cli_ctx, "rft", timer=PhaseTimer())
+    timer, cfg, seed = ctx.timer, ctx.cfg, ctx.seed
     method, reward_name = args.method, getattr(args, "reward", None)
     if reward_name in ("none", ""):
         reward_name = None
     if method not in METHODS:
-        raise InputError(args.config, f"--method must be one of {METHODS}, got {method!r}")
+        raise InputError(cli_ctx.config_file, f"--method must be one of {METHODS}, got {method!r}")
     if method == "dpo" and reward_name is not None:
-        raise InputError(args.config, f"--method dpo takes no --reward (got {reward_name!r})")
+        raise InputError(cli_ctx.config_file, f"--method dpo takes no --reward (got {reward_name!r})")
     if method != "dpo" and reward_name is None:
-        raise InputError(args.config, f"--method {method} needs --reward hard|char|ssr")
-    settings = rft_settings(cfg, profile)
-    metrics = metric_settings(cfg, profile)
+        raise InputError(cli_ctx.config_file, f"--method {method} needs --reward hard|char|ssr")
+    settings, metrics = ctx.settings.rft, ctx.settings.metrics
     model, processor = load(args.init)
     common.unfreeze(model)
     frozen = common.parse_bool(getattr(args, "vision_frozen", True))
@@ -98,11 +98,11 @@ def main(args) -> int:
 
     records = load_split(args.data, "train", cfg)
     rows = select_prompts(rft_prompts(records, args.turns, Path(args.data) / "images"),
-                          settings["max_prompts"], seed)
-    eval_rows = rows if settings.get("eval_prompts") is None else rows[:int(settings["eval_prompts"])]
+                          settings.max_prompts, seed)
+    eval_rows = rows if settings.eval_prompts is None else rows[:settings.eval_prompts]
     timer.mark("data")
 
-    scorer_kw = {"ssr_model": str(metrics["ssr_model"]), "ssr_layers": int(metrics["ssr_layers"])}
+    scorer_kw = {"ssr_model": metrics.ssr_model, "ssr_layers": metrics.ssr_layers}
     rewards = {name: RewardAdapter(name, **scorer_kw) for name in ("hard", "char", "ssr")}
     rewards["ssr"].score(["warm up"], ["warm up"])  # load the SSR scorer outside the timed phases
     reward = rewards[reward_name or "ssr"]
@@ -113,22 +113,23 @@ def main(args) -> int:
     timer.mark("start")
 
     slug = method if reward_name is None else f"{method}-{reward_name}"
-    params = {"recipe": args.recipe, "method": method, "reward": reward_name, "stage": settings,
-              "metrics": metrics, "turns": args.turns, "vision_frozen": frozen, "seed": seed,
+    params = {"recipe": args.recipe, "method": method, "reward": reward_name, "stage": dataclasses.asdict(settings),
+              "metrics": dataclasses.asdict(metrics), "turns": args.turns, "vision_frozen": frozen, "seed": seed,
               "records": len(records), "prompts": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
     result = {"method": method, "reward": reward_name, "rft": slug, "turns": args.turns, "seed": seed,
               "vision_frozen": frozen, "prompts": len(rows), "eval_prompts": len(eval_rows),
-              "settings": settings, "metrics": metrics, "recipe": args.recipe}
+              "settings": dataclasses.asdict(settings), "metrics": dataclasses.asdict(metrics),
+              "recipe": args.recipe}
     with ctx.run(params, args.recipe) as ml:
         timer.mark("start")
         before = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
         timer.mark("eval_before")
         if method == "dpo":
             pairs, stats = build_dpo_pairs(
-                model, processor, rows, [r["reference"] for r in rows], int(settings["num_generations"]),
-                rewards["ssr"].kwargs["scorer"], temperature=float(settings["temperature"]),
-                max_new_tokens=int(settings["max_completion_length"]), seed=seed)
+                model, processor, rows, [r["reference"] for r in rows], settings.num_generations,
+                rewards["ssr"].kwargs["scorer"], temperature=settings.temperature,
+                max_new_tokens=settings.max_completion_length, seed=seed)
             result["dpo_pairs"] = {k: stats[k] for k in ("built", "skipped", "samples")}
             ml.log_metrics({"dpo_pairs_built": stats["built"], "dpo_pairs_skipped": stats["skipped"]})
             out = train_dpo(model, processor, pairs, settings, seed, ml=ml, max_steps=args.max_steps)
@@ -167,37 +168,3 @@ def main(args) -> int:
           file=sys.stderr)
     return 0
 
-
-def add_arguments(p) -> None:
-    """The ``rft`` subcommand's arguments (the same lines as in ``cli.py``)."""
-    p.add_argument("--config", default="config.yaml", help="config file (default: config.yaml)")
-    p.add_argument("--profile", default=None, help="profile (default: the config's `profile`)")
-    p.add_argument("--init", required=True, help="model folder to start from (SFT output)")
-    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
-    p.add_argument("--turns", default="multi", choices=["multi", "single"],
-                   help="multi: image + ground-truth dialogue up to the action question; "
-                        "single: the action question alone")
-    p.add_argument("--method", required=True, choices=["dpo", "grpo", "gspo"])
-    p.add_argument("--reward", default=None, choices=["hard", "char", "ssr", "none"],
-                   help="GRPO/GSPO reward: hard (eq. 6), char (eq. 7), ssr (eq. 10); none for dpo")
-    p.add_argument("--vision-frozen", default="true", choices=["true", "false"],
-                   help="true: keep the vision tower frozen (default); false: train it too")
-    p.add_argument("--seed", type=int, required=True, help="random seed")
-    p.add_argument("--out", required=True, help="output folder: model/ and rft.json")
-    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="stop after this many optimiser steps (tests, profiling)")
-
-
-if __name__ == "__main__":  # python -m socialnav_moe.train.rft.stage ... (same as python -m socialnav_moe rft)
-    import argparse
-
-    from socialnav_moe.errors import InputError
-
-    parser = argparse.ArgumentParser(prog="socialnav_moe.train.rft.stage", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    try:
-        sys.exit(main(parser.parse_args()))
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)

@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from socialnav_moe import io
 from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
 from socialnav_moe.errors import InputError
 
@@ -34,17 +34,10 @@ def load_corpus(folder: str | Path, image_size: int | None = None) -> Corpus:
         raise InputError(npy, f"images are {images.shape[1]}x{images.shape[2]}, the profile's "
                               f"tower takes {image_size}x{image_size}")
     captions, actions = [], []
-    try:
-        lines = jsonl.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(jsonl, f"cannot read captions: {exc}".splitlines()[0]) from None
-    for i, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
+    for i, rec in io.read_jsonl_lines(jsonl, missing="captions not found", objects=False):
         try:
-            rec = json.loads(line)
             cap = rec["caption"]
-        except (json.JSONDecodeError, KeyError, TypeError):
+        except (KeyError, TypeError):
             raise InputError(jsonl, "expected a JSON object with a \"caption\"",
                              record=f"line {i}") from None
         if not isinstance(cap, str) or not cap.strip():

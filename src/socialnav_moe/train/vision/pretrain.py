@@ -45,6 +45,7 @@ public names are re-exported here.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -56,8 +57,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from socialnav_moe import config, io
+from socialnav_moe import io
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import PretrainVisionSettings, VisionSizes
 from socialnav_moe.train.vision.caption_encoder import CaptionEncoder, build_vocab, encode_captions
 from socialnav_moe.train.vision.corpus import load_corpus
 from socialnav_moe.train.vision.losses import (
@@ -124,7 +126,7 @@ def _batches(n: int, batch_size: int, steps: int, seed: int):
         pos += batch_size
 
 
-def pretrain(vision: str, vcfg: dict, pv: dict, images: np.ndarray, captions: Sequence[str],
+def pretrain(vision: str, vcfg: VisionSizes, pv: PretrainVisionSettings, images: np.ndarray, captions: Sequence[str],
              *, log=sys.stderr) -> PretrainResult:
     """Pretrain a tower on ``images`` (uint8 N x H x W x 3) and their ``captions``.
 
@@ -137,26 +139,26 @@ def pretrain(vision: str, vcfg: dict, pv: dict, images: np.ndarray, captions: Se
     n = len(images)
     if n < 2 or n != len(captions):
         raise ValueError(f"need >= 2 images with one caption each, got {n} and {len(captions)}")
-    steps, seed = int(pv["steps"]), int(pv["seed"])
-    batch_size = min(int(pv["batch_size"]), n)
+    steps, seed = pv.steps, pv.seed
+    batch_size = min(pv.batch_size, n)
     vocab = build_vocab(captions)
     ids = torch.from_numpy(encode_captions(captions, vocab))
 
     tower = build_tower(vision, vcfg, seed)
-    model = ContrastivePair(vision, tower, len(vocab), ids.shape[1], int(pv["caption_hidden"]))
+    model = ContrastivePair(vision, tower, len(vocab), ids.shape[1], pv.caption_hidden)
     model.train()
     decay = [p for p in model.parameters() if p.ndim >= 2]
     no_decay = [p for p in model.parameters() if p.ndim < 2]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": float(pv["weight_decay"])},
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": pv.weight_decay},
                              {"params": no_decay, "weight_decay": 0.0}],
-                            lr=float(pv["lr"]), betas=(0.9, 0.98), eps=1e-6)
+                            lr=pv.lr, betas=(0.9, 0.98), eps=1e-6)
 
     losses: list[tuple[int, float]] = []
     every = max(1, steps // 10)
     t0, c0 = time.perf_counter(), time.process_time()
     for step, idx in enumerate(_batches(n, batch_size, steps, seed)):
         for group in opt.param_groups:
-            group["lr"] = lr_at(step, steps, float(pv["lr"]))
+            group["lr"] = lr_at(step, steps, pv.lr)
         batch_ids = ids[idx]
         batch_ids = batch_ids[:, : int((batch_ids != 0).sum(1).max())]  # trim common padding
         loss = model(normalize_images(images[idx], vision), batch_ids)
@@ -218,20 +220,19 @@ def log_losses(ml, losses, every: int = 1) -> None:
         client.log_batch(run.info.run_id, metrics=metrics[i:i + 1000])
 
 
-def main(args) -> int:
-    cfg = config.load(args.config)
-    s = config.profile_settings(cfg, args.profile)
-    vcfg, pv = s["model"].get("vision"), s.get("pretrain_vision")
+def main(args, ctx) -> int:
+    cfg = ctx.cfg
+    vcfg, pv = ctx.settings.model.vision, ctx.settings.pretrain_vision
     if vcfg is None or pv is None:
-        raise InputError(args.config, "pretrain-vision needs model.vision and pretrain_vision "
-                                      "(smoke/tiny profiles; the paper profile uses checkpoints)",
-                         record=f"profiles.{args.profile or cfg['profile']}")
-    size = int(vcfg["image_size"])
+        raise InputError(ctx.config_file, "pretrain-vision needs model.vision and pretrain_vision "
+                                          "(smoke/tiny profiles; the paper profile uses checkpoints)",
+                         record=f"profiles.{ctx.profile}")
+    size = vcfg.image_size
     corpus = load_corpus(args.corpus, size)
     train = load_probe_split(args.data, "train", size, cfg)
     test = load_probe_split(args.data, "test", size, cfg)
     result = pretrain(args.vision, vcfg, pv, corpus.images, corpus.captions)
-    random_tower = build_tower(args.vision, vcfg, int(pv["seed"])).eval()
+    random_tower = build_tower(args.vision, vcfg, pv.seed).eval()
     t0 = time.perf_counter()
     probe = probe_report(result.tower, random_tower, args.vision, train, test,
                          corpus=corpus_probe_splits(corpus))
@@ -239,7 +240,7 @@ def main(args) -> int:
     report = write_outputs(args.out, result, probe)
     from socialnav_moe import tracking
 
-    with tracking.run("pretrain_vision", args.profile or cfg["profile"], params={**pv, "vision": args.vision},
+    with tracking.run("pretrain_vision", ctx.profile, params={**dataclasses.asdict(pv), "vision": args.vision},
                       recipe=args.vision) as ml:
         ml.log_metrics({k: float(v) for k, v in report.items()
                         if isinstance(v, (int, float)) and not isinstance(v, bool)})

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from socialnav_moe.settings import VisionSizes
+
 VISIONS = ("siglip", "clip")
 
 # The image normalisation of each encoder family: uint8 -> [0, 1] -> (x - mean) / std.
@@ -39,17 +41,17 @@ def normalize_images(images, vision: str) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------- tower
-def tower_config(vision: str, vcfg: dict):
+def tower_config(vision: str, vcfg: VisionSizes):
     """transformers vision config of the tiny tower from the profile's ``model.vision``."""
     from transformers import CLIPVisionConfig, SiglipVisionConfig
 
-    kw = dict(hidden_size=int(vcfg["hidden"]), intermediate_size=int(vcfg["intermediate"]),
-              num_hidden_layers=int(vcfg["layers"]), num_attention_heads=int(vcfg["heads"]),
-              num_channels=3, image_size=int(vcfg["image_size"]), patch_size=int(vcfg["patch"]))
+    kw = dict(hidden_size=vcfg.hidden, intermediate_size=vcfg.intermediate,
+              num_hidden_layers=vcfg.layers, num_attention_heads=vcfg.heads,
+              num_channels=3, image_size=vcfg.image_size, patch_size=vcfg.patch)
     if vision == "siglip":
         return SiglipVisionConfig(**kw)
     if vision == "clip":
-        return CLIPVisionConfig(projection_dim=int(vcfg["hidden"]), **kw)
+        return CLIPVisionConfig(projection_dim=vcfg.hidden, **kw)
     raise ValueError(f"unknown vision tower {vision!r}; expected one of {VISIONS}")
 
 
@@ -74,7 +76,7 @@ def sincos_2d(grid: int, dim: int) -> torch.Tensor:
     return torch.cat([rows, cols], dim=-1).reshape(grid * grid, dim).to(torch.float32)
 
 
-def build_tower(vision: str, vcfg: dict, seed: int) -> nn.Module:
+def build_tower(vision: str, vcfg: VisionSizes, seed: int) -> nn.Module:
     """A freshly initialised tower; the same ``seed`` gives the same weights.
 
     The (learnable) position embeddings start from :func:`sincos_2d` instead of small random
@@ -85,7 +87,7 @@ def build_tower(vision: str, vcfg: dict, seed: int) -> nn.Module:
     torch.manual_seed(seed)
     tower = _tower_class(vision)(tower_config(vision, vcfg))
     emb = tower.get_submodule("embeddings").position_embedding.weight
-    grid = int(vcfg["image_size"]) // int(vcfg["patch"])
+    grid = vcfg.image_size // vcfg.patch
     with torch.no_grad():
         emb.zero_()
         emb[-grid * grid:] = sincos_2d(grid, emb.shape[1])

@@ -1,0 +1,299 @@
+"""Typed settings: one frozen dataclass per settings block of ``config.yaml``, built once from the
+validated config (:func:`profile_settings`), with the defaults of the optional keys here and
+nowhere else (the schema checks types and ranges; it holds no defaults).
+
+As litgpt's ``TrainArgs`` and TRL's configs: a stage reads ``settings.sft.lr``, never
+``float(cfg["profiles"][p]["train"]["sft"]["lr"])``. ``profiles.<p>``'s blocks map to:
+
+* ``data`` -> :class:`SyntheticData` or :class:`SneiData` (``source``), ``augment`` ->
+  :class:`AugmentSettings`;
+* ``model`` -> :class:`ModelSettings` (tiny sizes, or the paper's checkpoints);
+* ``pretrain_vision`` -> :class:`PretrainVisionSettings` (smoke/tiny);
+* ``train.align`` / ``train.sft`` / ``train.moeft`` -> :class:`StageSettings`, ``train.rft`` ->
+  :class:`RFTSettings`;
+* ``metrics`` -> :class:`MetricSettings` (the SSR reward's scorer), ``eval`` ->
+  :class:`EvalSettings` (its BERTScore falls back to the SSR scorer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+
+def _build(cls, block: Mapping[str, Any] | None):
+    """``cls(**block)``: the schema has validated the keys and their types."""
+    return cls(**dict(block or {}))
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticData:
+    """The generated SNEI-like set (smoke/tiny)."""
+
+    source: str
+    n_train: int
+    n_test: int
+    image_size: int
+    pretrain_scenes: int
+    seed: int
+    annotator: str = "sampled"  # drawn among the acceptable actions; "preferred": the planner's choice
+
+
+@dataclasses.dataclass(frozen=True)
+class SneiFiles:
+    annotations: str
+    images: str
+    n_test: int
+    split_seed: int
+    test_ids: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class SneiData:
+    """Real SNEI (paper profile): the annotation file, the images and the test split."""
+
+    source: str
+    snei: SneiFiles
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "SneiData":
+        return cls(source=d["source"], snei=_build(SneiFiles, d["snei"]))
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentSettings:
+    seed: int
+    copies: int
+
+
+@dataclasses.dataclass(frozen=True)
+class VisionSizes:
+    image_size: int
+    patch: int
+    hidden: int
+    layers: int
+    heads: int
+    intermediate: int
+
+
+@dataclasses.dataclass(frozen=True)
+class TextSizes:
+    hidden: int
+    layers: int
+    heads: int
+    intermediate: int
+    vocab_size: int
+    max_positions: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSettings:
+    """Tiny models built from configs (``vision`` and ``text``) or published ``checkpoints``."""
+
+    vision: VisionSizes | None = None
+    text: TextSizes | None = None
+    checkpoints: Mapping[str, str] | None = None
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "ModelSettings":
+        return cls(vision=_build(VisionSizes, d["vision"]) if "vision" in d else None,
+                   text=_build(TextSizes, d["text"]) if "text" in d else None,
+                   checkpoints=dict(d["checkpoints"]) if "checkpoints" in d else None)
+
+    def sizes(self) -> dict[str, int]:
+        """The ``sizes`` argument of :func:`socialnav_moe.model.build.build`."""
+        if self.text is None or self.vision is None:
+            raise ValueError("this profile builds no tiny model (no model.text / model.vision)")
+        t, v = self.text, self.vision
+        return dict(hidden=t.hidden, layers=t.layers, heads=t.heads, intermediate=t.intermediate,
+                    max_positions=t.max_positions, image_size=v.image_size, patch=v.patch,
+                    vision_hidden=v.hidden, vision_layers=v.layers, vision_heads=v.heads,
+                    vision_intermediate=v.intermediate)
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainVisionSettings:
+    steps: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    caption_hidden: int
+    seed: int
+
+
+@dataclasses.dataclass(frozen=True)
+class StageSettings:
+    """An SFT-style stage (``train.align``, ``train.sft``, ``train.moeft``)."""
+
+    epochs: float
+    lr: float
+    batch_size: int
+    weight_decay: float = 0.0
+    warmup_ratio: float = 0.03          # LLaVA's linear warm-up
+    max_samples: int | None = None      # align: the first N corpus captions
+    aux_loss_coef: float = 0.01         # moeft: the load-balancing loss (Switch / GShard)
+    renormalize: bool = False           # moeft: renormalise the top-k weights (eq. 12 as written: no)
+    train_lm: bool = False              # align: also train the language model (tiny LMs)
+    corpus: str | None = None           # align on real data: a LLaVA-format caption set
+    gradient_checkpointing: bool = False
+    group_by_length: bool = False       # batches of similar length (less padding)
+
+
+@dataclasses.dataclass(frozen=True)
+class RFTSettings:
+    """``train.rft``: GRPO / GSPO (TRL's GRPOTrainer) and DPO."""
+
+    epochs: float
+    lr: float
+    batch_size: int                     # completions per optimiser step (a multiple of G)
+    num_generations: int = 8            # the group size G (the paper's 8)
+    beta: float = 0.04                  # KL coefficient of eq. 2
+    temperature: float = 1.0
+    max_completion_length: int = 64
+    steps_per_generation: int = 1       # optimiser steps per rollout batch
+    epsilon_grpo: float = 0.2           # clip of token-level ratios
+    epsilon_gspo: float = 3.0e-4        # clip (1-e, 1+e) of sequence-level ratios (eq. 2)
+    epsilon_high_gspo: float | None = None  # an asymmetric upper bound (the GSPO paper's runs: 4e-4)
+    kl_bias_correction: bool = False    # TRL's importance-weighted k3 instead of eq. 5's plain k3
+    max_prompts: int | None = None      # a fixed subset of the training prompts
+    eval_prompts: int | None = None     # prompts of the before/after reward (None: the held-out ones)
+    eval_samples: int = 4               # sampled answers per prompt, before/after
+    weight_decay: float = 0.0
+    dpo_beta: float = 0.1               # DPO's own default; the paper gives none
+    dpo_batch_size: int = 4
+
+    def clip(self, method: str) -> tuple[float, float]:
+        """``(epsilon_low, epsilon_high)`` of eq. 2 for ``grpo`` or ``gspo``."""
+        if method == "gspo":
+            high = self.epsilon_gspo if self.epsilon_high_gspo is None else self.epsilon_high_gspo
+            return self.epsilon_gspo, high
+        return self.epsilon_grpo, self.epsilon_grpo
+
+
+@dataclasses.dataclass(frozen=True)
+class MetricSettings:
+    """The SSR reward's BERTScore scorer (``minilm`` = the bundled all-MiniLM-L6-v2)."""
+
+    ssr_model: str = "minilm"
+    ssr_layers: int = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """The evaluation's metrics: BERTScore (model, layer, rescaling), SBERT and SMS vectors, the
+    closed-loop horizon. Unset, BERTScore uses the SSR scorer (:func:`eval_settings`)."""
+
+    bertscore_model: str = "minilm"
+    bertscore_layers: int | None = 6    # None: bert_score's layer for the model
+    rescale_with_baseline: bool = True  # bert_score's baseline file, else the project's
+    baseline_pairs: int = 2000          # the project's baseline: unrelated sentence pairs
+    sbert_model: str = "minilm"
+    horizon_s: float = 2.0
+
+
+def eval_settings(block: Mapping | None, metrics: MetricSettings) -> EvalSettings:
+    """``profiles.<p>.eval``; BERTScore falls back to the SSR scorer of ``metrics`` (its layer
+    too), a named model without a layer to bert_score's layer for it (None here)."""
+    block = dict(block or {})
+    if "bertscore_model" not in block:
+        block.update(bertscore_model=metrics.ssr_model,
+                     bertscore_layers=block.get("bertscore_layers", metrics.ssr_layers))
+    else:
+        block.setdefault("bertscore_layers", None)
+    return EvalSettings(**block)
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineSettings:
+    """One ``baselines:`` entry: an OpenAI-compatible chat-completions model (the key is read
+    from the environment variable ``api_key_env``, never stored)."""
+
+    name: str | None
+    base_url: str
+    model: str
+    api_key_env: str
+    max_tokens: int = 256
+    timeout_s: float = 60.0
+    params_total: float | None = None   # an estimate, for the efficiency table
+
+
+@dataclasses.dataclass(frozen=True)
+class ProfileSettings:
+    """Every settings block of one profile, typed."""
+
+    name: str
+    seeds: tuple[int, ...]
+    data: SyntheticData | SneiData
+    augment: AugmentSettings
+    model: ModelSettings
+    pretrain_vision: PretrainVisionSettings | None
+    align: StageSettings
+    sft: StageSettings
+    moeft: StageSettings
+    rft: RFTSettings
+    metrics: MetricSettings
+    eval: EvalSettings
+
+    @property
+    def synthetic(self) -> bool:
+        return self.data.source == "synthetic"
+
+    def stage(self, name: str) -> StageSettings:
+        """The settings of the SFT-style stage ``align``, ``sft`` or ``moeft``."""
+        if name not in ("align", "sft", "moeft"):
+            raise ValueError(f"no SFT-style stage {name!r}")
+        return getattr(self, name)
+
+
+def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
+    """:class:`ProfileSettings` of a validated ``profiles.<name>`` block."""
+    data = p["data"]
+    metrics = _build(MetricSettings, p.get("metrics"))
+    train = p["train"]
+    return ProfileSettings(
+        name=name, seeds=tuple(p["seeds"]),
+        data=SneiData.from_dict(data) if data["source"] == "snei" else _build(SyntheticData, data),
+        augment=_build(AugmentSettings, p["augment"]), model=ModelSettings.from_dict(p["model"]),
+        pretrain_vision=_build(PretrainVisionSettings, p["pretrain_vision"]) if "pretrain_vision" in p else None,
+        align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
+        moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
+        metrics=metrics, eval=eval_settings(p.get("eval"), metrics))
+
+
+def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:
+    """The typed settings of ``profile`` (default: the config's ``profile``) of a validated config."""
+    name = profile or cfg["profile"]
+    return from_profile_block(name, cfg["profiles"][name])
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What the CLI resolves once for a subcommand: the config file, the validated config, the
+    profile and its typed settings. ``cfg``, ``profile`` and ``settings`` are None where an
+    optional config was not found (the stage then uses the defaults of this module);
+    ``explicit``: ``--config`` or ``--profile`` was given on the command line."""
+
+    config_file: str | None
+    cfg: dict | None
+    profile: str | None
+    settings: ProfileSettings | None
+    explicit: bool = False
+
+
+def load_context(config_file: str | None, profile: str | None, *, required: bool = True,
+                 explicit: bool = False) -> Context:
+    """The :class:`Context` of ``config_file`` (default: ./config.yaml) and ``profile`` (default:
+    the config's). Without a config file: an error if ``required``, else an empty context."""
+    from pathlib import Path
+
+    from socialnav_moe import config
+
+    path = config_file or "config.yaml"
+    if config_file is None and not required and not Path(path).is_file():
+        return Context(None, None, profile, None, explicit)
+    cfg = config.load(path)
+    name = profile or cfg["profile"]
+    if name not in cfg["profiles"]:
+        raise config.ConfigError(path, f"no profile {name!r} (one of {', '.join(cfg['profiles'])})",
+                                 record="profile")
+    return Context(str(path), cfg, name, profile_settings(cfg, name), explicit)

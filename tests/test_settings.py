@@ -1,0 +1,79 @@
+"""Typed settings: every profile of config.yaml builds, defaults live in the dataclasses only,
+the evaluation falls back to the SSR scorer, and the CLI resolves config and profile once."""
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import yaml
+
+from socialnav_moe import cli, config
+from socialnav_moe import settings as S
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config.yaml"
+
+
+@pytest.mark.parametrize("profile", ["smoke", "tiny", "paper"])
+def test_every_profile_builds_typed_settings(profile):
+    s = S.profile_settings(config.load(CONFIG), profile)
+    assert s.name == profile and s.seeds and all(isinstance(x, int) for x in s.seeds)
+    assert isinstance(s.sft, S.StageSettings) and isinstance(s.rft, S.RFTSettings)
+    assert s.rft.clip("gspo")[0] == s.rft.clip("gspo")[1]       # eq. 2: symmetric by default
+    assert s.synthetic == (profile != "paper")
+    if s.synthetic:
+        assert s.model.sizes()["image_size"] == s.data.image_size
+    else:
+        assert s.model.checkpoints["phi"] == "microsoft/phi-2" and s.pretrain_vision is None
+
+
+def test_the_schema_holds_no_defaults():
+    """Defaults in one place: the dataclasses of settings.py."""
+    text = (ROOT / "src" / "socialnav_moe" / "config.schema.yaml").read_text()
+    assert "default" not in yaml.safe_load(text) and "(default" not in text and "# default" not in text
+
+
+def test_unset_keys_take_the_dataclass_defaults():
+    cfg = config.load(CONFIG)
+    block = cfg["profiles"]["tiny"]
+    s = S.from_profile_block("tiny", {**block, "train": {**block["train"], "sft": {"epochs": 1, "lr": 0.1, "batch_size": 2}}})
+    assert s.sft == S.StageSettings(epochs=1, lr=0.1, batch_size=2)
+    assert s.sft.warmup_ratio == 0.03 and s.sft.group_by_length is False
+
+
+def test_eval_falls_back_to_the_ssr_scorer():
+    ssr = S.MetricSettings("bert-base-uncased", 9)
+    assert (S.eval_settings(None, ssr).bertscore_model, S.eval_settings(None, ssr).bertscore_layers) == \
+        ("bert-base-uncased", 9)
+    named = S.eval_settings({"bertscore_model": "roberta-large"}, ssr)
+    assert named.bertscore_layers is None                        # bert_score's layer for the model
+    assert S.eval_settings({"horizon_s": 3.0}, ssr).horizon_s == 3.0
+
+
+def test_settings_are_frozen():
+    s = S.profile_settings(config.load(CONFIG), "smoke")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.sft.lr = 1.0
+
+
+def test_context_resolves_config_and_profile_once(tmp_path, monkeypatch):
+    ctx = S.load_context(str(CONFIG), "smoke")
+    assert (ctx.profile, ctx.settings.name, ctx.cfg["profile"]) == ("smoke", "smoke", "tiny")
+    assert S.load_context(str(CONFIG), None).profile == "tiny"      # the config's profile
+    monkeypatch.chdir(tmp_path)
+    empty = S.load_context(None, None, required=False)
+    assert empty.cfg is None and empty.settings is None and empty.profile is None
+    with pytest.raises(config.ConfigError, match="cannot read config"):
+        S.load_context(None, None, required=True)
+    bad = tmp_path / "bad.yaml"
+    cfg = yaml.safe_load(CONFIG.read_text())
+    bad.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(config.ConfigError, match="no profile 'huge'"):
+        S.load_context(str(bad), "huge")
+
+
+def test_a_training_stage_without_a_config_is_one_error_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["augment", "--src", "a", "--out", "b"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: config.yaml") and "cannot read config" in err[0]
