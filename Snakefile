@@ -1,4 +1,4 @@
-# SocialNav-MoE reproduction: every stage of the paper as a rule (DESIGN.md).
+# SocialNav-MoE reproduction: every stage of the paper as a rule (docs/architecture.md).
 #   snakemake --cores 2 reports/all                       # the whole report, default profile
 #   snakemake --cores 2 --config profile=smoke reports/all
 import sys

@@ -8,24 +8,26 @@ import pytest
 
 from socialnav_moe import config
 from socialnav_moe.data import conversations as C
+from socialnav_moe.data import planner as PL
 from socialnav_moe.data import render as R
+from socialnav_moe.data import scene_model as SM
 from socialnav_moe.data import scenes as S
 
 
 def scene(*people, obstacles=(), setting="walkway", half_width=2.5):
-    return S.Scene(setting, half_width, "day", 0.0, tuple(people), tuple(obstacles))
+    return SM.Scene(setting, half_width, "day", 0.0, tuple(people), tuple(obstacles))
 
 
 def annotated(sc, n=40):
-    return [S.plan(sc, np.random.default_rng(i))[0] for i in range(n)]
+    return [PL.plan(sc, np.random.default_rng(i))[0] for i in range(n)]
 
 
-GROUP_AHEAD = scene(S.Pedestrian(-0.4, 3.0, "right", group=0),
-                    S.Pedestrian(0.4, 3.0, "left", group=0))
+GROUP_AHEAD = scene(SM.Pedestrian(-0.4, 3.0, "right", group=0),
+                    SM.Pedestrian(0.4, 3.0, "left", group=0))
 CLEAR = scene()
-CROSSING = scene(S.Pedestrian(-1.0, 2.2, "right", 1.2))
-ONCOMING = scene(S.Pedestrian(0.0, 5.0, "toward", 1.2))
-STANDING = scene(S.Pedestrian(0.0, 1.6, "toward"))
+CROSSING = scene(SM.Pedestrian(-1.0, 2.2, "right", 1.2))
+ONCOMING = scene(SM.Pedestrian(0.0, 5.0, "toward", 1.2))
+STANDING = scene(SM.Pedestrian(0.0, 1.6, "toward"))
 
 
 @pytest.fixture(scope="module")
@@ -34,31 +36,31 @@ def sampled():
     for i in range(600):
         rng = np.random.default_rng(np.random.SeedSequence(11, spawn_key=(i,)))
         sc = S.sample_scene(rng)
-        action, norms = S.plan(sc, rng)
+        action, norms = PL.plan(sc, rng)
         out.append((sc, action, norms, rng))
     return out
 
 
 # ----------------------------------------------------------------------------- planner
 def test_group_ahead_is_not_cut_through():
-    assert not any(d == "move forward" for d, _ in S.acceptable_actions(GROUP_AHEAD))
+    assert not any(d == "move forward" for d, _ in PL.acceptable_actions(GROUP_AHEAD))
     assert all(d != "move forward" for d, _ in annotated(GROUP_AHEAD))
-    assert "group_no_cut" in S.plan(GROUP_AHEAD, np.random.default_rng(0))[1]
+    assert "group_no_cut" in PL.plan(GROUP_AHEAD, np.random.default_rng(0))[1]
 
 
 def test_clear_path_keeps_moving_forward():
     assert {a for a in annotated(CLEAR)} <= {("move forward", "moderate"), ("move forward", "fast")}
-    assert S.plan(CLEAR, np.random.default_rng(0))[1] == ["clear_path"]
+    assert PL.plan(CLEAR, np.random.default_rng(0))[1] == ["clear_path"]
 
 
 def test_yields_to_a_crossing_person():
     assert all(d == "stop" or s == "slow" for d, s in annotated(CROSSING))
-    assert S.analyse(CROSSING).preferred == ("stop", "slow")
-    assert "yield_crossing" in S.analyse(CROSSING).norms
+    assert PL.analyse(CROSSING).preferred == ("stop", "slow")
+    assert "yield_crossing" in PL.analyse(CROSSING).norms
 
 
 def test_passes_an_oncoming_person_on_the_right():
-    a = S.analyse(ONCOMING)
+    a = PL.analyse(ONCOMING)
     assert any(d in ("slight right", "turn right") for d, _ in a.acceptable)
     assert a.preferred[0] != "slight left"
     assert not any(d in ("slight left", "turn left") for d, _ in a.acceptable)
@@ -67,43 +69,43 @@ def test_passes_an_oncoming_person_on_the_right():
 
 def test_annotated_action_is_always_acceptable(sampled):
     for sc, action, norms, _ in sampled:
-        assert action in S.acceptable_actions(sc)
-        assert norms and set(norms) <= set(S.NORMS)
-        assert action[0] in S.DIRECTIONS and action[1] in S.SPEEDS
+        assert action in PL.acceptable_actions(sc)
+        assert norms and set(norms) <= set(SM.NORMS)
+        assert action[0] in SM.DIRECTIONS and action[1] in SM.SPEEDS
 
 
 def test_situations_and_actions_are_balanced(sampled):
     directions = collections.Counter(a[0] for _, a, _, _ in sampled)
     speeds = collections.Counter(a[1] for _, a, _, _ in sampled)
     n = len(sampled)
-    assert set(directions) == set(S.DIRECTIONS) and set(speeds) == set(S.SPEEDS)
+    assert set(directions) == set(SM.DIRECTIONS) and set(speeds) == set(SM.SPEEDS)
     assert max(directions.values()) <= 0.35 * n
     assert max(collections.Counter(a for _, a, _, _ in sampled).values()) <= 0.35 * n
     assert min(speeds.values()) >= 0.1 * n
     assert set(sc.situation for sc, *_ in sampled) == set(S.SITUATIONS)
-    assert all(len(sc.pedestrians) <= S.MAX_PEOPLE for sc, *_ in sampled)
+    assert all(len(sc.pedestrians) <= SM.MAX_PEOPLE for sc, *_ in sampled)
 
 
 def test_scene_round_trips_through_json(sampled):
     for sc, *_ in sampled[:50]:
-        assert S.Scene.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
+        assert SM.Scene.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc
 
 
 # ----------------------------------------------------------------------------- simulator
 def test_forward_into_a_standing_person_is_unsafe_and_stop_is_not():
-    forward = S.simulate(STANDING, ("move forward", "fast"))
+    forward = SM.simulate(STANDING, ("move forward", "fast"))
     assert forward["collision"] and forward["intrusion"]
-    assert not any(S.simulate(STANDING, ("stop", "slow")).values())
+    assert not any(SM.simulate(STANDING, ("stop", "slow")).values())
 
 
 def test_walking_through_a_group_cuts_it():
-    assert S.simulate(GROUP_AHEAD, ("move forward", "fast"), horizon_s=3.0)["group_cut"]
-    assert not S.simulate(GROUP_AHEAD, ("turn right", "slow"), horizon_s=3.0)["group_cut"]
+    assert SM.simulate(GROUP_AHEAD, ("move forward", "fast"), horizon_s=3.0)["group_cut"]
+    assert not SM.simulate(GROUP_AHEAD, ("turn right", "slow"), horizon_s=3.0)["group_cut"]
 
 
 def test_annotated_actions_are_safer_than_always_forward(sampled):
     busy = [(sc, a) for sc, a, _, _ in sampled if sc.situation != "clear"]
-    unsafe = lambda sc, a: any(S.simulate(sc, a).values())
+    unsafe = lambda sc, a: any(SM.simulate(sc, a).values())
     planner = sum(unsafe(sc, a) for sc, a in busy)
     forward = sum(unsafe(sc, ("move forward", "moderate")) for sc, _ in busy)
     assert planner < 0.2 * forward
@@ -117,21 +119,21 @@ def test_render_shape_and_type(sampled, size):
 
 
 def test_facing_left_and_right_look_different():
-    left = R.render(scene(S.Pedestrian(0.0, 2.5, "left", 1.0)), 64)
-    right = R.render(scene(S.Pedestrian(0.0, 2.5, "right", 1.0)), 64)
+    left = R.render(scene(SM.Pedestrian(0.0, 2.5, "left", 1.0)), 64)
+    right = R.render(scene(SM.Pedestrian(0.0, 2.5, "right", 1.0)), 64)
     assert np.abs(left.astype(int) - right.astype(int)).sum() > 500
 
 
 def test_walking_and_standing_look_different():
-    walking = R.render(scene(S.Pedestrian(0.0, 2.5, "toward", 1.2)), 64)
-    standing = R.render(scene(S.Pedestrian(0.0, 2.5, "toward")), 64)
+    walking = R.render(scene(SM.Pedestrian(0.0, 2.5, "toward", 1.2)), 64)
+    standing = R.render(scene(SM.Pedestrian(0.0, 2.5, "toward")), 64)
     assert (walking != standing).any(axis=-1).sum() > 10
 
 
 def test_nearer_person_covers_more_pixels():
     empty = R.render(CLEAR, 64)
     def covered(y):
-        return (R.render(scene(S.Pedestrian(0.0, y, "toward")), 64) != empty).any(axis=-1).sum()
+        return (R.render(scene(SM.Pedestrian(0.0, y, "toward")), 64) != empty).any(axis=-1).sum()
     assert covered(2.0) > 2 * covered(5.0) > 0
 
 
@@ -160,9 +162,9 @@ def test_dialogue_layout(sampled, action_regex):
         assert action[0] in answer and action[1] in answer.replace(".", " ").split()
 
 
-@pytest.mark.parametrize("direction", S.DIRECTIONS)
+@pytest.mark.parametrize("direction", SM.DIRECTIONS)
 def test_action_sentence_names_direction_and_speed(direction):
-    speeds = ["slow"] if direction == "stop" else S.SPEEDS
+    speeds = ["slow"] if direction == "stop" else SM.SPEEDS
     for speed in speeds:
         texts = {C.action_sentence((direction, speed), np.random.default_rng(i)) for i in range(30)}
         assert len(texts) > 3
@@ -183,15 +185,15 @@ def test_wording_varies_and_caption_is_shorter(sampled):
 
 def test_preferred_annotator_is_the_planners_choice_and_keeps_the_wording():
     sc = GROUP_AHEAD
-    a = S.analyse(sc)
+    a = PL.analyse(sc)
     assert len(a.acceptable) > 1  # so the sampled annotator has a choice to make
-    picks = {S.annotate(a, np.random.default_rng(i), "preferred") for i in range(30)}
+    picks = {PL.annotate(a, np.random.default_rng(i), "preferred") for i in range(30)}
     assert picks == {a.preferred}
-    sampled = {S.annotate(a, np.random.default_rng(i), "sampled") for i in range(200)}
+    sampled = {PL.annotate(a, np.random.default_rng(i), "sampled") for i in range(200)}
     assert a.preferred in sampled and len(sampled) > 1
     # both draw one number, so whatever is drawn next is the same
     r1, r2 = np.random.default_rng(7), np.random.default_rng(7)
-    S.annotate(a, r1, "preferred"), S.annotate(a, r2, "sampled")
+    PL.annotate(a, r1, "preferred"), PL.annotate(a, r2, "sampled")
     assert r1.random() == r2.random()
     with pytest.raises(ValueError):
-        S.annotate(a, r1, "majority")
+        PL.annotate(a, r1, "majority")

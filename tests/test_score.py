@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import load_split  # noqa: E402
-from socialnav_moe.data.scenes import Pedestrian, Scene  # noqa: E402
+from socialnav_moe.data.scene_model import Pedestrian, Scene  # noqa: E402
 from socialnav_moe.evaluate import score as S  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
 from socialnav_moe.settings import EvalSettings, profile_settings  # noqa: E402

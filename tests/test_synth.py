@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from socialnav_moe import cli
-from socialnav_moe.data import render, scenes, synth
+from socialnav_moe.data import render, synth
+from socialnav_moe.data.scene_model import NORMS, Scene
 from socialnav_moe.settings import SyntheticData
 
 SETTINGS = SyntheticData(source="synthetic", n_train=6, n_test=3, image_size=32, pretrain_scenes=40, seed=5)
@@ -52,8 +53,8 @@ def test_record_layout_and_meta(generated):
         assert meta["turn_kinds"] == ["perception", "prediction", "reasoning", "action",
                                       "explanation"]
         action = [meta["action"]["direction"], meta["action"]["speed"]]
-        assert action in meta["acceptable"] and set(meta["norms"]) <= set(scenes.NORMS)
-        sc = scenes.Scene.from_dict(meta["scene"])
+        assert action in meta["acceptable"] and set(meta["norms"]) <= set(NORMS)
+        sc = Scene.from_dict(meta["scene"])
         with Image.open(data / "images" / rec["image"]) as img:     # the image shows the scene
             assert np.array_equal(np.asarray(img), render.render(sc, 32))
 

@@ -1,6 +1,6 @@
 """Load and validate config.yaml; resolve recipes (the paper's ablations) into output paths.
 
-A *recipe* fixes every choice of one trained model (DESIGN.md): the language model, the vision
+A *recipe* fixes every choice of one trained model (docs/architecture.md): the language model, the vision
 encoder and whether it is frozen, single- or multi-turn, original or augmented data, the RFT
 method and reward, and the MoE size. Each ablation row is an override of the final recipe.
 """
@@ -200,7 +200,7 @@ def data_dir(profile: str, dataset: str) -> Path:
 
 
 def run_dir(profile: str, recipe: Recipe, seed: int) -> Path:
-    """The final stage's folder of a recipe and seed (DESIGN.md path scheme)."""
+    """The final stage's folder of a recipe and seed (the path scheme of docs/architecture.md)."""
     return (results_root(profile) / recipe.backbone / recipe.sft_setting / f"seed{seed}" / "sft"
             / recipe.rft / recipe.moe_slug)
 

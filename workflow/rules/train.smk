@@ -1,5 +1,5 @@
 # Training: foundation stages once per profile (tokenizer, vision pretraining, Step I
-# alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (DESIGN.md).
+# alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (docs/architecture.md).
 
 RUN = "results/{profile}/{slm}-{vision}/{frozen}-{turns}-{dataset}/seed{seed}/sft"
 

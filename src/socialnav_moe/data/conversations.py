@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from socialnav_moe.data.scenes import Pedestrian, Scene, free_space
+from socialnav_moe.data.planner import free_space
+from socialnav_moe.data.scene_model import Pedestrian, Scene
 
 TURN_KINDS = ("perception", "prediction", "reasoning", "action", "explanation")
 

@@ -4,7 +4,7 @@ The planner reads only the scene state. It rolls every moving direction out for 
 (pedestrians keep their velocity), rules out directions that break a social norm, picks the
 speeds the situation allows, and keeps only the actions that `simulate` finds safe.
 
-Public names are also importable from :mod:`socialnav_moe.data.scenes`.
+
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from socialnav_moe.data.scenes import Obstacle, Pedestrian, Scene
+from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
 
 CAM_HEIGHT, HORIZON, CEILING, FAR = 1.0, 0.4, 2.6, 16.0
 # brightness, (r, g, b) tint

@@ -7,7 +7,7 @@ members sharing a ``group`` id), static obstacles (axis-aligned boxes) and a lig
 
 :func:`simulate` executes one (direction, speed) action; :func:`clearances` is the same
 geometry for many actions at once (the planner's rollouts, :mod:`socialnav_moe.data.planner`).
-The public names are also importable from :mod:`socialnav_moe.data.scenes`.
+
 """
 
 from __future__ import annotations

@@ -2,56 +2,25 @@
 
 This module samples scenes (:func:`sample_scene`). The scene model (frame, pedestrians,
 obstacles, groups) and the simulator live in :mod:`socialnav_moe.data.scene_model`, the social
-planner in :mod:`socialnav_moe.data.planner`; their public names are re-exported here, so
-``socialnav_moe.data.scenes.<name>`` keeps working for every one of them.
+planner in :mod:`socialnav_moe.data.planner`; import their names from there.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-# Re-exported: the scene model and simulator, and the planner (see the module docstring).
-from socialnav_moe.data.planner import Analysis, acceptable_actions, analyse, annotate, free_space, plan
 from socialnav_moe.data.scene_model import (
-    DIRECTIONS,
-    DT,
     FACINGS,
     GROUP_SHAPES,
-    HEADING_CHANGE,
     LIGHTINGS,
-    LOOKAHEAD_GAP,
-    LOOKAHEAD_S,
     MAX_PEOPLE,
-    MOVES,
     N_SHIRTS,
-    NORMS,
     OBSTACLE_KINDS,
-    PERSON_RADIUS,
-    PERSONAL_SPACE,
-    ROBOT_RADIUS,
-    SAFETY_S,
     SETTINGS,
-    SPEED_MPS,
-    SPEEDS,
-    TURN_S,
-    Clearance,
     Obstacle,
     Pedestrian,
     Scene,
-    clearances,
-    robot_paths,
-    simulate,
 )
-
-__all__ = [
-    "DIRECTIONS", "SPEEDS", "MOVES", "NORMS", "HEADING_CHANGE", "SPEED_MPS", "TURN_S",
-    "ROBOT_RADIUS", "PERSON_RADIUS", "PERSONAL_SPACE", "LOOKAHEAD_S", "DT", "LOOKAHEAD_GAP",
-    "SAFETY_S", "FACINGS", "LIGHTINGS", "SETTINGS", "OBSTACLE_KINDS", "N_SHIRTS", "MAX_PEOPLE",
-    "GROUP_SHAPES", "Pedestrian", "Obstacle", "Scene", "Clearance", "robot_paths", "clearances",
-    "simulate", "Analysis", "free_space", "analyse", "acceptable_actions", "annotate", "plan",
-    "SITUATIONS", "sample_scene",
-]
-
 
 # ----------------------------------------------------------------------------- sampling
 SITUATIONS = {"clear": 0.14, "following": 0.11, "oncoming": 0.18, "crossing": 0.13,

@@ -20,8 +20,8 @@ Social-LLaVA follows); ``"user"``/``"assistant"`` or ``"system"`` turns are reje
 ``id`` is accepted and turned into a string. Normalised records keep only ``id``, ``image``,
 ``conversations`` (``from``/``value`` of each turn) and ``meta``; other top-level keys are dropped.
 
-The ``import-snei`` stage (:func:`import_main`, :func:`split_records`) lives in
-:mod:`socialnav_moe.data.snei_import` and is re-exported here.
+The ``import-snei`` stage (``import_main``, ``split_records``) lives in
+:mod:`socialnav_moe.data.snei_import`.
 """
 
 from __future__ import annotations

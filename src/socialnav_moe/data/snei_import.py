@@ -1,8 +1,7 @@
 """``import-snei``: import the real SNEI (LLaVA-format annotations + image folder) and split it.
 
 The records are read and validated by :func:`socialnav_moe.data.snei.load_dataset`; the test set
-is the listed ``test_ids`` or ``n_test`` images drawn with ``split_seed``. The public names are
-also importable from :mod:`socialnav_moe.data.snei`.
+is the listed ``test_ids`` or ``n_test`` images drawn with ``split_seed``.
 """
 
 from __future__ import annotations

@@ -27,6 +27,8 @@ from PIL import Image
 
 from socialnav_moe import io
 from socialnav_moe.data import conversations, render, scenes
+from socialnav_moe.data.planner import analyse, annotate
+from socialnav_moe.data.scene_model import Scene
 from socialnav_moe.settings import Context, SyntheticData
 
 FINETUNE, PRETRAIN = 0, 1      # spawn-key streams
@@ -39,13 +41,13 @@ def scene_rng(seed: int, stream: int, index: int, attempt: int = 0) -> np.random
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def scene_key(scene: scenes.Scene) -> str:
+def scene_key(scene: Scene) -> str:
     """Equal for equal scenes (the dataclass repr names every field)."""
     return repr(scene)
 
 
 def draw_scene(seed: int, stream: int, index: int,
-               taken: set[str] | frozenset[str]) -> tuple[scenes.Scene, np.random.Generator]:
+               taken: set[str] | frozenset[str]) -> tuple[Scene, np.random.Generator]:
     """The scene of one index (and its rng, to go on drawing from), avoiding ``taken`` scenes."""
     for attempt in itertools.count():
         rng = scene_rng(seed, stream, index, attempt)
@@ -58,11 +60,11 @@ def _action(a: tuple[str, str]) -> dict:
     return {"direction": a[0], "speed": a[1]}
 
 
-def finetune_record(scene: scenes.Scene, rng: np.random.Generator, rid: str,
+def finetune_record(scene: Scene, rng: np.random.Generator, rid: str,
                     annotator: str = "sampled") -> dict:
     """One LLaVA-layout record with its meta (the scene state is never shown to the model)."""
-    analysis = scenes.analyse(scene)
-    action = scenes.annotate(analysis, rng, annotator)
+    analysis = analyse(scene)
+    action = annotate(analysis, rng, annotator)
     turns, kinds = conversations.dialogue(scene, action, analysis.norms, rng)
     return {"id": rid, "image": f"{rid}.png", "conversations": turns,
             "meta": {"turn_kinds": kinds, "action": _action(action),
@@ -98,10 +100,10 @@ def pretrain_chunk(job: tuple) -> list[dict]:
     captions = []
     for i in range(start, stop):
         scene, rng = draw_scene(seed, PRETRAIN, i, taken)
-        analysis = scenes.analyse(scene)
+        analysis = analyse(scene)
         captions.append({"id": f"pre-{i:0{width}d}",
                          "caption": conversations.caption(scene, rng),
-                         "action": _action(scenes.annotate(analysis, rng, who)),
+                         "action": _action(annotate(analysis, rng, who)),
                          "acceptable": [list(a) for a in analysis.acceptable]})
         images[i] = render.render(scene, size)
     images.flush()

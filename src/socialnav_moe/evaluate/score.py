@@ -10,7 +10,7 @@ the action turn in the batched evaluation (a throughput). Action scores (the act
 of answers that name no complete action (``unparseable_rate``). On synthetic data (records with
 ``meta.scene``): the share of predicted actions the social planner accepts (``acceptable_rate``)
 and a closed-loop check: the action is executed for ``horizon_s`` seconds in the scene model
-(:func:`socialnav_moe.data.scenes.simulate`), giving collision, personal-space intrusion and
+(:func:`socialnav_moe.data.scene_model.simulate`), giving collision, personal-space intrusion and
 group-cut rates, beside the same rates of the annotated action (``annotated_*``) and of always
 moving forward at a moderate speed (``forward_*``). An answer without a direction is executed as
 ``stop`` (a controller given no usable command stays still) and one without a speed at
@@ -32,6 +32,7 @@ import math
 import sys
 from pathlib import Path
 
+from socialnav_moe.data.planner import plan
 from socialnav_moe.errors import InputError
 from socialnav_moe.settings import Context, EvalSettings
 
@@ -106,7 +107,7 @@ def _row_problem(row: dict, seen: set) -> str | None:
 
 
 def _scene(meta: dict):
-    from socialnav_moe.data.scenes import Scene
+    from socialnav_moe.data.scene_model import Scene
 
     return Scene.from_dict(meta["scene"])
 
@@ -129,7 +130,7 @@ def project_baseline_texts(n_scenes: int = 30, seed: int = 4242) -> tuple[str, .
     out: list[str] = []
     for _ in range(n_scenes):
         scene = scenes.sample_scene(rng)
-        action, norms = scenes.plan(scene, rng)
+        action, norms = plan(scene, rng)
         turns, _ = conversations.dialogue(scene, action, norms, rng)
         for turn in turns[1::2]:
             out += [s.strip() for s in _SENTENCE.findall(turn["value"]) if s.strip()]
@@ -230,7 +231,7 @@ def acceptable_rate(parsed: list[tuple], rows: list[dict]) -> float:
 def safety_rates(actions: list[tuple[str, str]], rows: list[dict], horizon_s: float,
                  prefix: str = "") -> dict:
     """Collision, intrusion and group-cut rates of executing ``actions`` in the rows' scenes."""
-    from socialnav_moe.data.scenes import simulate
+    from socialnav_moe.data.scene_model import simulate
 
     outcomes = [simulate(_scene(r["meta"]), a, horizon_s=horizon_s) for a, r in zip(actions, rows)]
     return {f"{prefix}{k}_rate": _mean(o[k] for o in outcomes) for k in SAFETY}

@@ -4,7 +4,7 @@ Reads the results tree of a profile (:mod:`socialnav_moe.report.inputs` lists th
 writes ``OUT/tables/<table>.{md,csv,tex}`` (the nine tables and ``claims``), ``OUT/figures/*.png``
 and ``OUT/index.html``, and logs ``OUT`` as the artifacts of one MLflow run (rule ``report``).
 ``--tables T [T ...]`` builds only those tables (``claims``: the claims table, which needs them
-all), without figures, page or MLflow run. A missing input stops it with one line naming the
+all), without figures or page, in one MLflow run of its own (rule ``report_table``). A missing input stops it with one line naming the
 file (exit 2) before anything is written.
 """
 

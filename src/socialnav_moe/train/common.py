@@ -4,14 +4,12 @@
   timer, torch threads, no progress bars, the config and profile, the seed), returning a
   :class:`StageContext` that also opens the stage's MLflow run and, for the SFT-style stages,
   trains and saves the model in it (:meth:`StageContext.train_and_save`).
-* **Rows**: :mod:`socialnav_moe.train.rows` (TRL's conversational vision rows of dialogues and
-  captions, re-exported here).
-* **Trainer**: :mod:`socialnav_moe.train.trainer` (the TRL ``SFTTrainer`` subclass, its
-  arguments and its CPU loss, re-exported here). :func:`run_trainer` runs any TRL trainer
-  (SFT, GRPO, DPO) in a scratch folder.
+* **Training** (:func:`train`): the rows of :mod:`socialnav_moe.train.rows` through the trainer
+  of :mod:`socialnav_moe.train.trainer`; :func:`run_trainer` runs any TRL trainer (SFT, GRPO,
+  DPO) in a scratch folder.
 * **Tracking**: :class:`MetricLogger` sends ``loss`` (and grad norm, learning rate, token
   accuracy, aux loss) per step to the MLflow run, batched.
-* **Timing**: :class:`Timer` (:mod:`socialnav_moe.proc`, re-exported here) splits the
+* **Timing**: :class:`~socialnav_moe.proc.Timer` splits the
   wall time since the process started into ``start`` (imports, config, model build/load,
   trainer set-up), ``data``, ``steps`` and ``save``, and prints it to stderr at the end.
 """

@@ -1,6 +1,6 @@
 """``python -m socialnav_moe moeft``: MoE fine-tuning (paper Sec. III-D; MoE-LLaVA stage III).
 
-Loads the RFT-enhanced (or SFT) model (``--init``), upcycles it (:func:`socialnav_moe.model.upcycle`:
+Loads the RFT-enhanced (or SFT) model (``--init``), upcycles it (:func:`socialnav_moe.model.moe.upcycle`:
 ``--experts E`` copies of the FFN in alternating decoder layers 0, 2, 4, ..., a linear router,
 top-``--top-k`` routing, eq. 11-12, renormalisation from ``train.moeft.renormalize``), and trains
 the experts and routers only: every other parameter (vision tower, projector, attention, norms,

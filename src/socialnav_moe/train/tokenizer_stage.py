@@ -1,6 +1,6 @@
 """``python -m socialnav_moe tokenizer``: the smoke/tiny profiles' byte-level BPE tokenizer.
 
-Trained (deterministically, :func:`socialnav_moe.model.train_tokenizer`) on every turn of the
+Trained (deterministically, :func:`socialnav_moe.model.tokenizer.train_tokenizer`) on every turn of the
 fine-tuning *training* dialogues (the test split is never read), the pretraining captions and
 the alignment instructions, with ``profiles.<p>.model.text.vocab_size`` tokens. Saved with
 ``save_pretrained`` to ``OUT`` (written whole or not at all). The paper profile has no such

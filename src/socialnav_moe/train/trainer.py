@@ -6,7 +6,7 @@ trainer class and its CPU loss.
   ``{% generation %}`` marks). TRL 1.20 computes the loss itself from a fused LM head, *not*
   from the model's ``output.loss``, so the MoE load-balancing loss is added in the class's
   ``compute_loss`` override (``sum_layers coef * aux`` of
-  :func:`socialnav_moe.model.collect_aux_loss`). On a CPU the loss is
+  :func:`socialnav_moe.model.moe.collect_aux_loss`). On a CPU the loss is
   :func:`plain_causal_lm_loss`. Optional batches of similar length (``group_by_length``).
 * **Arguments** (:func:`training_args`): CPU-deterministic defaults — ``seed`` and
   ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16

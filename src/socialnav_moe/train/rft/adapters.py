@@ -2,8 +2,7 @@
 
 :class:`RewardAdapter` wraps one of :data:`socialnav_moe.train.rft.rewards.REWARDS` (hard, char,
 SSR) as ``(prompts, completions, reference, **kw) -> list[float]`` and times it;
-:class:`CachedScorer` embeds each distinct text once. The public names are also importable from
-:mod:`socialnav_moe.train.rft.stage`.
+:class:`CachedScorer` embeds each distinct text once.
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """DPO on pairs sampled from the SFT policy (see :mod:`socialnav_moe.train.rft.stage`).
 
 :func:`build_dpo_pairs` (chosen = the annotated answer, rejected = the lowest-SSR sample),
-:func:`dpo_config` and :func:`train_dpo` (TRL's ``DPOTrainer``). The public names are also
-importable from :mod:`socialnav_moe.train.rft.stage`.
+:func:`dpo_config` and :func:`train_dpo` (TRL's ``DPOTrainer``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
 """Answers of the RFT policy: batched greedy or seeded sampled generation, and the mean rewards
-before and after training. The public names are also importable from
-:mod:`socialnav_moe.train.rft.stage`.
+before and after training.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 :func:`grpo_config` (token-level ratios for GRPO, sequence-level for GSPO),
 :func:`grpo_trainer_class` (our reference model, timed generation and rollout) and
-:func:`train_grpo`. The public names are also importable from :mod:`socialnav_moe.train.rft.stage`.
+:func:`train_grpo`.
 """
 
 from __future__ import annotations

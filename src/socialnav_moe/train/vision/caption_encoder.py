@@ -6,7 +6,7 @@ Lower-case word/punctuation tokens (:func:`tokenize`), a frequency-ordered corpu
 The caption encoder reads only the scene captions (never the annotated action), as a
 published encoder knows nothing of the robot's task.
 
-The public names are also importable from :mod:`socialnav_moe.train.vision.pretrain`.
+
 """
 
 from __future__ import annotations

@@ -32,14 +32,11 @@ scored on the test images and, ``*_heldout_*``, on 1,000 held-out corpus scenes)
 The caption encoder (:mod:`socialnav_moe.train.vision.caption_encoder`) reads only the scene captions
 (never the annotated action), as a published encoder knows nothing of the robot's task.
 
-Public API: :data:`IMAGE_MEAN_STD` / :func:`normalize_images` (the one image preprocessing the
-VLM must share), :func:`build_tower`, :func:`load_tower`, :func:`tower_features`,
 :func:`pretrain` (pure: returns the tower, a metrics dict and the (step, loss) list, for the
-tracking hook), :func:`load_corpus`, :func:`load_probe_split`, :func:`linear_probe`,
-:func:`probe_report`, :func:`write_outputs`, and the CLI handler :func:`main`. The tower, the
-caption encoder and the probe are defined in :mod:`~socialnav_moe.train.vision.tower`,
-:mod:`~socialnav_moe.train.vision.caption_encoder` and :mod:`~socialnav_moe.train.vision.probe`; their
-public names are re-exported here.
+tracking hook), :func:`write_outputs` and the CLI handler :func:`main`. The tower, the caption
+encoder, the corpus reader and the probe are defined in :mod:`~socialnav_moe.train.vision.tower`,
+:mod:`~socialnav_moe.train.vision.caption_encoder`, :mod:`~socialnav_moe.train.vision.corpus`
+and :mod:`~socialnav_moe.train.vision.probe`.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ scored on the test images, beside the same probe on the same architecture at its
 initialisation (same seed) and the constant majority answer (:func:`probe_report`);
 optionally also fitted on many more labelled corpus scenes (:func:`corpus_probe_splits`).
 
-The public names are also importable from :mod:`socialnav_moe.train.vision.pretrain`.
+
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 :data:`IMAGE_MEAN_STD` / :func:`normalize_images` are the one image preprocessing the VLM must
 share with the tower's pretraining; :func:`build_tower`, :func:`load_tower`,
 :func:`pooled_embedding` and :func:`tower_features` (frozen features for the linear probe).
-The public names are also importable from :mod:`socialnav_moe.train.vision.pretrain`.
+
 """
 
 from __future__ import annotations
