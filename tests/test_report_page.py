@@ -99,7 +99,7 @@ def test_training_curves_read_from_mlflow(built):
 def test_one_table_needs_only_its_metrics(built, tmp_path, monkeypatch):
     root, _, cfg_path, cfg = built
     monkeypatch.chdir(root)
-    needed = inputs.required_inputs(cfg, RF.PROFILE, tmp_path, ["table4_topk"])
+    needed = inputs.required_inputs(inputs.Study.of(cfg, RF.PROFILE), tmp_path, ["table4_topk"])
     assert needed and all(p.name == "metrics.json" for p in needed)
     assert len(needed) == 2 * len(RF.SEEDS)
     rc = cli.main(["report", "--config", str(cfg_path), "--profile", RF.PROFILE, "--out", str(tmp_path),

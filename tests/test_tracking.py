@@ -65,3 +65,15 @@ def test_an_experiment_made_before_the_tag_gets_it(store):
     tracking.init_store(["paper"])
     assert mlflow.get_experiment_by_name("socialnav-moe-paper").tags["mlflow.experimentKind"] == \
         "custom_model_development"
+
+
+def test_a_dirty_report_names_the_files_that_differed(monkeypatch):
+    from socialnav_moe.report.build import commit_text
+
+    monkeypatch.setattr(tracking, "_git_state", lambda: ("abc123", ()))
+    assert commit_text() == "abc123"
+    monkeypatch.setattr(tracking, "_git_state", lambda: ("abc123", ("config.yaml", "src/x.py")))
+    assert commit_text() == "abc123-dirty (tracked files that differed: config.yaml, src/x.py)"
+    many = tuple(f"f{i}.py" for i in range(12))
+    monkeypatch.setattr(tracking, "_git_state", lambda: ("abc123", many))
+    assert commit_text(limit=10).endswith("f9.py, and 2 more)")

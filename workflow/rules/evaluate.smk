@@ -49,9 +49,9 @@ for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
 def stage_metrics(profile):
     """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
     of its models fed blank images (every seed): the report's list of them."""
-    from socialnav_moe.report.inputs import stage_metric_paths
+    from socialnav_moe.report.inputs import Study, stage_metric_paths
 
-    rows = stage_metric_paths(config, profile, optional=False).values()
+    rows = stage_metric_paths(Study.of(config, profile), optional=False).values()
     return [str(p) for paths in rows for p in paths]
 
 

@@ -24,7 +24,7 @@ def table_files(profile, table):
 
 def page_files(profile):
     return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
-                                                for f in R.figure_names(config)]
+                                                for f in R.figure_names(C.final_recipe(config))]
 
 
 def report_inputs(wildcards, tables=None):
@@ -32,7 +32,7 @@ def report_inputs(wildcards, tables=None):
     out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
     # a file inside the data folder (a directory output) is required as that folder
     paths = [data if str(p).startswith(data + "/") else str(p)
-             for p in R.required_inputs(config, wildcards.profile, out, tables)]
+             for p in R.required_inputs(R.Study.of(config, wildcards.profile), out, tables)]
     return list(dict.fromkeys(paths))
 
 

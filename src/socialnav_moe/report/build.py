@@ -14,21 +14,20 @@ import datetime
 import sys
 from pathlib import Path
 
-from socialnav_moe import config
 from socialnav_moe.report import inputs
+from socialnav_moe.report.inputs import Study
 from socialnav_moe.report.tables import MAIN_METRIC, SPECS, Table, summarize_metric
 
 FIGURE_METRICS = ("sms", "sbert_cos", "bertscore_f1", "action_accuracy", "acceptable_rate")
 
 
-def build_tables(cfg: dict, profile: str, keys: list[str], baselines: list[inputs.Baseline]) -> dict[str, Table]:
+def build_tables(study: Study, keys: list[str], baselines: list[inputs.Baseline]) -> dict[str, Table]:
     from socialnav_moe.report.tables import build_all
 
-    recipes = config.table_recipes(cfg)
-    runs = inputs.load_runs(cfg, profile, [r for k in keys for r in recipes[k]])
-    extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(cfg, profile)
+    runs = inputs.load_runs(study, [r for k in keys for r in study.tables[k]])
+    extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(study)
     paper = inputs.paper_results()
-    return build_all(paper, recipes, runs, profile, len(inputs.seeds(cfg, profile)), keys,
+    return build_all(paper, study.tables, runs, study.profile, len(study.seeds), keys,
                      {t: extra for t in inputs.STAGE_ROW_TABLES})
 
 
@@ -52,17 +51,16 @@ def _rewards(summaries: dict[int, dict]) -> dict | None:
     return out
 
 
-def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Baseline]) -> tuple[list, list[str]]:
+def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> tuple[list, list[str]]:
     """Every figure; returns ``([page.Figure], notes)``."""
     from socialnav_moe.report import figures as F
     from socialnav_moe.report.curves import read_curves
     from socialnav_moe.report.page import Figure
 
     fig_dir, notes, made = out / "figures", [], []
-    seeds = inputs.seeds(cfg, profile)
-    final = config.final_recipe(cfg)
+    seeds, final, profile = study.seeds, study.final, study.profile
     test, images = inputs.load_test(profile), inputs.images_dir(profile)
-    preds = inputs.load_predictions(cfg, profile, final)
+    preds = inputs.load_predictions(study, final)
     first = preds[seeds[0]]
     models = {F.OURS: first} | {b.label: b.predictions for b in baselines if b.predictions}
     items = F.samples(models, test, images)
@@ -70,13 +68,13 @@ def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Bas
     made.append(Figure("figures/outputs.png", f"Model outputs on test images (seed {seeds[0]}): blue the "
                        "annotated action, red ours" + (", other colours: " + ", ".join(list(models)[1:])
                                                        if len(models) > 1 else "") + "; one image per annotated direction."))
-    if "rft" in inputs.figure_names(cfg):
+    if "rft" in inputs.figure_names(final):
         base = inputs.no_rft(final)
-        runs = inputs.load_runs(cfg, profile, [final, base])
-        pairs = F.samples({"with RFT": first, "without RFT": inputs.load_predictions(cfg, profile, base)[seeds[0]]},
+        runs = inputs.load_runs(study, [final, base])
+        pairs = F.samples({"with RFT": first, "without RFT": inputs.load_predictions(study, base)[seeds[0]]},
                           test, images)
         differ = [s for s in pairs if s.action("with RFT") != s.action("without RFT")]
-        rewards = _rewards(inputs.rft_summaries(cfg, profile, final))
+        rewards = _rewards(inputs.rft_summaries(study, final))
         if rewards is None:
             notes.append(f"no rft.json for {final.slug}: the RFT figure shows no reward panel")
         F.rft_figure(fig_dir / "rft.png", {"with RFT": _summaries(runs[final]), "without RFT": _summaries(runs[base])},
@@ -105,24 +103,23 @@ def build_figures(cfg: dict, profile: str, out: Path, baselines: list[inputs.Bas
     return made, notes
 
 
-def write_report(cfg: dict, profile: str, out: Path, baselines: list[inputs.Baseline],
-                 commit: str, date: str) -> dict:
+def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], commit: str, date: str) -> dict:
     from socialnav_moe.report import claims as C
     from socialnav_moe.report import page
     from socialnav_moe.report.render import write_table
 
-    keys = inputs.selected_tables(cfg, None)
-    tables = build_tables(cfg, profile, keys, baselines)
+    keys = inputs.selected_tables(study, None)
+    tables = build_tables(study, keys, baselines)
     results = C.evaluate_all(inputs.paper_results()["claims"], tables)
     grid = C.claims_grid(results)
     for t in [*tables.values(), grid]:
         write_table(t, out / "tables")
-    figs, notes = build_figures(cfg, profile, out, baselines)
+    figs, notes = build_figures(study, out, baselines)
     if not any(b.label in ("GPT-4o", "Claude") for b in baselines):
         notes.insert(0, "GPT-4o and Claude: the paper's reported values only (no baseline metrics given)")
     dataset = [page.Figure(inputs.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),
                page.Figure(inputs.DATASET_FIGURES[1], "One training image under each augmentation.")]
-    text = page.render(profile, commit, date, inputs.seeds(cfg, profile), MAIN_METRIC, grid, tables, figs,
+    text = page.render(study.profile, commit, date, study.seeds, MAIN_METRIC, grid, tables, figs,
                        dataset, (out / inputs.DATASET_TABLE).read_text(encoding="utf-8"), notes)
     page.write(out / "index.html", text)
     return {v: sum(r.verdict == v for r in results) for v in (C.AGREES, C.DISAGREES, C.INCONCLUSIVE)}
@@ -144,21 +141,21 @@ def main(args, ctx) -> int:
     matplotlib.use("Agg")
     from socialnav_moe import tracking
 
-    cfg, profile = ctx.cfg, ctx.profile
-    out = Path(args.out)
+    study = Study.of(ctx.cfg, ctx.profile)
+    profile, out = study.profile, Path(args.out)
     wanted = [t for spec in (args.tables or []) for t in spec.split(",") if t]
-    inputs.selected_tables(cfg, wanted)  # unknown names fail here
-    inputs.check_exists(inputs.required_inputs(cfg, profile, out, wanted or None))
+    inputs.selected_tables(study, wanted)  # unknown names fail here
+    inputs.check_exists(inputs.required_inputs(study, out, wanted or None))
     known = [r["model"] for k in SPECS for r in inputs.paper_results().get(k, {}).get("rows", []) if "model" in r]
-    baselines = inputs.discover_baselines(profile, known) + [inputs.parse_baseline(b, cfg, profile)
+    baselines = inputs.discover_baselines(profile, known) + [inputs.parse_baseline(b, study)
                                                              for b in args.baseline or []]
     if wanted:
         with tracking.run("report_table", profile, params={"tables": wanted, "out": str(out)}):
-            return _partial(cfg, profile, out, wanted, baselines)
+            return _partial(study, out, wanted, baselines)
     date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    verdicts = write_report(cfg, profile, out, baselines, commit_text(), date)
-    params = {"seeds": inputs.seeds(cfg, profile), "out": str(out), "baselines": [b.label for b in baselines],
-              "final": config.final_recipe(cfg).slug}
+    verdicts = write_report(study, out, baselines, commit_text(), date)
+    params = {"seeds": list(study.seeds), "out": str(out), "baselines": [b.label for b in baselines],
+              "final": study.final.slug}
     with tracking.run("report", profile, params=params) as ml:
         ml.log_metrics({f"claims_{k}": v for k, v in verdicts.items()})
         ml.log_artifacts(str(out), artifact_path="report")
@@ -166,16 +163,16 @@ def main(args, ctx) -> int:
     return 0
 
 
-def _partial(cfg: dict, profile: str, out: Path, wanted: list[str], baselines: list) -> int:
+def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int:
     from socialnav_moe.report import claims as C
     from socialnav_moe.report.render import write_table
 
-    keys = inputs.selected_tables(cfg, wanted)
-    tables = build_tables(cfg, profile, keys, baselines)
+    keys = inputs.selected_tables(study, wanted)
+    tables = build_tables(study, keys, baselines)
     for k in dict.fromkeys(wanted):
         if k == inputs.CLAIMS:
             write_table(C.claims_grid(C.evaluate_all(inputs.paper_results()["claims"], tables)), out / "tables")
         else:
             write_table(tables[k], out / "tables")
-    print(f"report {profile}: {', '.join(dict.fromkeys(wanted))} -> {out / 'tables'}", file=sys.stderr)
+    print(f"report {study.profile}: {', '.join(dict.fromkeys(wanted))} -> {out / 'tables'}", file=sys.stderr)
     return 0

@@ -37,10 +37,27 @@ def paper_results() -> dict:
     return yaml.safe_load(text)
 
 
-def seeds(cfg: dict, profile: str) -> list[int]:
-    from socialnav_moe.settings import profile_settings
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """What the report reads of the config, resolved once: the profile, its seeds, the final
+    recipe and each table's recipes (``config.table_recipes``), and where a run lives."""
 
-    return list(profile_settings(cfg, profile).seeds)
+    cfg: dict
+    profile: str
+    seeds: tuple[int, ...]
+    final: Recipe
+    tables: dict[str, list[Recipe]]
+
+    @classmethod
+    def of(cls, cfg: dict, profile: str) -> "Study":
+        from socialnav_moe.settings import profile_settings
+
+        return cls(cfg, profile, profile_settings(cfg, profile).seeds, config.final_recipe(cfg),
+                   config.table_recipes(cfg))
+
+    def run(self, recipe: Recipe, seed: int) -> Path:
+        """The final stage's folder of ``recipe`` and ``seed`` (``config.run_dir``)."""
+        return config.run_dir(self.profile, recipe, seed)
 
 
 def no_rft(recipe: Recipe) -> Recipe:
@@ -48,22 +65,21 @@ def no_rft(recipe: Recipe) -> Recipe:
     return dataclasses.replace(recipe, rft="none")
 
 
-def figure_recipes(cfg: dict) -> list[Recipe]:
+def figure_recipes(study: Study) -> list[Recipe]:
     """The recipes the figures read predictions of: the final one and its no-RFT counterpart."""
-    final = config.final_recipe(cfg)
-    return list(dict.fromkeys([final, no_rft(final)]))
+    return list(dict.fromkeys([study.final, no_rft(study.final)]))
 
 
-def figure_names(cfg: dict) -> list[str]:
-    """The figures the full report draws (``figures/<name>.png``): the RFT figure only when the
-    final recipe has RFT."""
+def figure_names(final: Recipe) -> list[str]:
+    """The figures the full report draws (``figures/<name>.png``) for the ``final`` recipe: the
+    RFT figure only when it has RFT."""
     names = ["outputs", "rft", "failures", "routing", "training_curves"]
-    return names if config.final_recipe(cfg).rft != "none" else [n for n in names if n != "rft"]
+    return names if final.rft != "none" else [n for n in names if n != "rft"]
 
 
-def selected_tables(cfg: dict, tables: Iterable[str] | None) -> list[str]:
+def selected_tables(study: Study, tables: Iterable[str] | None) -> list[str]:
     """Table keys to build (``claims`` stands for every table); all of them by default."""
-    known = list(config.table_recipes(cfg))
+    known = list(study.tables)
     if not tables:
         return known
     chosen: list[str] = []
@@ -77,16 +93,14 @@ def selected_tables(cfg: dict, tables: Iterable[str] | None) -> list[str]:
     return list(dict.fromkeys(chosen))
 
 
-def required_inputs(cfg: dict, profile: str, out: str | Path,
-                    tables: Iterable[str] | None = None) -> list[Path]:
+def required_inputs(study: Study, out: str | Path, tables: Iterable[str] | None = None) -> list[Path]:
     """Every file the report needs (``tables`` given: only those tables' metrics)."""
-    recipes = config.table_recipes(cfg)
-    runs = [r for t in selected_tables(cfg, tables) for r in recipes[t]]
-    paths = [config.run_dir(profile, r, s) / METRICS for r in runs for s in seeds(cfg, profile)]
+    runs = [r for t in selected_tables(study, tables) for r in study.tables[t]]
+    paths = [study.run(r, s) / METRICS for r in runs for s in study.seeds]
     if not tables:
-        paths += [config.run_dir(profile, r, s) / f for r in figure_recipes(cfg)
-                  for s in seeds(cfg, profile) for f in (METRICS, PREDICTIONS)]
-        paths.append(test_file(profile))
+        paths += [study.run(r, s) / f for r in figure_recipes(study)
+                  for s in study.seeds for f in (METRICS, PREDICTIONS)]
+        paths.append(test_file(study.profile))
         paths += [Path(out) / f for f in (*DATASET_FIGURES, DATASET_TABLE)]
     return list(dict.fromkeys(paths))
 
@@ -120,14 +134,14 @@ def read_jsonl(path: str | Path) -> list[dict]:
     return io.read_jsonl(path, missing=MISSING)
 
 
-def load_runs(cfg: dict, profile: str, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict]]:
+def load_runs(study: Study, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict]]:
     """``metrics.json`` of every recipe, one dict per seed (in the config's seed order)."""
-    return {r: [read_json(config.run_dir(profile, r, s) / METRICS) for s in seeds(cfg, profile)]
+    return {r: [read_json(study.run(r, s) / METRICS) for s in study.seeds]
             for r in dict.fromkeys(recipes)}
 
 
-def load_predictions(cfg: dict, profile: str, recipe: Recipe) -> dict[int, list[dict]]:
-    return {s: read_jsonl(config.run_dir(profile, recipe, s) / PREDICTIONS) for s in seeds(cfg, profile)}
+def load_predictions(study: Study, recipe: Recipe) -> dict[int, list[dict]]:
+    return {s: read_jsonl(study.run(recipe, s) / PREDICTIONS) for s in study.seeds}
 
 
 def load_test(profile: str) -> dict[str, dict]:
@@ -139,12 +153,11 @@ def optional_json(path: Path) -> dict | None:
     return read_json(path) if path.is_file() else None
 
 
-def rft_summaries(cfg: dict, profile: str, recipe: Recipe) -> dict[int, dict]:
+def rft_summaries(study: Study, recipe: Recipe) -> dict[int, dict]:
     """``rft.json`` (reward before and after RFT) per seed, where it exists."""
     if recipe.rft == "none":
         return {}
-    found = {s: optional_json(config.run_dir(profile, recipe, s).parent / "rft.json")
-             for s in seeds(cfg, profile)}
+    found = {s: optional_json(study.run(recipe, s).parent / "rft.json") for s in study.seeds}
     return {s: d for s, d in found.items() if d is not None}
 
 
@@ -153,14 +166,14 @@ def rft_summaries(cfg: dict, profile: str, recipe: Recipe) -> dict[int, dict]:
 STAGE_ROW_TABLES = ("table1_efficiency", "table2_accuracy")
 
 
-def stage_metric_paths(cfg: dict, profile: str, *, optional: bool = True) -> dict[str, list[Path]]:
+def stage_metric_paths(study: Study, *, optional: bool = True) -> dict[str, list[Path]]:
     """Where the evaluation writes the metrics of the final recipe's earlier stages and of its
     models fed blank images, per report row (the workflow builds these; with ``optional``, also
     the RFT-only row, which it does not build)."""
-    final = config.final_recipe(cfg)
-    runs = [config.run_dir(profile, final, s) for s in seeds(cfg, profile)]
+    final = study.final
+    runs = [study.run(final, s) for s in study.seeds]
     paths = {
-        "Step I only (alignment)": [config.results_root(profile) / final.backbone / "align" / METRICS],
+        "Step I only (alignment)": [config.results_root(study.profile) / final.backbone / "align" / METRICS],
         "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs],
         "SocialNav-MoE fed blank images": [d / config.BLANK_IMAGES / METRICS for d in runs],
     }
@@ -169,11 +182,11 @@ def stage_metric_paths(cfg: dict, profile: str, *, optional: bool = True) -> dic
     return {label: list(dict.fromkeys(p)) for label, p in paths.items()}
 
 
-def stage_metrics(cfg: dict, profile: str) -> dict[str, list[dict]]:
+def stage_metrics(study: Study) -> dict[str, list[dict]]:
     """Metrics of the final recipe's earlier stages, and of its models fed blank images (does it
     use the image?), where the evaluation wrote them (:func:`stage_metric_paths`)."""
     found = {}
-    for label, paths in stage_metric_paths(cfg, profile).items():
+    for label, paths in stage_metric_paths(study).items():
         rows = [read_json(p) for p in paths if p.is_file()]
         if rows:
             found[label] = rows
@@ -189,13 +202,13 @@ class Baseline:
     predictions: list[dict]
 
 
-def parse_baseline(spec: str, cfg: dict, profile: str) -> Baseline:
+def parse_baseline(spec: str, study: Study) -> Baseline:
     """``LABEL=PATH`` where PATH is a ``metrics.json`` (``{seed}``, ``{profile}`` expand); a
     ``predictions.jsonl`` beside the first one is read too."""
     label, sep, template = spec.partition("=")
     if not sep or not label or not template:
         raise InputError("--baseline", f"expected LABEL=PATH, got {spec!r}")
-    paths = [Path(template.format(seed=s, profile=profile)) for s in seeds(cfg, profile)]
+    paths = [Path(template.format(seed=s, profile=study.profile)) for s in study.seeds]
     paths = list(dict.fromkeys(paths))
     metrics = [read_json(p) for p in paths]
     preds_file = paths[0].with_name(PREDICTIONS)
