@@ -192,6 +192,8 @@ def test_routing_shares_per_turn_kind(env, moe):
         assert set(row["routing"]) == set(kinds)
         for shares in row["routing"].values():
             assert len(shares) == 2 and sum(shares) == pytest.approx(1.0, abs=1e-5)
+        layers = row["routing_layers"]                      # token counts per MoE layer and expert
+        assert len({sum(layer) for layer in layers}) == 1 and all(len(layer) == 2 for layer in layers)
     from socialnav_moe.model.io import load
 
     dense, proc = load(env["dense"])
@@ -214,6 +216,7 @@ def test_predict_cli_writes_one_row_per_record(env, tmp_path):
     assert system["params_active"] < system["params_total"] and system["cache"] is True
     assert {"platform", "processor", "torch_threads", "device"} <= system["hardware"].keys()
     assert system["frame_latency"]["frames"] == 8 and system["frame_latency"]["fps"] > 0
+    assert system["moe"]["expert_divergence"] and all(d >= 0 for d in system["moe"]["expert_divergence"])
 
 
 def test_predict_cli_bad_data_is_one_error_line(env, tmp_path, capsys):

@@ -24,7 +24,7 @@ from socialnav_moe.train.rft.dpo import build_dpo_pairs  # noqa: E402
 from socialnav_moe.train.rft.generate import mean_rewards  # noqa: E402
 from socialnav_moe.train.rft.grpo import grpo_config, train_grpo  # noqa: E402
 from socialnav_moe.train.rft.rewards import character_reward, hard_reward, normalize  # noqa: E402
-from socialnav_moe.train.rft.stage import main  # noqa: E402
+from socialnav_moe.train.rft.stage import main, reward_spread_share  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
@@ -127,6 +127,11 @@ def test_select_prompts_is_a_fixed_subset(env):
 # ----------------------------------------------------------------------------- rewards
 REF = "The robot should make a slight right turn at a slow speed."
 OUTS = [REF, "the robot should make a slight right turn, at a slow speed", "Stop.", ""]
+
+
+def test_reward_spread_share():
+    log = [{"loss": 1.0}, {"frac_reward_zero_std": 0.25}, {"frac_reward_zero_std": 0.75}]
+    assert reward_spread_share(log) == 0.5 and reward_spread_share([{"loss": 1.0}]) is None
 
 
 def test_reward_adapter_matches_the_reward_functions():
@@ -276,6 +281,8 @@ def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, smal
     assert {"start", "data", "generation", "reward", "update", "save", "total"} <= r["seconds"].keys()
     assert {"hard", "char", "ssr"} == r["reward_before"]["greedy"].keys() == r["reward_after"]["greedy"].keys()
     assert "ssr" in r["reward_before"]["sampled"]
+    zero = [e["frac_reward_zero_std"] for e in r["log"] if "frac_reward_zero_std" in e]
+    assert zero and r["groups_with_reward_spread"] == pytest.approx(1 - sum(zero) / len(zero))
     for key in ("reward_before", "reward_after"):
         assert reports[0][key] == reports[1][key]   # same seed, same numbers
     a, b = load(outs[0] / "model")[0].state_dict(), load(outs[1] / "model")[0].state_dict()

@@ -18,7 +18,9 @@ times their action turns at batch size 1 (``system.frame_latency``).
 
 **Routing** (MoE): for each generated token, the top-1 expert of the position that produced it,
 per MoE layer; ``routing`` maps each turn kind to the share of those tokens
-per expert, averaged over the MoE layers.
+per expert, averaged over the MoE layers; ``routing_layers`` holds the token counts per MoE layer
+and expert over the whole dialogue. ``system.moe`` has each MoE layer's expert divergence
+(:func:`socialnav_moe.model.moe.expert_divergence`: have the experts moved apart?).
 """
 
 from __future__ import annotations
@@ -128,6 +130,7 @@ def predict_batch(model, processor, records: list[dict], images: list, *, turns:
                "seconds": sec}
         if cnt:
             row["routing"] = _routing_shares(cnt)
+            row["routing_layers"] = [[int(x) for x in layer] for layer in sum(cnt.values())]
         if rec.get("meta"):
             row["meta"] = rec["meta"]
         out.append(row)
@@ -188,7 +191,7 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
 
     from socialnav_moe.data.records import load_split
     from socialnav_moe.model.io import load
-    from socialnav_moe.model.moe import param_counts
+    from socialnav_moe.model.moe import expert_divergences, param_counts
 
     records = load_split(data_dir, split, cfg)
     model, processor = load(model_dir)
@@ -204,7 +207,8 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
     counts = param_counts(model)
     info = {"model": str(model_dir), "params_total": counts["total"], "params_active": counts["active"],
             "turns": turns, "cache": bool(use_cache), "batch_size": int(batch_size),
-            "blank_images": bool(blank_images), "hardware": hardware(), "frame_latency": latency}
+            "blank_images": bool(blank_images), "hardware": hardware(), "frame_latency": latency,
+            "moe": {"expert_divergence": expert_divergences(model)}}
     return [{**r, "system": info} for r in rows]
 
 

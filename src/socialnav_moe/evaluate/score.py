@@ -32,7 +32,6 @@ import math
 import sys
 from pathlib import Path
 
-from socialnav_moe.data.planner import plan
 from socialnav_moe.errors import InputError
 from socialnav_moe.settings import Context, EvalSettings
 
@@ -42,7 +41,7 @@ REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms
 SAFETY = ("collision", "intrusion", "group_cut")
 SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
                                        for k in SAFETY), "forward_acceptable_rate")
-EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system")
+EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe")
 FORWARD = ("move forward", "moderate")
 
 
@@ -124,6 +123,7 @@ def project_baseline_texts(n_scenes: int = 30, seed: int = 4242) -> tuple[str, .
     import numpy as np
 
     from socialnav_moe.data import conversations, scenes
+    from socialnav_moe.data.planner import plan
     from socialnav_moe.evaluate.metrics import _SENTENCE
 
     rng = np.random.default_rng(seed)
@@ -262,6 +262,24 @@ def frame_fps(system: dict) -> float | None:
     return (system.get("frame_latency") or {}).get("fps")
 
 
+def moe_metrics(rows: list[dict]) -> dict:
+    """Has MoE fine-tuning changed the model? ``expert_divergence``: the mean over MoE layers of
+    the experts' relative weight distance (``system.moe``; 0: still copies of one FFN);
+    ``routing_entropy``: the mean over MoE layers of the entropy (nats) of the share of generated
+    tokens each expert took, over every record (0: one expert takes all; log E: an even split).
+    Both None for a dense model; ``moe``: the per-layer values."""
+    from socialnav_moe.model.moe import routing_entropy
+
+    divergence = [d for d in ((rows[0].get("system") or {}).get("moe") or {}).get("expert_divergence", [])
+                  if d is not None] if rows else []
+    layers = [r["routing_layers"] for r in rows if r.get("routing_layers")]
+    totals = [[sum(col) for col in zip(*per_layer)] for per_layer in zip(*layers)] if layers else []
+    entropy = [routing_entropy(t) for t in totals]
+    return {"expert_divergence": _mean(divergence) if divergence else None,
+            "routing_entropy": _mean(entropy) if entropy else None,
+            "moe": {"expert_divergence": divergence, "routing_entropy": entropy} if divergence or entropy else None}
+
+
 def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
     """Mean expert shares per turn kind over the records that carry ``routing``."""
     per_kind: dict[str, list[list[float]]] = {}
@@ -286,7 +304,7 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
            "params_total": system.get("params_total"), "params_active": system.get("params_active"),
            "fps": frame_fps(system), "fps_batched": fps(rows),
            "seconds_mean": _mean(r["seconds"] for r in rows),
-           "routing": routing_summary(rows), "system": system}
+           "routing": routing_summary(rows), "system": system, **moe_metrics(rows)}
     for metric in (bertscore_metrics, sbert_metric, sms_metric):
         out.update(metric(preds, refs, settings))
     out.update(action_metrics(parsed, [truth_action(r) for r in rows]))

@@ -27,6 +27,7 @@ Choices (documented here, recorded in ``config.socialnav_moe``):
 from __future__ import annotations
 
 import copy
+import math
 from typing import Iterable
 
 import torch
@@ -232,3 +233,29 @@ def param_counts(model: nn.Module) -> dict[str, int]:
     total = _numel(model)
     inactive = sum((b.num_experts - b.top_k) * _numel(b.experts[0]) for b in moe_blocks(model))
     return {"total": total, "active": total - inactive}
+
+
+# ----------------------------------------------------------------------------- has MoE FT changed it?
+def expert_divergence(block: MoEBlock) -> float | None:
+    """Mean relative distance between the experts of one MoE layer: over the expert pairs
+    ``(i, j)``, ``||t_i - t_j|| / ((||t_i|| + ||t_j||) / 2)`` with ``t`` an expert's parameters
+    flattened. 0 for freshly upcycled experts (copies of one FFN); None with one expert."""
+    flat = [torch.cat([p.detach().float().reshape(-1) for p in e.parameters()]) for e in block.experts]
+    if len(flat) < 2:
+        return None
+    dists = [float((a - b).norm() / ((a.norm() + b.norm()) / 2).clamp_min(1e-12))
+             for i, a in enumerate(flat) for b in flat[i + 1:]]
+    return sum(dists) / len(dists)
+
+
+def expert_divergences(model: nn.Module) -> list[float | None]:
+    """:func:`expert_divergence` of every MoE layer, in layer order (empty for a dense model)."""
+    return [expert_divergence(b) for b in moe_blocks(model)]
+
+
+def routing_entropy(shares) -> float:
+    """Entropy (nats) of a distribution over the experts, e.g. the share of tokens routed to each
+    (0: every token to one expert; ``log E``: an even split)."""
+    total = float(sum(shares))
+    ps = [float(x) / total for x in shares if x > 0] if total > 0 else []
+    return -sum(p * math.log(p) for p in ps)

@@ -81,6 +81,9 @@ EFFICIENCY = (
     Metric("fps", "FPS", "fps", 1.0, "high", ".3f"),
     Metric("fps_batched", "Throughput (frames/s, batched)", None, 1.0, "high", ".1f"))
 ACCURACY = TEXT + ACTION
+# Has MoE fine-tuning changed the model? (evaluate/score.py: moe_metrics)
+MOE = (Metric("expert_divergence", "Expert divergence", better=None),
+       Metric("routing_entropy", "Routing entropy (nats)", better=None))
 
 NAMES = {"phi": "Phi-2", "qwen": "Qwen1.5", "stablelm": "StableLM-2", "siglip": "SigLIP", "clip": "CLIP"}
 REWARD_NAMES = {"hard": "Hard level", "char": "Character level", "ssr": "SSR"}
@@ -116,7 +119,7 @@ SPECS: dict[str, TableSpec] = {s.key: s for s in (
     TableSpec("table2_accuracy", "II", (MODEL, Label("Training dataset", "dataset", lambda d: f"{d} dataset".capitalize())),
               ("dataset",), ACCURACY),
     TableSpec("table3_slm", "III", (Label("SLM", "slm", name),), ("slm",), ACCURACY),
-    TableSpec("table4_topk", "IV", (Label("Experts", "experts"), Label("Top-k", "top_k")), ("experts", "top_k"), ACCURACY),
+    TableSpec("table4_topk", "IV", (Label("Experts", "experts"), Label("Top-k", "top_k")), ("experts", "top_k"), ACCURACY + MOE),
     TableSpec("table5_vision", "V", (Label("Vision encoder", "vision", name),), ("vision",), ACCURACY),
     TableSpec("table6_vision_training", "VI", (Label("Training paradigm", "vision_frozen", lambda f: "Frozen" if f else "Trained"),),
               ("vision_frozen",), ACCURACY),

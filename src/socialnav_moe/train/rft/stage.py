@@ -39,7 +39,8 @@ Output: ``OUT/model/`` (``model.load``), then ``OUT/rft.json``, each written ato
 them). ``rft.json``: method, reward, steps, the wall and CPU time split (start-up, data,
 generation, reward, other rollout forwards, update, trainer set-up, the before/after
 evaluation, save; also per step), the number of prompts, the DPO pairs built and skipped,
-the per-step log, and the **mean reward before and after** on the training prompts: greedy answers scored by all
+the per-step log, the share of groups with a reward spread (:func:`reward_spread_share`), and
+the **mean reward before and after** on the training prompts: greedy answers scored by all
 three rewards, and ``eval_samples`` sampled answers per prompt (training temperature, fixed
 seed) scored by the run's reward (DPO: SSR). One MLflow run (rule ``rft``) with the settings
 as parameters and, per step, TRL's logged metrics (reward mean and std, KL, clip fractions,
@@ -66,6 +67,14 @@ from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
 from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
 from socialnav_moe.train.rft.generate import mean_rewards
 from socialnav_moe.train.rft.grpo import grpo_trainer_class, train_grpo
+
+
+def reward_spread_share(log: list[dict]) -> float | None:
+    """The share of GRPO/GSPO groups whose rewards are not all equal (a group with no spread has
+    advantage 0 everywhere, eq. 4, and teaches nothing): ``1 - mean`` of TRL's per-step
+    ``frac_reward_zero_std``. None for DPO (no groups)."""
+    zero = [e["frac_reward_zero_std"] for e in log if "frac_reward_zero_std" in e]
+    return 1.0 - sum(zero) / len(zero) if zero else None
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -143,7 +152,8 @@ def main(args, cli_ctx) -> int:
         timer.split(out["times"], out["cpu"], "trainer_setup")
         after = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
         timer.mark("eval_after")
-        result.update(steps=out["steps"], reward_before=before, reward_after=after, log=out["log"])
+        result.update(steps=out["steps"], reward_before=before, reward_after=after, log=out["log"],
+                      groups_with_reward_spread=reward_spread_share(out["log"]))
         key = reward.name
         ml.log_metrics({f"reward_before_greedy_{key}": before["greedy"][key],
                         f"reward_after_greedy_{key}": after["greedy"][key],
