@@ -62,7 +62,11 @@ def metrics_for(recipe: config.Recipe, seed: int, n: int) -> dict:
     return {**text, "params_total": 1_200_000 * recipe.experts, "params_active": 1_200_000, "fps": 20.0 + seed,
             "action_accuracy": 0.5 + jitter, "direction_accuracy": 0.6, "speed_accuracy": 0.7,
             "unparseable_rate": 0.0, "acceptable_rate": 0.6 + jitter, "collision_rate": 0.1, "intrusion_rate": 0.05,
-            "group_cut_rate": 0.0, "recipe": recipe.slug, "seed": seed, "profile": PROFILE, "n": n}
+            "group_cut_rate": 0.0, "recipe": recipe.slug, "seed": seed, "profile": PROFILE, "n": n,
+            # per scene: a shared scene effect around the recipe's mean (paired comparisons)
+            "per_record": {"id": [f"test-{i:04d}" for i in range(n)],
+                           "sms": [text["sms"] + 0.01 * (i - (n - 1) / 2) for i in range(n)],
+                           "action": [int(i % 2 == 0 or recipe.rft != "none") for i in range(n)]}}
 
 
 def predictions_for(recipe: config.Recipe, seed: int) -> list[dict]:

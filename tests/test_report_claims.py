@@ -98,3 +98,37 @@ def test_outside_models_without_metrics_are_inconclusive():
                                                 "Claude": [{"sms": 0.95 + 0.001 * s} for s in range(3)]})}
     res2 = C.evaluate(CLAIMS["beats_large_vlms"], t2)
     assert [o.verdict for o in res2.outcomes] == [C.AGREES, C.DISAGREES] and res2.verdict == C.DISAGREES
+
+
+def _scene_scores(shift: dict, n=200, seeds=3, noise=0.2):
+    """Per-scene SMS of each recipe: a shared scene effect (large) plus the recipe's shift and a
+    little noise; exact-action hits likewise."""
+    import random
+
+    rng = random.Random(0)
+    scene = {s: {f"t{i}": rng.random() for i in range(n)} for s in range(seeds)}
+    table = {}
+    for key, d in shift.items():
+        table[key] = {"sms": {s: {k: v + d + rng.gauss(0, noise * 0.1) for k, v in scene[s].items()}
+                              for s in range(seeds)},
+                      "action": {s: {k: int(v + d > 0.5) for k, v in scene[s].items()} for s in range(seeds)}}
+    return lambda recipe, metric: table[(recipe.rft, recipe.turns)][metric]
+
+
+def test_paired_comparison_decides_where_intervals_over_seeds_overlap():
+    shift = {("gspo-ssr", "multi"): 0.03, ("none", "multi"): 0.0}
+    tables = _tables({k: 0.5 + v for k, v in shift.items()}, spread=0.2)   # seeds spread widely
+    unpaired = C.evaluate(CLAIMS["rft_helps"], tables)
+    assert unpaired.verdict == C.INCONCLUSIVE                                # t-intervals overlap
+    res = C.evaluate(CLAIMS["rft_helps"], tables, scenes=_scene_scores(shift))
+    (o,) = res.outcomes
+    assert res.verdict == C.AGREES and o.paired["sms"].lo > 0 and o.paired["sms"].half < 0.05
+    assert o.paired["action"] is not None
+    worse = C.evaluate(CLAIMS["rft_helps"], tables, scenes=_scene_scores({("gspo-ssr", "multi"): -0.03,
+                                                                          ("none", "multi"): 0.0}))
+    assert worse.verdict == C.DISAGREES
+    same = C.evaluate(CLAIMS["rft_helps"], tables, scenes=_scene_scores({("gspo-ssr", "multi"): 0.0,
+                                                                         ("none", "multi"): 0.0}))
+    assert same.verdict == C.INCONCLUSIVE and "contains 0" in same.outcomes[0].why
+    grid = C.claims_grid([res])
+    assert "paired (SMS +0.03" in grid.rows[0][4] and "action acc." in grid.rows[0][4]

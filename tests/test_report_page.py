@@ -71,6 +71,8 @@ def test_claims_follow_the_crafted_numbers(built):
     assert verdicts["top1_beats_topk"] == "agrees"
     assert verdicts["beats_large_vlms"] == "inconclusive"       # GPT-4o / Claude not run
     assert verdicts["siglip_beats_clip"] == "inconclusive"      # CLIP not in the fake config
+    md = (root / "reports/smoke/tables/claims.md").read_text()
+    assert "paired (SMS +0.050 [+0.050, +0.050]" in md           # RFT: the same scenes, paired
 
 
 def test_report_is_logged_to_mlflow(built):

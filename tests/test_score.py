@@ -201,6 +201,10 @@ def test_metrics_json_has_exactly_the_documented_keys(data, tmp_path):
             "group_cut_rate", "recipe", "seed", "profile", "n"} <= set(m)
     assert (m["recipe"], m["seed"], m["n"], m["params_total"]) == ("r/x", 3, len(rows), 10)
     assert m["fps"] == 7.0 and m["fps_batched"] == pytest.approx(50.0)  # per frame; batched
+    per = m["per_record"]                                  # per scene, for paired comparisons
+    assert per["id"] == [r["id"] for r in rows]
+    assert sum(per["sms"]) / len(rows) == pytest.approx(m["sms"], abs=1e-5)
+    assert sum(per["action"]) / len(rows) == pytest.approx(m["action_accuracy"])
     for r in rows:                                            # real SNEI: no scene state
         del r["meta"]
     write_rows(pred, rows)

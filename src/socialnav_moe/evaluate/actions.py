@@ -171,5 +171,13 @@ def score(predicted: Iterable[tuple[str | None, str | None]],
         return {**out, "exact": None, "direction": None, "speed": None}
     d = sum(p[0] is not None and p[0] == t[0] for p, t in scored)
     s = sum(p[1] is not None and p[1] == t[1] for p, t in scored)
-    e = sum(complete(p) and p == t for p, t in scored)
+    e = sum(h for h in exact_hits(predicted, truth) if h is not None)
     return {**out, "exact": e / n, "direction": d / n, "speed": s / n}
+
+
+def exact_hits(predicted: Iterable[tuple[str | None, str | None]],
+               truth: Iterable[tuple[str | None, str | None]]) -> list[int | None]:
+    """Per pair: 1 when the prediction is the reference's full action, 0 when not, None when the
+    reference names no full action (left out, as in :func:`score`)."""
+    return [None if not complete(t) else int(complete(p) and tuple(p) == tuple(t))
+            for p, t in zip(predicted, truth, strict=True)]

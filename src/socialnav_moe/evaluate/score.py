@@ -41,7 +41,8 @@ REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms
 SAFETY = ("collision", "intrusion", "group_cut")
 SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
                                        for k in SAFETY), "forward_acceptable_rate")
-EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe")
+EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe",
+              "per_record")
 FORWARD = ("move forward", "moderate")
 
 
@@ -193,7 +194,8 @@ def sbert_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> d
 def sms_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     from socialnav_moe.evaluate.metrics import sms
 
-    return {"sms": _mean(sms(preds, refs, settings.sbert_model))}
+    values = sms(preds, refs, settings.sbert_model)
+    return {"sms": _mean(values), "per_record_sms": [round(float(v), 6) for v in values]}
 
 
 # ----------------------------------------------------------------------------- actions
@@ -215,6 +217,15 @@ def action_metrics(parsed: list[tuple], truth: list[tuple]) -> dict:
     return {"action_accuracy": s["exact"], "direction_accuracy": s["direction"],
             "speed_accuracy": s["speed"], "action_left_out": s["left_out"],
             "unparseable_rate": _mean(d is None or v is None for d, v in parsed)}
+
+
+def per_record(rows: list[dict], sms_values: list[float], parsed: list[tuple], truth: list[tuple]) -> dict:
+    """The per-scene scores that paired comparisons of two models need (the same test scenes):
+    each record's ``id``, SMS and exact-action hit (1 / 0; None when its reference names no
+    full action)."""
+    from socialnav_moe.evaluate.actions import exact_hits
+
+    return {"id": [r["id"] for r in rows], "sms": sms_values, "action": exact_hits(parsed, truth)}
 
 
 def executed(parsed: tuple) -> tuple[str, str]:
@@ -307,7 +318,9 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
            "routing": routing_summary(rows), "system": system, **moe_metrics(rows)}
     for metric in (bertscore_metrics, sbert_metric, sms_metric):
         out.update(metric(preds, refs, settings))
-    out.update(action_metrics(parsed, [truth_action(r) for r in rows]))
+    truth = [truth_action(r) for r in rows]
+    out.update(action_metrics(parsed, truth))
+    out["per_record"] = per_record(rows, out.pop("per_record_sms"), parsed, truth)
     if synthetic(rows):
         out.update(closed_loop_metrics(parsed, rows, settings.horizon_s))
     return out

@@ -110,7 +110,7 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
 
     keys = inputs.selected_tables(study, None)
     tables = build_tables(study, keys, baselines)
-    results = C.evaluate_all(inputs.paper_results()["claims"], tables)
+    results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study))
     grid = C.claims_grid(results)
     for t in [*tables.values(), grid]:
         write_table(t, out / "tables")
@@ -171,7 +171,8 @@ def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int
     tables = build_tables(study, keys, baselines)
     for k in dict.fromkeys(wanted):
         if k == inputs.CLAIMS:
-            write_table(C.claims_grid(C.evaluate_all(inputs.paper_results()["claims"], tables)), out / "tables")
+            results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study))
+            write_table(C.claims_grid(results), out / "tables")
         else:
             write_table(tables[k], out / "tables")
     print(f"report {study.profile}: {', '.join(dict.fromkeys(wanted))} -> {out / 'tables'}", file=sys.stderr)

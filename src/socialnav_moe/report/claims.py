@@ -4,9 +4,15 @@ Each claim is a fixed list of comparisons "row A beats row B" in one table (:dat
 written from the paper's text, not from our results). The verdict uses **SMS**, the paper's
 headline metric (Sec. IV-B: "the following text compares the results of SMS"):
 
-* a comparison **agrees** when both rows have a 95 % interval (two or more seeds) and the
-  intervals are disjoint with A above B; it **disagrees** when they are disjoint with A below
-  B; otherwise it is **inconclusive** (the intervals overlap, a single seed, or a row not run);
+* where both rows carry per-scene scores (metrics.json ``per_record``: the same test scenes and
+  seeds), the comparison is **paired**: the mean difference A - B with its 95 % paired-bootstrap
+  interval over scenes within seeds (:func:`~socialnav_moe.report.stats.paired_bootstrap`); it
+  **agrees** when the interval lies above 0, **disagrees** when below, else it is
+  **inconclusive**. The paired difference of exact-action accuracy is shown beside it;
+* otherwise (an outside model, or runs without per-scene scores) a comparison **agrees** when
+  both rows have a 95 % interval (two or more seeds) and the intervals are disjoint with A above
+  B; it **disagrees** when they are disjoint with A below B; otherwise it is **inconclusive**
+  (the intervals overlap, a single seed, or a row not run);
 * a claim disagrees if any of its comparisons disagrees, agrees if all agree, else it is
   inconclusive.
 
@@ -18,10 +24,10 @@ metrics put our means in the claimed order (point estimates, for information onl
 from __future__ import annotations
 
 import dataclasses
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from socialnav_moe.report.render import Grid
-from socialnav_moe.report.stats import Summary, overlap
+from socialnav_moe.report.stats import Paired, Summary, overlap, paired_bootstrap
 from socialnav_moe.report.tables import MAIN_METRIC, TEXT, Row, Table
 
 AGREES, DISAGREES, INCONCLUSIVE = "agrees", "disagrees", "inconclusive"
@@ -65,6 +71,13 @@ def compare(high: Summary | None, low: Summary | None) -> str:
     return AGREES if high.mean > low.mean else DISAGREES
 
 
+def compare_paired(p: Paired | None) -> str:
+    """Verdict of "high beats low" from the paired difference high - low."""
+    if p is None or p.lo is None:
+        return INCONCLUSIVE
+    return AGREES if p.lo > 0 else DISAGREES if p.hi < 0 else INCONCLUSIVE
+
+
 def combine(verdicts: Sequence[str]) -> str:
     if not verdicts:
         return INCONCLUSIVE
@@ -82,6 +95,7 @@ class Outcome:
     low: Row | None
     verdict: str
     why: str = ""
+    paired: dict[str, Paired | None] | None = None  # metric -> high - low on the same scenes
 
 
 @dataclasses.dataclass
@@ -109,14 +123,41 @@ def _reason(high: Row | None, low: Row | None, metric: str) -> str:
     return "95% intervals overlap" if overlap(h, lo) else ""
 
 
-def evaluate(claim: Mapping, tables: Mapping[str, Table], metric: str = MAIN_METRIC) -> ClaimResult:
-    """Check one claim against the built tables."""
+Scenes = Callable[[object, str], "dict[int, dict[str, float | None]] | None"]
+PAIRED_METRICS = ("sms", "action")  # per-scene keys of metrics.json per_record
+
+
+def _paired(high: Row | None, low: Row | None, scenes: Scenes | None) -> dict[str, Paired | None] | None:
+    """The paired differences high - low of :data:`PAIRED_METRICS`, where both rows are runs of
+    ours with per-scene scores."""
+    if scenes is None or high is None or low is None or high.recipe is None or low.recipe is None:
+        return None
+    out = {}
+    for m in PAIRED_METRICS:
+        a, b = scenes(high.recipe, m), scenes(low.recipe, m)
+        if a is None or b is None:
+            return None
+        out[m] = paired_bootstrap(a, b)
+    return out
+
+
+def evaluate(claim: Mapping, tables: Mapping[str, Table], metric: str = MAIN_METRIC,
+             scenes: Scenes | None = None) -> ClaimResult:
+    """Check one claim against the built tables (paired where ``scenes`` gives per-scene scores)."""
     rules = RULES.get(claim["id"], ())
     outcomes = []
     for comp in rules:
         table = tables.get(comp.table)
         high = table.find(comp.high) if table else None
         low = table.find(comp.low) if table else None
+        paired = _paired(high, low, scenes)
+        if paired is not None and metric in paired:
+            p = paired[metric]
+            why = "" if p is not None and p.lo is not None else "no paired interval"
+            if p is not None and p.lo is not None and p.lo <= 0 <= p.hi:
+                why = "paired 95% interval contains 0"
+            outcomes.append(Outcome(comp, high, low, compare_paired(p), why, paired))
+            continue
         ours = [None if r is None else r.ours.get(metric) for r in (high, low)]
         outcomes.append(Outcome(comp, high, low, compare(*ours), _reason(high, low, metric)))
     return ClaimResult(claim["id"], claim["text"], claim.get("quoted"), claim["table"], outcomes)
@@ -160,8 +201,8 @@ def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Gr
                          + _gain(ph, pl))
             oh, ol = (None if r is None else r.ours.get(metric) for r in (o.high, o.low))
             ours.append(f"{desc}: {_ours(oh)} vs {_ours(ol)}"
-                        + _gain(oh.mean if oh else None, ol.mean if ol else None) + f" -> {o.verdict}"
-                        + (f" ({o.why})" if o.why else ""))
+                        + _gain(oh.mean if oh else None, ol.mean if ol else None) + _paired_text(o.paired)
+                        + f" -> {o.verdict}" + (f" ({o.why})" if o.why else ""))
             g, t = _in_order(o)
             good, total = good + g, total + t
         if not res.outcomes:
@@ -170,9 +211,13 @@ def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Gr
         rows.append([res.id, f"{res.text}{quoted}", res.table, "; ".join(paper), "; ".join(ours),
                      f"{good}/{total}" if total else "—", res.verdict])
     caption = (f"The paper's claims against the reproduction. Verdict on {metric.upper()}, the paper's "
-               "headline metric: agrees when every comparison's 95% t-intervals over seeds are disjoint "
-               "in the claimed order, disagrees when any is disjoint in the opposite order, otherwise "
-               "inconclusive (intervals overlap, a single seed, or a model not run). Gains in brackets "
+               "headline metric, from paired comparisons on the same test scenes and seeds where both "
+               "models are ours: the mean difference with its 95% paired-bootstrap interval (scenes "
+               "resampled within seeds; the exact-action difference beside it); agrees when every "
+               "comparison's interval lies above 0, disagrees when any lies below. Elsewhere (an outside "
+               "model, runs without per-scene scores): agrees when the 95% t-intervals over seeds are "
+               "disjoint in the claimed order, disagrees when disjoint in the opposite order. Otherwise "
+               "inconclusive. Gains in brackets "
                "are computed from the tables. The last but one column counts the text metrics "
                "(BERTScore-P/R/F1, SBERT-cos, SMS) whose means are in the claimed order.")
     headers = ["claim", "the paper says", "table", f"paper ({metric.upper()})",
@@ -180,5 +225,17 @@ def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Gr
     return Grid("claims", caption, headers, rows, (0.09, 0.14, 0.07, 0.2, 0.23, 0.05, 0.07))
 
 
-def evaluate_all(claims: Sequence[Mapping], tables: Mapping[str, Table]) -> list[ClaimResult]:
-    return [evaluate(c, tables) for c in claims]
+def _paired_text(paired: dict[str, Paired | None] | None) -> str:
+    if not paired:
+        return ""
+    parts = []
+    for m, p in paired.items():
+        if p is not None:
+            ci = f" [{p.lo:+.3f}, {p.hi:+.3f}]" if p.lo is not None else ""
+            parts.append(f"{'SMS' if m == 'sms' else 'action acc.'} {p.diff:+.3f}{ci}")
+    return f"; paired ({', '.join(parts)})" if parts else ""
+
+
+def evaluate_all(claims: Sequence[Mapping], tables: Mapping[str, Table],
+                 scenes: Scenes | None = None) -> list[ClaimResult]:
+    return [evaluate(c, tables, scenes=scenes) for c in claims]

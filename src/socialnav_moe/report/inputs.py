@@ -140,6 +140,24 @@ def load_runs(study: Study, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict
             for r in dict.fromkeys(recipes)}
 
 
+def scene_scores(study: Study):
+    """``values(recipe, metric) -> {seed: {scene id: value}}``: a run's per-scene ``sms`` or
+    ``action`` (1 / 0 / None) from its metrics.json ``per_record``, for paired comparisons;
+    None when a seed's metrics.json has none (written before per-scene scores existed)."""
+    @functools.lru_cache(maxsize=None)
+    def per_seed(recipe: Recipe) -> dict[int, dict | None]:
+        return {m.get("seed", s) if m.get("seed") is not None else s: m.get("per_record")
+                for s, m in zip(study.seeds, load_runs(study, [recipe])[recipe])}
+
+    def values(recipe: Recipe, metric: str) -> dict[int, dict[str, float | None]] | None:
+        runs = per_seed(recipe)
+        if any(p is None for p in runs.values()):
+            return None
+        return {s: dict(zip(p["id"], p[metric])) for s, p in runs.items()}
+
+    return values
+
+
 def load_predictions(study: Study, recipe: Recipe) -> dict[int, list[dict]]:
     return {s: read_jsonl(study.run(recipe, s) / PREDICTIONS) for s in study.seeds}
 

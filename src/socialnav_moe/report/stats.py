@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 # t(0.975, df) for df = 1..30; used only when scipy is not installed.
 _T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851,
@@ -98,3 +98,68 @@ def best_rows(values: Sequence[float | None], better: str | None, fmt: str = ".3
         return set()
     target = max(shown.values()) if better == "high" else min(shown.values())
     return {i for i, v in shown.items() if v == target}
+
+
+# ----------------------------------------------------------------------------- paired comparisons
+@dataclasses.dataclass(frozen=True)
+class Paired:
+    """The mean difference ``a - b`` of two models on the same test scenes and seeds, with a 95 %
+    interval (None where it cannot be had), over ``seeds`` seeds and ``scenes`` scenes per seed."""
+
+    diff: float
+    lo: float | None
+    hi: float | None
+    seeds: int
+    scenes: int
+    method: str  # "bootstrap" (scenes resampled within seeds) or "t" (per-seed differences)
+
+    @property
+    def half(self) -> float | None:
+        return None if self.lo is None else (self.hi - self.lo) / 2
+
+
+def _pairs(a: Mapping[int, Mapping[str, float | None]], b: Mapping[int, Mapping[str, float | None]]
+           ) -> dict[int, list[tuple[float, float]]]:
+    """Per seed both models ran: the (a, b) values of the scenes both scored, in a fixed order."""
+    out = {}
+    for seed in sorted(set(a) & set(b)):
+        ids = sorted(k for k in set(a[seed]) & set(b[seed]) if a[seed][k] is not None and b[seed][k] is not None)
+        if ids:
+            out[seed] = [(float(a[seed][k]), float(b[seed][k])) for k in ids]
+    return out
+
+
+def paired_bootstrap(a: Mapping[int, Mapping[str, float | None]], b: Mapping[int, Mapping[str, float | None]],
+                     resamples: int = 2000, seed: int = 0, confidence: float = 0.95) -> Paired | None:
+    """Paired bootstrap of the mean difference ``a - b`` over scenes, within seeds.
+
+    ``a[seed][scene] = value`` (a scene's SMS, or 1 / 0 for an exact action; None: not scored).
+    The statistic is the mean over seeds of each seed's mean scene difference; each resample
+    draws every seed's scenes with replacement (the same draw for both models, so the pairing
+    holds); the interval is the percentile interval of the resampled statistic. None when no
+    seed has a scene both models scored.
+    """
+    import numpy as np
+
+    pairs = _pairs(a, b)
+    if not pairs:
+        return None
+    diffs = [np.array([x - y for x, y in p]) for p in pairs.values()]
+    stat = float(np.mean([d.mean() for d in diffs]))
+    rng = np.random.default_rng(seed)
+    boots = np.mean([d[rng.integers(0, len(d), size=(resamples, len(d)))].mean(axis=1) for d in diffs], axis=0)
+    tail = (1 - confidence) / 2 * 100
+    lo, hi = np.percentile(boots, [tail, 100 - tail])
+    return Paired(stat, float(lo), float(hi), len(diffs), min(len(d) for d in diffs), "bootstrap")
+
+
+def paired_t(a: Mapping[int, Mapping[str, float | None]], b: Mapping[int, Mapping[str, float | None]],
+             confidence: float = 0.95) -> Paired | None:
+    """The mean of the per-seed mean differences ``a - b`` with a Student-t interval over seeds
+    (no interval with one seed)."""
+    pairs = _pairs(a, b)
+    if not pairs:
+        return None
+    per_seed = [sum(x - y for x, y in p) / len(p) for p in pairs.values()]
+    s = summarize(per_seed, confidence)
+    return Paired(s.mean, s.lo, s.hi, s.n, min(len(p) for p in pairs.values()), "t")
