@@ -65,6 +65,13 @@ def stage_timings(results: Path) -> dict[str, list[dict]]:
     return out
 
 
+def git_commit() -> str:
+    """HEAD, with -dirty when tracked files differ (what the measured code was)."""
+    from socialnav_moe import tracking
+
+    return tracking.git_commit()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="tiny")
@@ -104,6 +111,9 @@ def main() -> int:
     rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
     summary = {
         "profile": args.profile, "cores": args.cores, "wall_seconds": round(wall, 1),
+        # clean: results/<profile>, the report's target and the MLflow store were removed first,
+        # so every job of the DAG, the foundation included, ran in this measurement
+        "clean": not args.keep, "git_commit": git_commit(),
         "noop_rerun_seconds": round(noop_wall, 1),
         "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr,
         "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
