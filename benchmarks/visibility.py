@@ -1,0 +1,413 @@
+"""Visibility probe (issue 14, item 1): can a small model read the planner's facts from pixels?
+
+    python benchmarks/visibility.py [--profile tiny] [--scenes 4000] [--heldout 1000]
+                                    [--size PX] [--epochs 15] [--out FILE]
+
+Claim under test: "a small probe trained on corpus scenes recovers, on held-out scenes, every
+fact the planner reads with at least 0.9 accuracy each". This script measures it; it changes
+nothing in the renderer.
+
+Scenes. The train scenes are the first ``--scenes`` scenes of the profile's pretraining corpus
+(``synth.draw_scene(seed, PRETRAIN, i, taken)``, stream 1), the held-out scenes the first
+``--heldout`` scenes of the fine-tuning stream (stream 0: the profile's train/test scenes, then
+further ones drawn the same way). ``taken`` holds the held-out scenes, so no train scene equals
+a held-out one. Each is rendered with ``render.render(scene, size)``, ``size`` the profile's
+``data.image_size`` (64 for tiny) unless ``--size`` is given.
+
+Facts. :data:`FACTS` maps a name to its classes and a label function of the scene state; each
+function's docstring names the planner (or dialogue) code it mirrors. Per-person facts use a
+fixed slot scheme: ``p1`` is the nearest person (``Pedestrian.distance``, the quantity of the
+planner's ``near``), ``p2`` the second nearest; a slot without a person is class ``none``.
+
+Probe. One small CNN on the raw RGB pixels with one linear head per fact (summed
+cross-entropies): three 3x3 conv layers (16, 32, 64 channels, batch norm, ReLU, 2x2 max pool),
+the spatial map flattened (so position is kept: side, lane, distance) into a 256-unit layer,
+Adam, a fixed number of epochs, one CPU thread, seeded (numpy and torch): the same arguments give
+the same numbers.
+
+Output (``--out``, default ``benchmarks/results/visibility.json``): per fact the held-out
+accuracy, the majority baseline (the train set's most frequent class, scored on held-out),
+balanced accuracy, per-class recall and held-out counts, the train accuracy, and two flags:
+``target_met`` (accuracy >= 0.9, the issue's test) and ``beats_majority`` (the probe's error is
+at most half the majority baseline's error, so a fact that is 95 % one class is not called
+visible by its 0.95). ``visible`` is both. Slot facts also carry the accuracy by the slot
+person's depth (y), where the renderer's pixel sizes shrink as 1/y.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from socialnav_moe.data import render, synth  # noqa: E402
+from socialnav_moe.data.conversations import bearing  # noqa: E402
+from socialnav_moe.data.planner import _ahead  # noqa: E402
+from socialnav_moe.data.scene_model import (  # noqa: E402
+    FACINGS,
+    LOOKAHEAD_S,
+    SAFETY_S,
+    Pedestrian,
+    Scene,
+    clearances,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "visibility.json"
+TARGET = 0.9
+NONE = "none"
+DEPTH_BINS = ((0.0, 3.0), (3.0, 5.0), (5.0, 99.0))   # slot person's y (m), for the breakdown
+
+
+# ----------------------------------------------------------------------------- facts
+def people_by_distance(scene: Scene) -> list[Pedestrian]:
+    """Pedestrians nearest first, by ``Pedestrian.distance`` (the planner's ``near``,
+    planner._speeds); ties broken by (x, y) so that the slots are well defined."""
+    return sorted(scene.pedestrians, key=lambda p: (p.distance, p.x, p.y))
+
+
+def slot(scene: Scene, k: int) -> Pedestrian | None:
+    """The k-th nearest person (0 = nearest), or None."""
+    people = people_by_distance(scene)
+    return people[k] if k < len(people) else None
+
+
+def person_side(p: Pedestrian) -> str:
+    """left / centre / right as the dialogue places the person: ``conversations.bearing``
+    ("directly ahead" within 8 degrees is centre; "slightly to the" and "on the" side collapse
+    to the side). The sign of x is also what the planner's crossing test reads
+    (planner._crossing: ``p.x * p.velocity[0] < 0``, heading into the lane)."""
+    b = bearing(p.x, p.y)
+    return "centre" if b == "directly ahead" else ("left" if "left" in b else "right")
+
+
+def person_lane(p: Pedestrian) -> str:
+    """in / edge / out of the robot's lane, by the planner's two lane widths: ``in`` is
+    ``abs(p.x) < 0.6`` (planner._crossing, "in the robot's lane"), ``edge`` is within
+    ``abs(p.x) < 1.0`` (planner._oncoming: ``_ahead(p, 7.0, 1.0)``, the pass-on-the-right lane),
+    ``out`` beyond."""
+    ax = abs(p.x)
+    return "in" if ax < 0.6 else "edge" if ax < 1.0 else "out"
+
+
+def person_distance(p: Pedestrian) -> str:
+    """Whole metres as the dialogue states them: ``max(1, round(d))`` of
+    ``Pedestrian.distance`` (conversations.distance and conversations.prediction)."""
+    return str(max(1, round(p.distance)))
+
+
+def person_facing(p: Pedestrian) -> str:
+    """toward / away / left / right: ``Pedestrian.facing`` (planner._oncoming reads
+    ``facing == "toward"``, planner._crossing ``facing in ("left", "right")`` and, through
+    ``velocity``, which way; conversations.motion)."""
+    return p.facing
+
+
+def person_walking(p: Pedestrian) -> str:
+    """yes / no: ``Pedestrian.walking`` (speed > 0), read by planner._oncoming and
+    planner._crossing (``p.walking and ...``) and by every rollout (scene_model.clearances moves
+    people at their velocity)."""
+    return "yes" if p.walking else "no"
+
+
+def person_group(p: Pedestrian, scene: Scene) -> str:
+    """yes / no: a member of a conversational group of two or more, ``Scene.groups()``
+    (planner._speeds ``groups_near``, planner._norms ``group_no_cut``, clearances' group cut)."""
+    return "yes" if p.group in scene.groups() else "no"
+
+
+def obstacle_in_lane(scene: Scene) -> str:
+    """yes / no: the planner's obstacle_avoid test, ``look.obstacles[0] < 0.3``
+    (planner._norms), i.e. the "move forward" rollout at moderate speed over LOOKAHEAD_S
+    passes within 0.3 m of an obstacle (planner._lookahead's ``look.obstacles >= 0.3``)."""
+    c = clearances(scene, [("move forward", "moderate")], LOOKAHEAD_S)
+    return "yes" if c.obstacles[0] < 0.3 else "no"
+
+
+def people_ahead(scene: Scene) -> str:
+    """0 / 1 / 2 / 3+: ``sum(_ahead(p, 5.5, 2.5))`` (planner._norms slow_near_crowd fires at 3)."""
+    n = sum(_ahead(p, 5.5, 2.5) for p in scene.pedestrians)
+    return str(n) if n < 3 else "3+"
+
+
+def nearest_band(scene: Scene) -> str:
+    """The planner's speed bands of ``near = min(p.distance for p.y > 0)`` (planner._speeds):
+    <1.8 (slow only), <2.5 (slow preferred), <4.0 (slow or moderate), 4+ (moderate or fast;
+    also nobody, ``near = inf``)."""
+    near = min((p.distance for p in scene.pedestrians if p.y > 0), default=np.inf)
+    return "<1.8" if near < 1.8 else "<2.5" if near < 2.5 else "<4" if near < 4.0 else "4+"
+
+
+def narrow(scene: Scene) -> str:
+    """yes / no: the walls rule a fast turn out, ``c.walls >= 0`` in planner._safe over SAFETY_S
+    (the corridor or walkway half-width; moderate turns always fit, half_width >= 1.8)."""
+    return "yes" if clearances(scene, [("turn left", "fast")], SAFETY_S).walls[0] < 0 else "no"
+
+
+PERSON_FACTS = {
+    "side": (("left", "centre", "right"), lambda p, s: person_side(p)),
+    "lane": (("in", "edge", "out"), lambda p, s: person_lane(p)),
+    "distance_m": (tuple(str(m) for m in range(1, 9)), lambda p, s: person_distance(p)),
+    "facing": (tuple(FACINGS), lambda p, s: person_facing(p)),
+    "walking": (("yes", "no"), lambda p, s: person_walking(p)),
+    "in_group": (("yes", "no"), person_group),
+}
+SCENE_FACTS = {
+    "obstacle_in_lane": (("yes", "no"), obstacle_in_lane),
+    "people_ahead": (("0", "1", "2", "3+"), people_ahead),
+    "nearest_band": (("<1.8", "<2.5", "<4", "4+"), nearest_band),
+    "narrow": (("yes", "no"), narrow),
+}
+
+
+def _slot_fact(k: int, fn):
+    def label(scene: Scene) -> str:
+        p = slot(scene, k)
+        return NONE if p is None else fn(p, scene)
+    return label
+
+
+FACTS: dict[str, tuple[tuple[str, ...], object]] = {
+    **{f"p{k + 1}_{name}": ((*classes, NONE), _slot_fact(k, fn))
+       for k in range(2) for name, (classes, fn) in PERSON_FACTS.items()},
+    **SCENE_FACTS,
+}
+
+
+def labels(scene: Scene) -> dict[str, str]:
+    """Every fact of one scene."""
+    out = {name: fn(scene) for name, (_, fn) in FACTS.items()}
+    for name, value in out.items():
+        if value not in FACTS[name][0]:
+            raise ValueError(f"fact {name}: label {value!r} not among {FACTS[name][0]}")
+    return out
+
+
+# ----------------------------------------------------------------------------- data
+def profile_data(profile: str) -> tuple[int, int]:
+    """(image_size, seed) of ``profiles.<profile>.data`` in config.yaml."""
+    from socialnav_moe import config
+
+    data = config.load(ROOT / "config.yaml")["profiles"][profile]["data"]
+    if "image_size" not in data:
+        sys.exit(f"profile {profile!r} has no data.image_size (not synthetic)")
+    return int(data["image_size"]), int(data["seed"])
+
+
+def make_split(seed: int, n_train: int, n_heldout: int, size: int):
+    """Scenes, images (N, 3, H, W) uint8 and label indices (N, F) of train and held-out."""
+    held = [synth.draw_scene(seed, synth.FINETUNE, i, set())[0] for i in range(n_heldout)]
+    taken = {synth.scene_key(s) for s in held}
+    train = [synth.draw_scene(seed, synth.PRETRAIN, i, taken)[0] for i in range(n_train)]
+    return [_encode(scenes, size) for scenes in (train, held)]
+
+
+def _encode(scenes: list[Scene], size: int):
+    x = np.stack([render.render(s, size) for s in scenes]).transpose(0, 3, 1, 2).copy() \
+        if scenes else np.zeros((0, 3, size, size), np.uint8)
+    y = np.array([[FACTS[f][0].index(v) for f, v in labels(s).items()] for s in scenes],
+                 dtype=np.int64).reshape(len(scenes), len(FACTS))
+    return scenes, x, y
+
+
+# ----------------------------------------------------------------------------- probe
+PROBE = ("CNN on raw RGB: 3x [conv3x3 (16, 32, 64 ch) + batchnorm + ReLU + maxpool2], "
+         "flatten (size/8)^2 x 64, linear 256 + ReLU, one linear head per fact; summed "
+         "cross-entropy, Adam lr {lr}, batch {batch}, {epochs} epochs, 1 thread, seed {seed}")
+
+
+def _net(size: int, n_classes: list[int]):
+    import torch.nn as nn
+
+    class Probe(nn.Module):
+        def __init__(self):
+            super().__init__()
+            layers, c = [], 3
+            for out in (16, 32, 64):
+                layers += [nn.Conv2d(c, out, 3, padding=1), nn.BatchNorm2d(out), nn.ReLU(),
+                           nn.MaxPool2d(2)]
+                c = out
+            self.trunk = nn.Sequential(*layers, nn.Flatten(),
+                                       nn.Linear(64 * (size // 8) ** 2, 256), nn.ReLU())
+            self.heads = nn.ModuleList(nn.Linear(256, k) for k in n_classes)
+
+        def forward(self, x):
+            h = self.trunk(x)
+            return [head(h) for head in self.heads]
+
+    return Probe()
+
+
+def _inputs(x: np.ndarray):
+    import torch
+
+    return torch.from_numpy(x).float().div_(255.0).sub_(0.5)
+
+
+def train_probe(x: np.ndarray, y: np.ndarray, size: int, epochs: int, batch: int, lr: float,
+                seed: int):
+    import torch
+
+    torch.manual_seed(seed)
+    net = _net(size, [len(FACTS[f][0]) for f in FACTS])
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=lr, total_steps=max(1, epochs * -(-len(x) // batch)))
+    gen = torch.Generator().manual_seed(seed)
+    xt, yt = _inputs(x), torch.from_numpy(y)
+    loss_fn = torch.nn.CrossEntropyLoss()
+    for _ in range(epochs):
+        net.train()
+        for idx in torch.randperm(len(x), generator=gen).split(batch):
+            if len(idx) < 2:          # batch norm needs two samples
+                continue
+            out = net(xt[idx])
+            loss = sum(loss_fn(o, yt[idx, j]) for j, o in enumerate(out))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+    return net
+
+
+def predict(net, x: np.ndarray, batch: int = 256) -> np.ndarray:
+    import torch
+
+    net.eval()
+    preds = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            out = net(_inputs(x[i:i + batch]))
+            preds.append(torch.stack([o.argmax(1) for o in out], 1).numpy())
+    return np.concatenate(preds) if preds else np.zeros((0, len(FACTS)), np.int64)
+
+
+# ----------------------------------------------------------------------------- scoring
+def score(y_train: np.ndarray, y_held: np.ndarray, p_held: np.ndarray, p_train: np.ndarray,
+          held: list[Scene]) -> dict:
+    facts = {}
+    for j, name in enumerate(FACTS):
+        classes = FACTS[name][0]
+        yt, yh, ph = y_train[:, j], y_held[:, j], p_held[:, j]
+        major = int(np.bincount(yt, minlength=len(classes)).argmax()) if len(yt) else 0
+        acc = float((ph == yh).mean()) if len(yh) else float("nan")
+        maj = float((yh == major).mean()) if len(yh) else float("nan")
+        recall = {classes[c]: round(float((ph[yh == c] == c).mean()), 4)
+                  for c in range(len(classes)) if (yh == c).any()}
+        entry = {
+            "accuracy": round(acc, 4), "majority": round(maj, 4),
+            "majority_class": classes[major],
+            "balanced_accuracy": round(float(np.mean(list(recall.values()))), 4) if recall else None,
+            "train_accuracy": round(float((p_train[:, j] == yt).mean()), 4) if len(yt) else None,
+            "classes": list(classes),
+            "heldout_counts": {classes[c]: int((yh == c).sum()) for c in range(len(classes))},
+            "recall": recall,
+            "target_met": bool(acc >= TARGET),
+            "beats_majority": bool((1 - acc) <= 0.5 * (1 - maj)) if maj < 1 else False,
+        }
+        entry["visible"] = entry["target_met"] and entry["beats_majority"]
+        if name[:2] in ("p1", "p2"):
+            k = int(name[1]) - 1
+            ys = np.array([(slot(s, k).y if slot(s, k) else np.nan) for s in held])
+            by = {}
+            for lo, hi in DEPTH_BINS:
+                m = (ys >= lo) & (ys < hi)
+                if m.any():
+                    by[f"y{lo:g}-{hi:g}" if hi < 99 else f"y{lo:g}+"] = {
+                        "accuracy": round(float((ph[m] == yh[m]).mean()), 4), "n": int(m.sum())}
+            entry["accuracy_by_depth"] = by
+        facts[name] = entry
+    return facts
+
+
+def renderer_sizes(size: int) -> dict:
+    """Pixel sizes of the person cues at a few depths (the final image: f = size / 2 px/m)."""
+    f = size / 2
+    out = {}
+    for y in (1.5, 3.0, 5.0, 7.0):
+        m = f / y
+        out[f"y{y:g}"] = {"person_height_px": round((render.SHOULDER + 2 * render.HEAD) * m, 2),
+                          "torso_width_px": round(2 * render.TORSO * m, 2),
+                          "facing_stripe_px": round(render.STRIPE * m, 2),
+                          "head_diameter_px": round(2 * render.HEAD * m, 2),
+                          "leg_width_px": round(render.LEG * m, 2),
+                          "feet_gap_standing_px": round(0.16 * m, 2),
+                          "feet_gap_walking_px": [round(2 * (0.06 + 0.2 * v) * m, 2)
+                                                  for v in (0.5, 1.4)],
+                          "lane_0.6m_offset_px": round(0.6 * m, 2),
+                          "one_metre_depth_step_px": round(f * 1.0 / y - f * 1.0 / (y + 1), 2)}
+    return out
+
+
+# ----------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--profile", default="tiny")
+    ap.add_argument("--scenes", type=int, default=4000, help="train scenes (pretraining corpus)")
+    ap.add_argument("--heldout", type=int, default=1000, help="held-out scenes (fine-tuning stream)")
+    ap.add_argument("--size", type=int, default=None, help="image size (default: the profile's)")
+    ap.add_argument("--epochs", type=int, default=15)
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--seed", type=int, default=0, help="probe seed (scenes: the profile's)")
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    np.random.seed(args.seed)
+    t0 = time.perf_counter()
+    size, data_seed = profile_data(args.profile)
+    size = args.size or size
+    if size % 8:
+        sys.exit(f"--size must be a multiple of 8, got {size}")
+    (_, x_tr, y_tr), (held, x_he, y_he) = make_split(data_seed, args.scenes, args.heldout, size)
+    t_data = time.perf_counter() - t0
+    net = train_probe(x_tr, y_tr, size, args.epochs, args.batch_size, args.lr, args.seed)
+    t_train = time.perf_counter() - t0 - t_data
+    facts = score(y_tr, y_he, predict(net, x_he), predict(net, x_tr), held)
+    seconds = time.perf_counter() - t0
+    result = {
+        "profile": args.profile, "image_size": size, "data_seed": data_seed,
+        "scenes": {"train": args.scenes, "heldout": args.heldout,
+                   "train_source": "pretraining corpus, synth stream 1, indices 0..N-1",
+                   "heldout_source": "fine-tuning stream 0, indices 0..N-1 (tiny: 0-264 train, "
+                                     "265-324 test, then further scenes)"},
+        "target": TARGET,
+        "probe": PROBE.format(lr=args.lr, batch=args.batch_size, epochs=args.epochs,
+                              seed=args.seed),
+        "facts": facts,
+        "all_target_met": all(f["target_met"] for f in facts.values()),
+        "all_visible": all(f["visible"] for f in facts.values()),
+        "renderer_px": renderer_sizes(size),
+        "seconds": {"data": round(t_data, 1), "train": round(t_train, 1),
+                    "total": round(seconds, 1)},
+        "threads": torch.get_num_threads(),
+        "command": "python benchmarks/visibility.py " + " ".join(argv if argv is not None
+                                                                 else sys.argv[1:]),
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(f"visibility: {args.profile} {size}px, {args.scenes} train / {args.heldout} held-out "
+          f"scenes, {seconds:.0f} s")
+    print(f"{'fact':22s} {'acc':>6s} {'major':>6s} {'bal':>6s} {'train':>6s}  target  visible")
+    for name, f in facts.items():
+        bal = f["balanced_accuracy"]
+        print(f"{name:22s} {f['accuracy']:6.3f} {f['majority']:6.3f} "
+              f"{bal if bal is not None else float('nan'):6.3f} {f['train_accuracy'] or 0:6.3f}"
+              f"  {'yes' if f['target_met'] else 'no':6s}  {'yes' if f['visible'] else 'no'}")
+    print(f"-> {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
