@@ -47,7 +47,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from socialnav_moe.data import render, synth  # noqa: E402
+from socialnav_moe.data import planner, render, synth  # noqa: E402
 from socialnav_moe.data.conversations import bearing  # noqa: E402
 from socialnav_moe.data.planner import _ahead  # noqa: E402
 from socialnav_moe.data.scene_model import (  # noqa: E402
@@ -139,10 +139,11 @@ def people_ahead(scene: Scene) -> str:
 
 def nearest_band(scene: Scene) -> str:
     """The planner's speed bands of ``near = min(p.distance for p.y > 0)`` (planner._speeds):
-    <1.8 (slow only), <2.5 (slow preferred), <4.0 (slow or moderate), 4+ (moderate or fast;
+    <1.8 (slow only), <2.5 (slow preferred), <NEAR_FAST_M (slow or moderate), beyond (moderate or fast;
     also nobody, ``near = inf``)."""
     near = min((p.distance for p in scene.pedestrians if p.y > 0), default=np.inf)
-    return "<1.8" if near < 1.8 else "<2.5" if near < 2.5 else "<4" if near < 4.0 else "4+"
+    fast = planner.NEAR_FAST_M
+    return "<1.8" if near < 1.8 else "<2.5" if near < 2.5 else f"<{fast:g}" if near < fast else f"{fast:g}+"
 
 
 def narrow(scene: Scene) -> str:
@@ -162,7 +163,7 @@ PERSON_FACTS = {
 SCENE_FACTS = {
     "obstacle_in_lane": (("yes", "no"), obstacle_in_lane),
     "people_ahead": (("0", "1", "2", "3+"), people_ahead),
-    "nearest_band": (("<1.8", "<2.5", "<4", "4+"), nearest_band),
+    "nearest_band": (("<1.8", "<2.5", f"<{planner.NEAR_FAST_M:g}", f"{planner.NEAR_FAST_M:g}+"), nearest_band),
     "narrow": (("yes", "no"), narrow),
 }
 

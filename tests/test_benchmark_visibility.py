@@ -57,10 +57,10 @@ def test_slots_groups_obstacle_and_bands(vis):
     assert (lab["p1_in_group"], lab["p2_in_group"]) == ("no", "no")
     assert (lab["p1_side"], lab["p1_lane"]) == ("left", "out")        # (-2, 5) nearer than far
     assert (lab["p2_side"], lab["p2_lane"], lab["p2_walking"]) == ("centre", "in", "yes")
-    assert lab["obstacle_in_lane"] == "no" and lab["nearest_band"] == "4+"
+    assert lab["obstacle_in_lane"] == "no" and lab["nearest_band"] == "4.5+"
     empty = vis.labels(_scene())
     assert empty["p1_side"] == "none" and empty["people_ahead"] == "0"
-    assert empty["nearest_band"] == "4+"
+    assert empty["nearest_band"] == "4.5+"
 
 
 def test_main_writes_json(vis, tmp_path):

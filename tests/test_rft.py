@@ -219,7 +219,7 @@ def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
     model, processor = load(sft_model)
     rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
     reward = RewardAdapter("ssr")
-    settings = dataclasses.replace(env["settings"].rft, lr=1e-3, epochs=8, max_completion_length=16,
+    settings = dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=8, max_completion_length=16,
                                    batch_size=8, steps_per_generation=2, eval_samples=16)
     before = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
     out = train_grpo(model, processor, rows, "gspo", reward, settings, seed=0)
@@ -229,7 +229,7 @@ def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
     assert logged and all({"reward_std", "kl", "clip_ratio/region_mean", "completions/mean_length"} <= l.keys()
                           for l in logged)
     assert any(l["clip_ratio/region_mean"] > 0 for l in out["log"] if "clip_ratio/region_mean" in l)
-    assert after["sampled"]["ssr"] > before["sampled"]["ssr"] + 0.05, (before, after)
+    assert after["sampled"]["ssr"] > before["sampled"]["ssr"] + 0.05, (before["sampled"], after["sampled"])
     assert set(out["times"]) == {"generation", "reward", "rollout_forwards", "update"}
 
 

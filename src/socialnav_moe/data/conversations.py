@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from socialnav_moe.data.planner import free_space
+from socialnav_moe.data.planner import open_moves
 from socialnav_moe.data.scene_model import Pedestrian, Scene
 
 TURN_KINDS = ("perception", "prediction", "reasoning", "action", "explanation")
@@ -184,15 +184,20 @@ def _place(scene: Scene, rng: np.random.Generator) -> tuple[str, str]:
     return prep, f"{noun} {_pick(rng, LIGHT_WORDS[scene.setting][scene.lighting])}"
 
 
+# How the free-space sentence names each open move: the planner chooses among the moves, so the
+# dialogue names each one (a side alone would leave a slight and a full turn apart).
+MOVE_PHRASES = {"move forward": "move straight ahead", "slight left": "make a slight left",
+                "slight right": "make a slight right", "turn left": "turn left", "turn right": "turn right"}
+
+
 def _free_space_sentence(scene: Scene, rng: np.random.Generator) -> str:
-    free = [k for k, ok in free_space(scene).items() if ok]
-    if free == ["left", "ahead", "right"] or free == ["ahead"]:
-        return _pick(rng, ["The path ahead is open.", "There is free space straight ahead."])
-    if not free:
+    moves = open_moves(scene)
+    if not moves:
         return _pick(rng, ["There is little free space around the robot.",
                            "No direction offers enough free space right now."])
-    sides = " and ".join("straight ahead" if k == "ahead" else f"on the {k}" for k in free)
-    return _pick(rng, [f"There is free space {sides}.", f"Open space remains {sides}."])
+    names = [MOVE_PHRASES[m] for m in moves]
+    listed = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
+    return _pick(rng, [f"There is room to {listed}.", f"The robot has room to {listed}."])
 
 
 # ----------------------------------------------------------------------------- turns

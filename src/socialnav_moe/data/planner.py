@@ -53,13 +53,19 @@ def _crossing(scene: Scene) -> bool:
                and (abs(p.x) < 0.6 or p.x * p.velocity[0] < 0) for p in scene.pedestrians)
 
 
+# Below this distance of the nearest person ahead, no fast. On a rounding boundary of the metres
+# the dialogue states ("about 4 meters" is 3.5-4.5 m), so the stated distance decides the speed
+# (benchmarks/stated_facts.py; at 4.0 m "about 4 meters" straddled it).
+NEAR_FAST_M = 4.5
+
+
 def _speeds(scene: Scene, crossing: bool, crowd: bool, caution: bool) -> tuple[list[str], str]:
     """Allowed speeds and the preferred one, from how close people are."""
     near = min((p.distance for p in scene.pedestrians if p.y > 0), default=np.inf)
     groups_near = any(m.distance < 2.5 for ms in scene.groups().values() for m in ms)
     if crossing or crowd or near < 1.8 or groups_near:
         return ["slow"], "slow"
-    if near < 4.0:
+    if near < NEAR_FAST_M:
         return ["slow", "moderate"], "slow" if near < 2.5 else "moderate"
     return ["moderate", "fast"], "moderate" if caution else "fast"
 
@@ -84,11 +90,10 @@ def _lookahead(scene: Scene) -> tuple[Clearance, np.ndarray]:
     return look, open_
 
 
-def free_space(scene: Scene) -> dict[str, bool]:
-    """Whether there is room to move to the "left", "ahead" and to the "right"."""
-    ok = dict(zip(MOVES, _lookahead(scene)[1]))
-    return {"left": bool(ok["slight left"] or ok["turn left"]), "ahead": bool(ok["move forward"]),
-            "right": bool(ok["slight right"] or ok["turn right"])}
+def open_moves(scene: Scene) -> list[str]:
+    """The moves (of MOVES, in that order) with room to make them: what the planner chooses among."""
+    return [m for m, ok in zip(MOVES, _lookahead(scene)[1]) if ok]
+
 
 
 def _norms(scene: Scene, look: Clearance, open_: np.ndarray) -> list[str]:
