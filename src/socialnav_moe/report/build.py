@@ -21,14 +21,17 @@ from socialnav_moe.report.tables import MAIN_METRIC, SPECS, Table, summarize_met
 FIGURE_METRICS = ("sms", "sbert_cos", "bertscore_f1", "action_accuracy", "acceptable_rate")
 
 
-def build_tables(study: Study, keys: list[str], baselines: list[inputs.Baseline]) -> dict[str, Table]:
+def build_tables(study: Study, keys: list[str], baselines: list[inputs.Baseline]
+                 ) -> tuple[dict[str, Table], dict]:
+    """The tables ``keys`` and the per-seed metrics of their recipes (which the claims reuse)."""
     from socialnav_moe.report.tables import build_all
 
     runs = inputs.load_runs(study, [r for k in keys for r in study.tables[k]])
     extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(study)
     paper = inputs.paper_results()
-    return build_all(paper, study.tables, runs, study.profile, len(study.seeds), keys,
-                     {t: extra for t in inputs.STAGE_ROW_TABLES})
+    tables = build_all(paper, study.tables, runs, study.profile, len(study.seeds), keys,
+                       {t: extra for t in inputs.STAGE_ROW_TABLES})
+    return tables, runs
 
 
 def _summaries(runs: list[dict], keys=FIGURE_METRICS) -> dict:
@@ -109,8 +112,8 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
     from socialnav_moe.report.render import write_table
 
     keys = inputs.selected_tables(study, None)
-    tables = build_tables(study, keys, baselines)
-    results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study))
+    tables, runs = build_tables(study, keys, baselines)
+    results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
     grid = C.claims_grid(results)
     for t in [*tables.values(), grid]:
         write_table(t, out / "tables")
@@ -168,10 +171,10 @@ def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int
     from socialnav_moe.report.render import write_table
 
     keys = inputs.selected_tables(study, wanted)
-    tables = build_tables(study, keys, baselines)
+    tables, runs = build_tables(study, keys, baselines)
     for k in dict.fromkeys(wanted):
         if k == inputs.CLAIMS:
-            results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study))
+            results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
             write_table(C.claims_grid(results), out / "tables")
         else:
             write_table(tables[k], out / "tables")

@@ -15,7 +15,7 @@ import dataclasses
 import functools
 from importlib import resources
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Mapping
 
 import yaml
 
@@ -140,20 +140,17 @@ def load_runs(study: Study, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict
             for r in dict.fromkeys(recipes)}
 
 
-def scene_scores(study: Study):
+def scene_scores(study: Study, runs: Mapping[Recipe, list[dict]]):
     """``values(recipe, metric) -> {seed: {scene id: value}}``: a run's per-scene ``sms`` or
-    ``action`` (1 / 0 / None) from its metrics.json ``per_record``, for paired comparisons;
-    None when a seed's metrics.json has none (written before per-scene scores existed)."""
-    @functools.lru_cache(maxsize=None)
-    def per_seed(recipe: Recipe) -> dict[int, dict | None]:
-        return {m.get("seed", s) if m.get("seed") is not None else s: m.get("per_record")
-                for s, m in zip(study.seeds, load_runs(study, [recipe])[recipe])}
-
+    ``action`` (1 / 0 / None) from its metrics.json ``per_record`` (``runs``: the per-seed
+    metrics :func:`load_runs` read), for paired comparisons; None when a seed's metrics.json has
+    none (written before per-scene scores existed) or the recipe was not loaded."""
     def values(recipe: Recipe, metric: str) -> dict[int, dict[str, float | None]] | None:
-        runs = per_seed(recipe)
-        if any(p is None for p in runs.values()):
+        per_seed = {m.get("seed") if m.get("seed") is not None else s: m.get("per_record")
+                    for s, m in zip(study.seeds, runs.get(recipe, ()))}
+        if not per_seed or any(p is None for p in per_seed.values()):
             return None
-        return {s: dict(zip(p["id"], p[metric])) for s, p in runs.items()}
+        return {s: dict(zip(p["id"], p[metric])) for s, p in per_seed.items()}
 
     return values
 
