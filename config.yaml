@@ -41,7 +41,7 @@ profiles:
     data:
       source: synthetic
       n_train: 265
-      n_test: 60
+      n_test: 200      # the paper's 60 is too few to decide a claim (issue 14): 200 synthetic scenes
       image_size: 64
       pretrain_scenes: 20000
       seed: 2026
@@ -59,7 +59,8 @@ profiles:
       # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
-            max_completion_length: 40, max_prompts: 16, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
+            max_completion_length: 24, max_prompts: null, eval_prompts: 100, eval_samples: 4,
+            dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch (issue 14)
     metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints

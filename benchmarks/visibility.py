@@ -330,7 +330,7 @@ def score(y_train: np.ndarray, y_held: np.ndarray, p_held: np.ndarray, p_train: 
 
 def renderer_sizes(size: int) -> dict:
     """Pixel sizes of the person cues at a few depths (the final image: f = size / 2 px/m)."""
-    f = size / 2
+    f, h, (a, b) = size / 2, render.CAM_HEIGHT, render.WALK_SPREAD
     out = {}
     for y in (1.5, 3.0, 5.0, 7.0):
         m = f / y
@@ -339,11 +339,11 @@ def renderer_sizes(size: int) -> dict:
                           "facing_stripe_px": round(render.STRIPE * m, 2),
                           "head_diameter_px": round(2 * render.HEAD * m, 2),
                           "leg_width_px": round(render.LEG * m, 2),
-                          "feet_gap_standing_px": round(0.16 * m, 2),
-                          "feet_gap_walking_px": [round(2 * (0.06 + 0.2 * v) * m, 2)
+                          "feet_gap_standing_px": round(2 * render.STAND_SPREAD * m, 2),
+                          "feet_gap_walking_px": [round(2 * (a + b * v) * m, 2)
                                                   for v in (0.5, 1.4)],
                           "lane_0.6m_offset_px": round(0.6 * m, 2),
-                          "one_metre_depth_step_px": round(f * 1.0 / y - f * 1.0 / (y + 1), 2)}
+                          "one_metre_depth_step_px": round(f * h / y - f * h / (y + 1), 2)}
     return out
 
 

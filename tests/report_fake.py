@@ -63,6 +63,7 @@ def metrics_for(recipe: config.Recipe, seed: int, n: int) -> dict:
             "action_accuracy": 0.5 + jitter, "direction_accuracy": 0.6, "speed_accuracy": 0.7,
             "unparseable_rate": 0.0, "acceptable_rate": 0.6 + jitter, "collision_rate": 0.1, "intrusion_rate": 0.05,
             "group_cut_rate": 0.0, "recipe": recipe.slug, "seed": seed, "profile": PROFILE, "n": n,
+            "truth_history_action_accuracy": 0.8 + jitter,
             # per scene: a shared scene effect around the recipe's mean (paired comparisons)
             "per_record": {"id": [f"test-{i:04d}" for i in range(n)],
                            "sms": [text["sms"] + 0.01 * (i - (n - 1) / 2) for i in range(n)],
@@ -132,7 +133,7 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
                 after = {k: v + 0.05 for k, v in greedy.items()}
                 (run.parent / "rft.json").write_text(json.dumps(
                     {"reward": recipe.rft_reward, "reward_before": {"greedy": greedy},
-                     "reward_after": {"greedy": after}}))
+                     "reward_after": {"greedy": after}, "groups_with_reward_spread": 0.5 + 0.1 * seed}))
     final = config.final_recipe(cfg)
     for seed in seeds:  # the SFT-only evaluation of the final recipe (optional input)
         sft = root / config.run_dir(PROFILE, final, seed).parent.parent / "metrics.json"
@@ -147,6 +148,9 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
     with open(claude / "predictions.jsonl", "w") as fh:
         fh.writelines(json.dumps({**r, "prediction": "The robot should stop."}) + "\n"
                       for r in predictions_for(final, 0))
+    tower = root / config.results_root(PROFILE) / final.vision / "pretrain_vision"
+    tower.mkdir(parents=True)
+    (tower / "probe.json").write_text(json.dumps({"constant_answer_accuracy": 0.2, "probe_action_accuracy": 0.35}))
     write_test_set(root)
     write_dataset_report(root / "reports" / PROFILE)
     return cfg_path, cfg

@@ -11,7 +11,7 @@ import report_fake as RF
 from socialnav_moe import cli, config, tracking
 from socialnav_moe.report import inputs, page
 
-TABLES = [f"{k}.{ext}" for k in (*RF.ABLATIONS, "claims") for ext in ("md", "csv", "tex")]
+TABLES = [f"{k}.{ext}" for k in (*RF.ABLATIONS, "claims", "learning", "rft_effect") for ext in ("md", "csv", "tex")]
 FIGURES = ["outputs.png", "rft.png", "failures.png", "routing.png", "training_curves.png"]
 
 
@@ -47,6 +47,26 @@ def test_report_writes_every_table_figure_and_the_page(built):
     for key in RF.ABLATIONS:
         assert f'id="{key}"' in html
     assert not list(out.rglob(".*.tmp"))
+
+
+def test_learning_and_rft_effect_tables_follow_the_inputs(built):
+    import csv
+
+    root, _, _, _ = built
+    tables = root / "reports" / "smoke" / "tables"
+    learning = {r["Model"]: r for r in csv.DictReader(open(tables / "learning.csv"))}
+    assert float(learning["Constant answer (training majority)"]["action_accuracy_mean"]) == 0.2
+    assert float(learning["Linear probe on the pretrained siglip tower"]["probe_action_accuracy_mean"]) == 0.35
+    final = learning["SocialNav-MoE (final recipe)"]
+    jitter = [0.004 * (s - 1) for s in RF.SEEDS]                 # metrics_for: 0.8 + jitter
+    assert float(final["truth_history_action_accuracy_mean"]) == pytest.approx(0.8 + sum(jitter) / 3, abs=1e-3)
+    assert float(learning["SocialNav-MoE fed blank images"]["action_accuracy_mean"]) == 0.125
+    rft = list(csv.DictReader(open(tables / "rft_effect.csv")))
+    final_rft = next(r for r in rft if r["RFT"] == "GSPO+SSR")    # rft.json: ssr 0.4 -> 0.45
+    assert (float(final_rft["own_before_mean"]), float(final_rft["own_after_mean"])) == pytest.approx((0.4, 0.45))
+    assert float(final_rft["hard_before_mean"]) == pytest.approx(0.11, abs=1e-3)   # 0.1 + seed / 100
+    assert float(final_rft["spread_mean"]) == pytest.approx(0.6, abs=1e-3)
+    assert any("dataset original" in r["RFT"] for r in rft)       # table II's other RFT run
 
 
 def test_page_references_only_existing_files(built):

@@ -167,7 +167,7 @@ def test_action_sentence_names_direction_and_speed(direction):
     speeds = ["slow"] if direction == "stop" else SM.SPEEDS
     for speed in speeds:
         texts = {C.action_sentence((direction, speed), np.random.default_rng(i)) for i in range(30)}
-        assert len(texts) > 3
+        assert len(texts) == 1   # one wording per action: the hard reward is reachable
         for t in texts:
             words = t.lower().replace(".", " ").replace(",", " ").split()
             assert direction in t and speed in words, t

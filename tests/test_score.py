@@ -205,8 +205,15 @@ def test_metrics_json_has_exactly_the_documented_keys(data, tmp_path):
     assert per["id"] == [r["id"] for r in rows]
     assert sum(per["sms"]) / len(rows) == pytest.approx(m["sms"], abs=1e-5)
     assert sum(per["action"]) / len(rows) == pytest.approx(m["action_accuracy"])
+    for i, r in enumerate(rows):                     # the answer after ground-truth history
+        r["truth_history_prediction"] = r["reference"] if i % 2 == 0 else "no idea"
+    write_rows(pred, rows)
+    assert cli.main(["score", "--predictions", str(pred), "--out", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert set(m) == EXPECTED | set(S.HISTORY_KEYS)
+    assert m["truth_history_action_accuracy"] == pytest.approx(sum(i % 2 == 0 for i in range(len(rows))) / len(rows))
     for r in rows:                                            # real SNEI: no scene state
-        del r["meta"]
+        del r["meta"], r["truth_history_prediction"]
     write_rows(pred, rows)
     assert cli.main(["score", "--predictions", str(pred), "--out", str(out)]) == 0
     assert set(json.loads(out.read_text())) == EXPECTED - set(S.SYNTHETIC_KEYS)
@@ -218,6 +225,8 @@ BAD = [
     ('{"id": "a", "prediction": 3, "reference": "x", "turns": [], "seconds": 1}\n', "'prediction'"),
     ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": -1}\n', "'seconds'"),
     ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": 1}\n' * 2, "duplicate"),
+    ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": 1, '
+     '"truth_history_prediction": 4}\n', "'truth_history_prediction'"),
     ('{"id": "a", "prediction": "s", "reference": "x", "turns": [], "seconds": 1, '
      '"meta": {"scene": {"bad": 1}}}\n', "bad meta"),
 ]
@@ -264,7 +273,8 @@ def test_evaluate_writes_both_files_and_logs_to_mlflow(data, model_dir, tmp_path
     assert cli.main(args) == 0
     m = json.loads((out / "metrics.json").read_text())
     rows = [json.loads(line) for line in (out / "predictions.jsonl").read_text().splitlines()]
-    assert set(m) == EXPECTED and m["profile"] == "smoke" and m["n"] == len(rows) == 8
+    assert set(m) == EXPECTED | set(S.HISTORY_KEYS) and m["profile"] == "smoke" and m["n"] == len(rows) == 8
+    assert all(isinstance(r["truth_history_prediction"], str) for r in rows)   # multi-turn
     assert m["params_active"] < m["params_total"] and set(m["routing"]) >= {"action", "perception"}
     again = S.score_rows(rows, profile_settings(config.load(CONFIG), "smoke").eval, recipe="a/b", seed=1,
                          profile="smoke")

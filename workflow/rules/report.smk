@@ -23,8 +23,12 @@ def table_files(profile, table):
 
 
 def page_files(profile):
+    """The page, its figures and the tables of our own (report.effects) that only the page writes."""
+    from socialnav_moe.report import effects
+
+    own = [f for t in effects.table_keys(config) for f in table_files(profile, t)]
     return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
-                                                for f in R.figure_names(C.final_recipe(config))]
+                                                for f in R.figure_names(C.final_recipe(config))] + own
 
 
 def report_inputs(wildcards, tables=None):

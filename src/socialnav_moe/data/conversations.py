@@ -49,17 +49,20 @@ PLACE_WORDS = {"walkway": [("on", "an outdoor walkway"), ("on", "a paved footpat
 PERSON = ["a person", "a pedestrian", "someone"]
 NUMBERS = {2: "two", 3: "three", 4: "four", 5: "five"}
 
+# One wording per action (issue 14): every token of the action answer then carries the direction
+# or the speed, and the hard reward of eq. 6 (exact match) is reachable. The lists keep the shape
+# of a varied generator (``_pick`` still draws, so the rest of each dialogue is worded as before);
+# evaluate.actions still parses free-form answers such as SNEI's.
 DIRECTION_PHRASES = {
-    "move forward": ["move forward", "continue to move forward", "move forward along the path"],
-    "slight left": ["make a slight left", "take a slight left", "make a slight left turn"],
-    "slight right": ["make a slight right", "take a slight right", "make a slight right turn"],
-    "turn left": ["turn left", "turn left to go around", "turn left here"],
-    "turn right": ["turn right", "turn right to go around", "turn right here"],
+    "move forward": ["move forward"],
+    "slight left": ["make a slight left"],
+    "slight right": ["make a slight right"],
+    "turn left": ["turn left"],
+    "turn right": ["turn right"],
 }
-SPEED_PHRASES = ["at a {} speed", "at a {} pace", "while keeping a {} speed"]
-STOP_PHRASES = ["slow down and stop", "slow down and come to a stop"]
-ACTION_LEADS = ["The robot should {}.", "The best action is to {}.", "The robot needs to {}.",
-                "Next, the robot should {}.", "It should {}."]
+SPEED_PHRASES = ["at a {} speed"]
+STOP_PHRASES = ["slow down and stop"]
+ACTION_LEADS = ["The robot should {}."]
 GERUNDS = {"move forward": "moving forward", "slight left": "a slight left",
            "slight right": "a slight right", "turn left": "turning left",
            "turn right": "turning right", "stop": "stopping"}

@@ -20,7 +20,9 @@ from PIL import Image, ImageDraw
 
 from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
 
-CAM_HEIGHT, HORIZON, CEILING, FAR = 1.0, 0.4, 2.6, 16.0
+# A camera at 1.6 m with the horizon a quarter down the image: a metre of depth spans 1.6 times
+# the rows a 1.0 m camera gives (benchmarks/visibility.py: the stated distance of far people).
+CAM_HEIGHT, HORIZON, CEILING, FAR = 1.6, 0.25, 2.6, 16.0
 # brightness, (r, g, b) tint
 LIGHT = {"day": (1.0, (1.0, 1.0, 1.0)), "overcast": (0.85, (0.93, 0.96, 1.02)),
          "dusk": (0.75, (1.12, 0.85, 0.68)), "night": (0.55, (0.75, 0.82, 1.15))}
@@ -31,7 +33,10 @@ SHIRTS = [(220, 30, 30), (30, 80, 220), (30, 170, 60), (150, 40, 190), (250, 140
 SKIN, HAIR, PANTS, SHADOW = (240, 190, 150), (45, 30, 20), (35, 35, 60), (60, 60, 60)
 FRONT, PACK = (255, 255, 255), (20, 20, 20)            # front-of-torso stripe, backpack
 # A person, in metres (stylised: wider than life so that it stays legible at 32-64 px).
-HIP, SHOULDER, TORSO, LEG, STRIPE, HEAD = 0.82, 1.38, 0.3, 0.16, 0.16, 0.17
+# The front stripe is half the torso's width and a walker's feet are far apart, so that facing and
+# walking stay visible at 5-7 m (benchmarks/visibility.py).
+HIP, SHOULDER, TORSO, LEG, STRIPE, HEAD = 0.82, 1.38, 0.3, 0.16, 0.3, 0.17
+STAND_SPREAD, WALK_SPREAD = 0.06, (0.2, 0.25)   # half the feet gap, m: standing; walking a + b * speed
 OBSTACLE_COLOURS = {"bench": (140, 85, 35), "trash bin": (30, 90, 50), "planter": (190, 90, 50),
                     "traffic cone": (255, 110, 0), "cart": (110, 115, 125),
                     "cardboard box": (200, 160, 100), "wet-floor sign": (250, 220, 0)}
@@ -101,7 +106,8 @@ def _ellipse_on_ground(draw, cam: Camera, x0, x1, y, depth, colour) -> None:
 
 def _legs(draw, p: Pedestrian, u: float, v: float, m: float) -> None:
     hip, width = v - HIP * m, max(1, round(LEG * m))
-    spread = (0.06 + 0.2 * p.speed) * m if p.walking else 0.08 * m
+    a, b = WALK_SPREAD
+    spread = (a + b * p.speed if p.walking else STAND_SPREAD) * m
     for side in (-1, 1):
         draw.line([(u + side * 0.08 * m, hip), (u + side * spread, v)], fill=PANTS, width=width)
 

@@ -16,6 +16,11 @@ divided by the rows decoded together: 1 / its mean is the batched throughput. Th
 is per frame: :func:`frame_latency` answers a few dialogues one at a time after a warm-up and
 times their action turns at batch size 1 (``system.frame_latency``).
 
+**Ground-truth history** (``turns="multi"``): each record's action question is also answered
+after the *annotated* earlier answers (teacher forcing, :func:`truth_history_answers`), as
+``truth_history_prediction``: beside the own-history answer it separates what the model reads
+from the image from what it does with a correct description.
+
 **Routing** (MoE): for each generated token, the top-1 expert of the position that produced it,
 per MoE layer; ``routing`` maps each turn kind to the share of those tokens
 per expert, averaged over the MoE layers; ``routing_layers`` holds the token counts per MoE layer
@@ -153,6 +158,18 @@ def predict_records(model, processor, records: list[dict], images_dir: str | Pat
     return rows
 
 
+def truth_history_answers(model, processor, records: list[dict], images_dir: str | Path, *,
+                          blank_images: bool = False, max_new_tokens: int = 64,
+                          batch_size: int = 60) -> list[str]:
+    """The greedy action answer of each record after its ground-truth earlier answers."""
+    from socialnav_moe.data.records import action_prompt
+    from socialnav_moe.model.decode import generate_batch
+
+    images = load_images(records, images_dir, blank_images)
+    convs = [action_prompt(rec, "multi") for rec in records]
+    return generate_batch(model, processor, convs, images, max_new_tokens, batch_size)
+
+
 def frame_latency(model, processor, records: list[dict], images_dir: str | Path, *, frames: int = 8,
                   warmup: int = 2, turns: str = "multi", blank_images: bool = False,
                   use_cache: bool = True, max_new_tokens: int = 64,
@@ -201,6 +218,11 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
                            blank_images=blank_images, use_cache=use_cache, batch_size=batch_size,
                            max_new_tokens=max_new_tokens,
                            history_max_new_tokens=history_max_new_tokens)
+    if turns == "multi":
+        truth = truth_history_answers(model, processor, records, Path(data_dir) / "images",
+                                      blank_images=blank_images, max_new_tokens=max_new_tokens,
+                                      batch_size=batch_size)
+        rows = [{**r, "truth_history_prediction": a} for r, a in zip(rows, truth)]
     latency = frame_latency(model, processor, records, Path(data_dir) / "images", frames=fps_frames,
                             turns=turns, blank_images=blank_images, use_cache=use_cache,
                             max_new_tokens=max_new_tokens, history_max_new_tokens=history_max_new_tokens)

@@ -7,7 +7,9 @@ BERTScore P/R/F1 (rescaled with a baseline), SBERT cosine and SMS
 (the paper's per-frame FPS; ``predict.frame_latency``), and ``fps_batched``: 1 / mean seconds of
 the action turn in the batched evaluation (a throughput). Action scores (the action parser of
 :mod:`socialnav_moe.evaluate.actions`): exact-action, direction and speed accuracy, and the share
-of answers that name no complete action (``unparseable_rate``). On synthetic data (records with
+of answers that name no complete action (``unparseable_rate``); with multi-turn predictions also
+``truth_history_action_accuracy``, the exact-action accuracy of the answer given the annotated
+earlier answers instead of the model's own (``predict.truth_history_answers``). On synthetic data (records with
 ``meta.scene``): the share of predicted actions the social planner accepts (``acceptable_rate``)
 and a closed-loop check: the action is executed for ``horizon_s`` seconds in the scene model
 (:func:`socialnav_moe.data.scene_model.simulate`), giving collision, personal-space intrusion and
@@ -43,6 +45,7 @@ SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotat
                                        for k in SAFETY), "forward_acceptable_rate")
 EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe",
               "per_record")
+HISTORY_KEYS = ("truth_history_action_accuracy",)   # multi-turn predictions only
 FORWARD = ("move forward", "moderate")
 
 
@@ -90,6 +93,8 @@ def _row_problem(row: dict, seen: set) -> str | None:
             return f"field {key!r} missing or not a {'string' if kind is str else 'list'}"
     if row["id"] in seen:
         return "duplicate id"
+    if not isinstance(row.get("truth_history_prediction", ""), str):
+        return "field 'truth_history_prediction' must be a string"
     sec = row.get("seconds")
     if isinstance(sec, bool) or not isinstance(sec, (int, float)) or not math.isfinite(sec) or sec < 0:
         return "field 'seconds' missing or not a non-negative number"
@@ -321,6 +326,9 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
     truth = [truth_action(r) for r in rows]
     out.update(action_metrics(parsed, truth))
     out["per_record"] = per_record(rows, out.pop("per_record_sms"), parsed, truth)
+    if rows and all("truth_history_prediction" in r for r in rows):
+        given = [parse_action(r["truth_history_prediction"]) for r in rows]
+        out["truth_history_action_accuracy"] = action_metrics(given, truth)["action_accuracy"]
     if synthetic(rows):
         out.update(closed_loop_metrics(parsed, rows, settings.horizon_s))
     return out

@@ -1,7 +1,8 @@
 """``python -m socialnav_moe report``: the paper's tables, the claims, the figures and one page.
 
 Reads the results tree of a profile (:mod:`socialnav_moe.report.inputs` lists the files),
-writes ``OUT/tables/<table>.{md,csv,tex}`` (the nine tables and ``claims``), ``OUT/figures/*.png``
+writes ``OUT/tables/<table>.{md,csv,tex}`` (the nine tables, ``claims``, and the ``learning`` and
+``rft_effect`` tables of :mod:`socialnav_moe.report.effects`), ``OUT/figures/*.png``
 and ``OUT/index.html``, and logs ``OUT`` as the artifacts of one MLflow run (rule ``report``).
 ``--tables T [T ...]`` builds only those tables (``claims``: the claims table, which needs them
 all), without figures or page, in one MLflow run of its own (rule ``report_table``). A missing input stops it with one line naming the
@@ -108,21 +109,22 @@ def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> 
 
 def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], commit: str, date: str) -> dict:
     from socialnav_moe.report import claims as C
-    from socialnav_moe.report import page
+    from socialnav_moe.report import effects, page
     from socialnav_moe.report.render import write_table
 
     keys = inputs.selected_tables(study, None)
     tables, runs = build_tables(study, keys, baselines)
     results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
     grid = C.claims_grid(results)
-    for t in [*tables.values(), grid]:
+    ours = effects.build(study, runs)
+    for t in [*ours.values(), *tables.values(), grid]:
         write_table(t, out / "tables")
     figs, notes = build_figures(study, out, baselines)
     if not any(b.label in ("GPT-4o", "Claude") for b in baselines):
         notes.insert(0, "GPT-4o and Claude: the paper's reported values only (no baseline metrics given)")
     dataset = [page.Figure(inputs.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),
                page.Figure(inputs.DATASET_FIGURES[1], "One training image under each augmentation.")]
-    text = page.render(study.profile, commit, date, study.seeds, MAIN_METRIC, grid, tables, figs,
+    text = page.render(study.profile, commit, date, study.seeds, MAIN_METRIC, grid, ours | tables, figs,
                        dataset, (out / inputs.DATASET_TABLE).read_text(encoding="utf-8"), notes)
     page.write(out / "index.html", text)
     return {v: sum(r.verdict == v for r in results) for v in (C.AGREES, C.DISAGREES, C.INCONCLUSIVE)}

@@ -195,7 +195,7 @@ def _matches(spec: TableSpec, recipe: Recipe, paper: Mapping) -> bool:
     return all(paper.get(k) == getattr(recipe, k) for k in spec.match)
 
 
-def _columns(spec: TableSpec, rows: list[Row]) -> list[Column]:
+def columns_for(spec: TableSpec, rows: list[Row]) -> list[Column]:
     cols = []
     for m in spec.metrics:
         if m.paper_key is not None:
@@ -205,7 +205,7 @@ def _columns(spec: TableSpec, rows: list[Row]) -> list[Column]:
     return cols
 
 
-def _bold(columns: list[Column], rows: list[Row]) -> set[tuple[int, str]]:
+def bold_cells(columns: list[Column], rows: list[Row]) -> set[tuple[int, str]]:
     out = set()
     for col in columns:
         values = [row.value(col) for row in rows]
@@ -268,10 +268,10 @@ def build_table(spec: TableSpec, paper_table: Mapping, recipes: Iterable[Recipe]
             rows.append(_row(spec, labels, p, None, {k: p.get(k) for k in spec.match}))
     for label, runs_x in extra.items():
         rows.append(_row(spec, [label] + ["-"] * (len(spec.labels) - 1), None, runs_x, {"model": label}))
-    columns = _columns(spec, rows)
+    columns = columns_for(spec, rows)
     hardware = hardware_text(runs.get(r) or () for r in dict.fromkeys(recipes))
     return Table(spec, caption(spec, paper_table["caption"], profile, n_seeds, hardware), columns, rows,
-                 _bold(columns, rows), n_seeds)
+                 bold_cells(columns, rows), n_seeds)
 
 
 def build_all(paper: Mapping, table_recipes: Mapping[str, list[Recipe]],

@@ -40,9 +40,10 @@ them). ``rft.json``: method, reward, steps, the wall and CPU time split (start-u
 generation, reward, other rollout forwards, update, trainer set-up, the before/after
 evaluation, save; also per step), the number of prompts, the DPO pairs built and skipped,
 the per-step log, the share of groups with a reward spread (:func:`reward_spread_share`), and
-the **mean reward before and after** on the training prompts: greedy answers scored by all
-three rewards, and ``eval_samples`` sampled answers per prompt (training temperature, fixed
-seed) scored by the run's reward (DPO: SSR). One MLflow run (rule ``rft``) with the settings
+the **mean reward before and after** on held-out prompts (the action turns of the test split,
+``eval_prompts`` of them, all when unset; never trained on): greedy answers scored by all three
+rewards, and ``eval_samples`` sampled answers per prompt (training temperature, fixed seed)
+scored by the run's reward (DPO: SSR). One MLflow run (rule ``rft``) with the settings
 as parameters and, per step, TRL's logged metrics (reward mean and std, KL, clip fractions,
 completion length, loss, ...).
 
@@ -106,9 +107,11 @@ def main(args, cli_ctx) -> int:
     timer.mark("start")
 
     records = load_split(args.data, "train", cfg)
-    rows = select_prompts(rft_prompts(records, args.turns, Path(args.data) / "images"),
-                          settings.max_prompts, seed)
-    eval_rows = rows if settings.eval_prompts is None else rows[:settings.eval_prompts]
+    images = Path(args.data) / "images"
+    rows = select_prompts(rft_prompts(records, args.turns, images), settings.max_prompts, seed)
+    # the reward before and after is measured on held-out prompts: the test split's action turns
+    eval_rows = select_prompts(rft_prompts(load_split(args.data, "test", cfg), args.turns, images),
+                               settings.eval_prompts, seed)
     timer.mark("data")
 
     scorer_kw = {"ssr_model": metrics.ssr_model, "ssr_layers": metrics.ssr_layers}
@@ -172,7 +175,8 @@ def main(args, cli_ctx) -> int:
             Path(tmp).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         times = timer.report("rft", ml)
     b, a = before["greedy"][key], after["greedy"][key]
-    print(f"rft {slug}: {len(rows)} prompts, {out['steps']} steps, greedy {key} reward {b:.3f} -> {a:.3f}"
+    print(f"rft {slug}: {len(rows)} prompts, {out['steps']} steps; {len(eval_rows)} held-out prompts,"
+          f" greedy {key} reward {b:.3f} -> {a:.3f}"
           + (f", sampled {before['sampled'][key]:.3f} -> {after['sampled'][key]:.3f}" if "sampled" in before else "")
           + f"; {times['total']:.0f}s wall, {result['cpu_seconds']['total']:.0f}s CPU -> {args.out}",
           file=sys.stderr)
