@@ -61,7 +61,10 @@ profiles:
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
             max_completion_length: 24, max_prompts: null, eval_prompts: 100, eval_samples: 4,
             dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch (issue 14)
-    metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
+    # The SSR reward scores at MiniLM's layer 4, the evaluation's BERTScore at its last layer (6):
+    # GSPO+SSR is not trained on its own grade (benchmarks/scorer_gap.py: how far apart they are).
+    metrics: {ssr_model: minilm, ssr_layers: 4}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
+    eval: {bertscore_model: minilm, bertscore_layers: 6}
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]

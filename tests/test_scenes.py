@@ -183,6 +183,14 @@ def test_wording_varies_and_caption_is_shorter(sampled):
         assert len(C.caption(sc, rng)) < sum(len(t["value"]) for t in turns)
 
 
+def test_caption_states_the_free_space_and_never_the_action(sampled):
+    for sc, action, _, rng in sampled[:50]:
+        text = C.caption(sc, rng)
+        moves = PL.open_moves(sc)
+        assert all(C.MOVE_PHRASES[m] in text for m in moves), text
+        assert C.action_sentence(action, rng) not in text
+
+
 def test_preferred_annotator_is_the_planners_choice_and_keeps_the_wording():
     sc = GROUP_AHEAD
     a = PL.analyse(sc)

@@ -294,9 +294,10 @@ def dialogue(scene: Scene, action: tuple[str, str], norms: list[str],
 
 
 def caption(scene: Scene, rng: np.random.Generator) -> str:
-    """A short perception caption (pretraining corpus): the place and the nearest things."""
-    parts = [_cap(_place(scene, rng)[1])]
-    parts += [_cap(describe(d, kind, thing, rng)) for d, kind, thing in _entities(scene)[:3]]
-    if len(parts) == 1:
-        parts.append("Nobody is around")
-    return ". ".join(parts) + "."
+    """A perception caption (pretraining corpus): the place, every person, group and obstacle,
+    and the free space, as a description would state them (never the action). The free space
+    is what the action turns build on; 265 fine-tuning scenes alone do not teach it (issue 14)."""
+    things = [_cap(describe(d, kind, thing, rng)) + "." for d, kind, thing in _entities(scene)]
+    # the free space second, so that a caption cut to a token budget keeps it
+    parts = [_cap(_place(scene, rng)[1]) + ".", _free_space_sentence(scene, rng)]
+    return " ".join(parts + (things or ["Nobody is around."]))
