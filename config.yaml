@@ -28,6 +28,7 @@ profiles:
       text: {hidden: 64, layers: 2, heads: 2, intermediate: 256, vocab_size: 512, max_positions: 512}
     pretrain_vision: {steps: 60, batch_size: 64, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 32, seed: 5}
     train:
+      pretrain_lm: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 200}
       align: {epochs: 1, lr: 1.0e-3, batch_size: 16, max_samples: 400, train_lm: true}
       sft: {epochs: 2, lr: 2.0e-3, batch_size: 8, group_by_length: true}
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 8, aux_loss_coef: 0.01, renormalize: false}
@@ -52,6 +53,8 @@ profiles:
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
     pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
+      # the LMs' own pretraining (text only): the dialogues of 10,000 corpus scenes, once per SLM
+      pretrain_lm: {epochs: 1, lr: 3.0e-3, batch_size: 32, max_samples: 10000}
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}  # README: Models and training

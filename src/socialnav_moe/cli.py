@@ -142,6 +142,17 @@ def _tokenizer(p):
     _out(p, "tokenizer folder to write (save_pretrained)")
 
 
+@command("pretrain-lm", "socialnav_moe.train.lm_pretrain:main",
+         "smoke/tiny: pretrain one language model architecture on the corpus dialogues (text only)")
+def _pretrain_lm(p):
+    p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
+    p.add_argument("--tokenizer", required=True, help="tokenizer folder")
+    p.add_argument("--corpus", required=True, help="pretraining corpus folder (captions.jsonl)")
+    _out(p, "folder to write (the causal LM, save_pretrained)")
+    _seed_arg(p, default=0)
+    _max_steps_arg(p)
+
+
 @command("align", "socialnav_moe.train.align:main",
          "Step I: image-text alignment by captioning (vision frozen, projector trained)")
 def _align(p):
@@ -149,6 +160,7 @@ def _align(p):
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
     p.add_argument("--tower", default=None, help="pretrain-vision output folder (smoke/tiny)")
     p.add_argument("--tokenizer", default=None, help="tokenizer folder (smoke/tiny)")
+    p.add_argument("--lm", default=None, help="pretrain-lm output folder (smoke/tiny; else a fresh LM)")
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
     _out(p)
     _seed_arg(p, default=0)

@@ -218,6 +218,7 @@ $defs:
     additionalProperties: false
     required: [align, sft, moeft, rft]
     properties:
+      pretrain_lm: {$ref: "#/$defs/stage", unevaluatedProperties: false}  # smoke/tiny: text-only LM pretraining
       align: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       sft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}

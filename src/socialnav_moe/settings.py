@@ -123,14 +123,14 @@ class PretrainVisionSettings:
 
 @dataclasses.dataclass(frozen=True)
 class StageSettings:
-    """An SFT-style stage (``train.align``, ``train.sft``, ``train.moeft``)."""
+    """An SFT-style stage (``train.pretrain_lm``, ``train.align``, ``train.sft``, ``train.moeft``)."""
 
     epochs: float
     lr: float
     batch_size: int
     weight_decay: float = 0.0
     warmup_ratio: float = 0.03          # LLaVA's linear warm-up
-    max_samples: int | None = None      # align: the first N corpus captions
+    max_samples: int | None = None      # align / pretrain_lm: the first N corpus captions / dialogues
     aux_loss_coef: float = 0.01         # moeft: the load-balancing loss (Switch / GShard)
     renormalize: bool = False           # moeft: renormalise the top-k weights (eq. 12 as written: no)
     train_lm: bool = False              # align: also train the language model (tiny LMs)
@@ -227,6 +227,7 @@ class ProfileSettings:
     augment: AugmentSettings
     model: ModelSettings
     pretrain_vision: PretrainVisionSettings | None
+    pretrain_lm: StageSettings | None   # smoke/tiny: the text-only LM pretraining before Step I
     align: StageSettings
     sft: StageSettings
     moeft: StageSettings
@@ -239,9 +240,9 @@ class ProfileSettings:
         return self.data.source == "synthetic"
 
     def stage(self, name: str) -> StageSettings:
-        """The settings of the SFT-style stage ``align``, ``sft`` or ``moeft``."""
-        if name not in ("align", "sft", "moeft"):
-            raise ValueError(f"no SFT-style stage {name!r}")
+        """The settings of the SFT-style stage ``pretrain_lm``, ``align``, ``sft`` or ``moeft``."""
+        if name not in ("pretrain_lm", "align", "sft", "moeft") or getattr(self, name) is None:
+            raise ValueError(f"no SFT-style stage {name!r} in profile {self.name!r}")
         return getattr(self, name)
 
 
@@ -255,6 +256,7 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         data=SneiData.from_dict(data) if data["source"] == "snei" else _build(SyntheticData, data),
         augment=_build(AugmentSettings, p["augment"]), model=ModelSettings.from_dict(p["model"]),
         pretrain_vision=_build(PretrainVisionSettings, p["pretrain_vision"]) if "pretrain_vision" in p else None,
+        pretrain_lm=_build(StageSettings, train["pretrain_lm"]) if "pretrain_lm" in train else None,
         align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
         moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
         metrics=metrics, eval=eval_settings(p.get("eval"), metrics))

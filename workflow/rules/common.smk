@@ -60,6 +60,7 @@ STAGE_SETTINGS = {
     "augment": [f"{_P}.augment"],
     "tokenizer": [f"{_P}.model.text.vocab_size"],
     "pretrain-vision": [f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ],  # _AQ: its linear probe
+    "pretrain-lm": [f"{_P}.train.pretrain_lm", f"{_P}.model.text"],
     "align": [f"{_P}.train.align", f"{_P}.model"],  # model sizes (smoke/tiny) or checkpoints (paper)
     "sft": [f"{_P}.train.sft", _AQ],
     "rft": [f"{_P}.train.rft", f"{_P}.metrics", _AQ],  # metrics: the SSR reward's scorer

@@ -1,5 +1,5 @@
-# Training: foundation stages once per profile (tokenizer, vision pretraining, Step I
-# alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (docs/architecture.md).
+# Training: foundation stages once per profile (tokenizer, vision pretraining, language-model
+# pretraining (smoke/tiny), Step I alignment), then per recipe and seed: Step II SFT -> RFT -> MoE fine-tuning (docs/architecture.md).
 
 RUN = "results/{profile}/{slm}-{vision}/{frozen}-{turns}-{dataset}/seed{seed}/sft"
 
@@ -19,20 +19,30 @@ def synthetic(wildcards):
     return settings(wildcards.profile).synthetic
 
 
+def pretrained_lm(wildcards):
+    """Whether the profile pretrains its language models (``train.pretrain_lm``, smoke/tiny)."""
+    return settings(wildcards.profile).pretrain_lm is not None
+
+
 def foundation_inputs(wildcards):
-    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer and the pretrained tower.
-    The paper profile reads the published checkpoints and ``train.align.corpus`` (LLaVA-558K),
-    outside the DAG like the SNEI files."""
+    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer, the pretrained tower
+    and, with ``train.pretrain_lm``, the pretrained language model. The paper profile reads the
+    published checkpoints and ``train.align.corpus`` (LLaVA-558K), outside the DAG like the SNEI
+    files."""
     if not synthetic(wildcards):
         return {}
-    return {"corpus": f"results/{wildcards.profile}/data/pretrain",
-            "tower": f"results/{wildcards.profile}/{wildcards.vision}/pretrain_vision",
-            "tokenizer": f"results/{wildcards.profile}/tokenizer"}
+    p = wildcards.profile
+    out = {"corpus": f"results/{p}/data/pretrain", "tower": f"results/{p}/{wildcards.vision}/pretrain_vision",
+           "tokenizer": f"results/{p}/tokenizer"}
+    if pretrained_lm(wildcards):
+        out["lm"] = f"results/{p}/{wildcards.slm}/pretrain_lm"
+    return out
 
 
 def foundation_args(wildcards, input):
     if synthetic(wildcards):
-        return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}"
+        lm = f" --lm {input.lm}" if pretrained_lm(wildcards) else ""
+        return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}{lm}"
     return f"--corpus {settings(wildcards.profile).align.corpus}"
 
 
@@ -78,6 +88,18 @@ rule pretrain_vision:
     log: "results/{profile}/logs/pretrain_vision-{vision}.log",
     shell: cli("pretrain-vision") + " --vision {wildcards.vision} --corpus {input.corpus}"
            " --data {input.data} --out {output} 2> {log}"
+
+
+rule pretrain_lm:
+    input:
+        corpus=f"{DATA}/pretrain",
+        tokenizer="results/{profile}/tokenizer",
+        store=ancient(STORE),
+    output: directory("results/{profile}/{slm}/pretrain_lm"),
+    params: settings=stage_params("pretrain-lm"),
+    log: "results/{profile}/logs/pretrain_lm-{slm}.log",
+    shell: cli("pretrain-lm") + " --slm {wildcards.slm} --tokenizer {input.tokenizer}"
+           " --corpus {input.corpus} --out {output} 2> {log}"
 
 
 rule align:

@@ -11,7 +11,10 @@ Outputs, each written whole or not at all:
   (turn kinds, annotated and acceptable actions, norms, the scene). ``data.annotator`` chooses
   the annotated action: ``preferred`` (the planner's choice, one consistent annotator) or
   ``sampled`` (varying among the acceptable actions; :func:`planner.annotate`).
-* ``PRE/captions.jsonl`` + ``PRE/images.npy`` (N x H x W x 3 uint8, same order).
+* ``PRE/captions.jsonl`` + ``PRE/images.npy`` (N x H x W x 3 uint8, same order). Each line has
+  the scene's ``caption`` (Step I and the towers' pretraining), its annotated and acceptable
+  actions (the towers' probe) and its five-turn ``conversations`` (text only: the generated text
+  the tiny language models are pretrained on, ``pretrain-lm``).
 """
 
 from __future__ import annotations
@@ -93,7 +96,7 @@ def write_finetune(data: SyntheticData, out: Path) -> set[str]:
 
 
 def pretrain_chunk(job: tuple) -> list[dict]:
-    """Scenes ``start:stop`` of the corpus: fill their rows of the image file, return captions."""
+    """Scenes ``start:stop`` of the corpus: fill their rows of the image file, return their lines."""
     seed, start, stop, size, npy, taken, who = job
     images = np.load(npy, mmap_mode="r+")
     width = max(5, len(str(images.shape[0] - 1)))
@@ -101,10 +104,12 @@ def pretrain_chunk(job: tuple) -> list[dict]:
     for i in range(start, stop):
         scene, rng = draw_scene(seed, PRETRAIN, i, taken)
         analysis = analyse(scene)
-        captions.append({"id": f"pre-{i:0{width}d}",
-                         "caption": conversations.caption(scene, rng),
-                         "action": _action(annotate(analysis, rng, who)),
-                         "acceptable": [list(a) for a in analysis.acceptable]})
+        text = conversations.caption(scene, rng)
+        action = annotate(analysis, rng, who)
+        turns, _ = conversations.dialogue(scene, action, analysis.norms, rng)
+        captions.append({"id": f"pre-{i:0{width}d}", "caption": text, "action": _action(action),
+                         "acceptable": [list(a) for a in analysis.acceptable],
+                         "conversations": turns})
         images[i] = render.render(scene, size)
     images.flush()
     return captions

@@ -127,6 +127,28 @@ def build(slm: str, vision: str, sizes: dict, tokenizer, seed: int = 0):
     return model.eval()
 
 
+def build_lm(slm: str, sizes: dict, tokenizer, seed: int = 0):
+    """A freshly initialised causal LM of ``slm`` (``PhiForCausalLM`` / ``Qwen2ForCausalLM`` /
+    ``StableLmForCausalLM``) of the profile's text sizes: what ``pretrain-lm`` trains."""
+    import torch
+    from transformers import AutoModelForCausalLM
+
+    torch.manual_seed(int(seed))
+    lm = AutoModelForCausalLM.from_config(text_config(slm, sizes, tokenizer))
+    _set_generation_ids(lm, tokenizer)
+    return lm
+
+
+def load_lm_into(model, lm) -> None:
+    """Put a causal LM's weights into a LLaVA model built for the same text config: the decoder
+    strictly by its state dict, the head as a module (Phi's head has a bias, which the config then
+    records for ``model.io.load``, as in :func:`build_pretrained`)."""
+    model.model.language_model.load_state_dict(lm.model.state_dict(), strict=True)
+    if getattr(lm.lm_head, "bias", None) is not None:
+        setattr(model.config, LM_HEAD_BIAS_KEY, True)
+    model.lm_head = lm.lm_head
+
+
 def image_processor(vision: str, image_size: int, mean=None, std=None):
     """A PIL-backend SigLIP (squash-resize) or CLIP (short-side resize + centre crop) image processor."""
     if vision == "siglip":

@@ -14,8 +14,9 @@ What is trained (``profiles.<p>.train.align``):
   (``train_lm: false``, LLaVA stage 1).
 
 Model: smoke/tiny build ``<slm>-<vision>`` from the profile's sizes with the stage's
-tokenizer (``--tokenizer``) and load the pretrained tower (``--tower``, the ``pretrain-vision``
-output folder or its ``tower/``) into ``model.model.vision_tower`` with strict key checking;
+tokenizer (``--tokenizer``), load the pretrained tower (``--tower``, the ``pretrain-vision``
+output folder or its ``tower/``) into ``model.model.vision_tower`` with strict key checking and,
+with ``--lm`` (the ``pretrain-lm`` output), the pretrained language model and its head;
 the processor normalises images with the constants the tower was pretrained with. The paper
 profile assembles the published checkpoints (``build_pretrained``, names from
 ``profiles.paper.model.checkpoints``); ``--tower``/``--tokenizer`` are then not used.
@@ -70,8 +71,9 @@ def load_tower_into(model, path: str | Path) -> None:
 
 
 def build_tiny(settings: ModelSettings, slm: str, vision: str, tokenizer_dir: str | Path,
-               tower: str | Path | None, seed: int):
-    """``(model, processor)`` of a smoke/tiny profile, pretrained tower loaded when given."""
+               tower: str | Path | None, seed: int, lm: str | Path | None = None):
+    """``(model, processor)`` of a smoke/tiny profile, the pretrained tower and language model
+    loaded when given."""
     from transformers import AutoTokenizer
 
     from socialnav_moe.model.build import build, make_processor
@@ -84,6 +86,19 @@ def build_tiny(settings: ModelSettings, slm: str, vision: str, tokenizer_dir: st
     model = build(slm, vision, settings.sizes(), tokenizer, seed=seed)
     if tower is not None:
         load_tower_into(model, tower)
+    if lm is not None:
+        from socialnav_moe.model.build import load_lm_into
+        from socialnav_moe.train.lm_pretrain import load_lm
+
+        pretrained = load_lm(lm)
+        if pretrained.config.model_type != model.config.text_config.model_type:
+            raise InputError(lm, f"language model is {pretrained.config.model_type}, "
+                             f"the model expects {model.config.text_config.model_type}")
+        try:
+            load_lm_into(model, pretrained)
+        except RuntimeError as exc:
+            raise InputError(lm, f"language model does not match the profile's text sizes: "
+                             f"{str(exc).splitlines()[0]}") from None
     mean, std = image_mean_std(vision)
     return model, make_processor(tokenizer, model.config, mean=mean, std=std)
 
@@ -117,7 +132,8 @@ def main(args, cli_ctx) -> int:
         raise InputError(cli_ctx.config_file, f"profile {profile!r} builds its models here: align needs "
                          "--tokenizer and --tower")
     if tiny:
-        model, processor = build_tiny(model_settings, args.slm, args.vision, args.tokenizer, args.tower, seed)
+        model, processor = build_tiny(model_settings, args.slm, args.vision, args.tokenizer, args.tower, seed,
+                                      getattr(args, "lm", None))
     else:
         model, processor = build_paper(model_settings, args.slm, args.vision, seed)
     set_trainable(model, stage.train_lm)
@@ -127,7 +143,8 @@ def main(args, cli_ctx) -> int:
     ctx.timer.mark("data")
     params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "vision": args.vision, "seed": seed,
               "samples": len(rows), "threads": ctx.threads, **counts,
-              "inputs": {"tower": args.tower, "tokenizer": args.tokenizer, "corpus": args.corpus}}
+              "inputs": {"tower": args.tower, "tokenizer": args.tokenizer, "lm": getattr(args, "lm", None),
+                         "corpus": args.corpus}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params,
                                        recipe=config.backbone(args.slm, args.vision), out=args.out,
                                        max_steps=args.max_steps)

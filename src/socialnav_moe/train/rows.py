@@ -5,7 +5,8 @@
 (TRL's collator inserts the image placeholder before the first user text itself):
 :func:`dialogue_rows` (``turns="multi"``: one sample per dialogue, every assistant answer
 supervised; ``turns="single"``: one sample per question/answer pair, no history, the image
-with every sample) and :func:`caption_rows` (Step I: instruction + caption); :func:`to_dataset`
+with every sample), :func:`caption_rows` (Step I: instruction + caption) and, text only,
+:func:`corpus_dialogue_rows` (``pretrain-lm``: the corpus scenes' dialogues); :func:`to_dataset`
 turns them into the trainer's dataset and :func:`row_length` gives the length its sampler groups by.
 """
 
@@ -104,6 +105,31 @@ def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
     return rows
 
 
+def corpus_dialogue_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
+    """``pretrain-lm`` rows: the five-turn dialogues of the first ``max_samples`` corpus scenes
+    (``captions.jsonl`` ``conversations``), text only (``<image>`` removed, no image)."""
+    from socialnav_moe.io import read_jsonl
+
+    path = Path(corpus) / "captions.jsonl"
+    rows = []
+    for i, line in enumerate(read_jsonl(path)):
+        if max_samples is not None and len(rows) >= int(max_samples):
+            break
+        rid = line.get("id", f"record {i + 1}")
+        conv = line.get("conversations")
+        if not isinstance(conv, list):
+            raise InputError(path, "no 'conversations' (regenerate the corpus with synth)", record=rid)
+        speakers = [t.get("from") if isinstance(t, dict) and isinstance(t.get("value"), str) else None
+                    for t in conv]
+        if not conv or len(conv) % 2 or speakers != ["human", "gpt"] * (len(conv) // 2):
+            raise InputError(path, "'conversations' must alternate human/gpt turns with string values",
+                             record=rid)
+        rows.append({"messages": dialogue_messages({"conversations": line["conversations"]}, "multi")[0]})
+    if not rows:
+        raise InputError(path, "no dialogues")
+    return rows
+
+
 def row_length(row: dict) -> int:
     """Characters of a row's messages: the length the trainer's sampler groups batches by
     (every row has one image, so the text decides how much padding a batch carries)."""
@@ -122,6 +148,8 @@ def to_dataset(rows: list[dict]):
 
     if not rows:
         raise ValueError("no training rows")
+    if "images" not in rows[0]:                   # text only (pretrain-lm)
+        return Dataset.from_dict({"messages": [r["messages"] for r in rows]})
     images = [r["images"] for r in rows]
     ds = Dataset.from_dict({"messages": [r["messages"] for r in rows], "row": list(range(len(rows)))})
 
