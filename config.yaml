@@ -39,6 +39,10 @@ profiles:
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
     seeds: [0, 1, 2]
+    # The ablation tables run seed 0 only (their claims are paired over the 200 test scenes);
+    # the final recipe and its stages run every seed (Tables I, II's stage rows, learning).
+    table_seeds: {table2_accuracy: 1, table3_slm: 1, table4_topk: 1, table5_vision: 1,
+                  table6_vision_training: 1, table7_rft: 1, table8_reward: 1, table9_turns: 1}
     data:
       source: synthetic
       n_train: 265

@@ -179,3 +179,28 @@ def test_write_table_is_atomic_and_keeps_identical_files(tmp_path):
     render.write_table(t, tmp_path)
     assert {p: p.stat().st_mtime_ns for p in paths} == before
     assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_table_seeds_run_a_table_with_the_first_n_seeds(tmp_path):
+    from conftest import CONFIG
+
+    from socialnav_moe import config
+
+    cfg = config.load(CONFIG)
+    cfg["profiles"]["tiny"]["seeds"] = [0, 1, 2]
+    cfg["profiles"]["tiny"]["table_seeds"] = {"table4_topk": 1, "table7_rft": 2}
+    study = inputs.Study.of(cfg, "tiny")
+    final = study.final
+    only_t4 = next(r for r in study.tables["table4_topk"] if r.top_k == 2 and r.experts == 4)
+    only_t7 = next(r for r in study.tables["table7_rft"] if r.rft == "dpo")
+    assert study.seeds_of("table4_topk") == (0,) and study.seeds_of("table1_efficiency") == (0, 1, 2)
+    assert study.recipe_seeds(only_t4) == (0,) and study.recipe_seeds(only_t7) == (0, 1)
+    assert study.recipe_seeds(final) == (0, 1, 2)            # the final recipe runs every seed
+    paths = inputs.required_inputs(study, tmp_path, ["table4_topk"])
+    assert paths and all("seed0" in p.parts for p in paths)
+    runs = {final: [{"seed": s} for s in (0, 1, 2)], only_t7: [{"seed": 0}, {"seed": 1}]}
+    assert inputs.table_runs(study, "table7_rft", runs) == {final: [{"seed": 0}, {"seed": 1}],
+                                                           only_t7: [{"seed": 0}, {"seed": 1}]}
+    bad = dict(cfg, profiles={**cfg["profiles"], "tiny": {**cfg["profiles"]["tiny"], "table_seeds": {"x": 0}}})
+    with pytest.raises(config.ConfigError):
+        config.validate(bad)

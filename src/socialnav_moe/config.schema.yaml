@@ -101,6 +101,9 @@ $defs:
         minItems: 1
         uniqueItems: true
         items: {type: integer, minimum: 0}
+      table_seeds:             # a table's recipes run with the first N seeds (unlisted: all)
+        type: object
+        additionalProperties: {type: integer, minimum: 1}
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}

@@ -234,6 +234,12 @@ class ProfileSettings:
     rft: RFTSettings
     metrics: MetricSettings
     eval: EvalSettings
+    table_seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
+
+    def seeds_for(self, table: str) -> tuple[int, ...]:
+        """The seeds a table's recipes run with: the first ``table_seeds[table]`` of ``seeds``
+        (all of them for an unlisted table)."""
+        return self.seeds[:self.table_seeds.get(table, len(self.seeds))]
 
     @property
     def synthetic(self) -> bool:
@@ -259,7 +265,8 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         pretrain_lm=_build(StageSettings, train["pretrain_lm"]) if "pretrain_lm" in train else None,
         align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
         moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
-        metrics=metrics, eval=eval_settings(p.get("eval"), metrics))
+        metrics=metrics, eval=eval_settings(p.get("eval"), metrics),
+        table_seeds=dict(p.get("table_seeds") or {}))
 
 
 def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:

@@ -56,9 +56,12 @@ def stage_metrics(profile):
 
 
 def metrics_targets(profile):
-    """metrics.json of every recipe and seed, and :func:`stage_metrics`."""
-    runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config)
-            for s in settings(profile).seeds]
+    """metrics.json of every recipe and each seed it runs with (``table_seeds``), and
+    :func:`stage_metrics`."""
+    from socialnav_moe.report.inputs import Study
+
+    study = Study.of(config, profile)
+    runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config) for s in study.recipe_seeds(r)]
     return [f"{r}/metrics.json" for r in runs] + stage_metrics(profile)
 
 

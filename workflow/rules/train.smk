@@ -172,9 +172,13 @@ rule moeft:
 
 
 def model_targets(profile, rft_methods=None):
-    """The MoEFT model folder of every recipe and seed (optionally only some RFT methods)."""
+    """The MoEFT model folder of every recipe and each seed it runs with (optionally only some
+    RFT methods)."""
+    from socialnav_moe.report.inputs import Study
+
+    study = Study.of(config, profile)
     return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
-            for s in settings(profile).seeds
+            for s in study.recipe_seeds(r)
             if rft_methods is None or r.rft_method in rft_methods]
 
 

@@ -24,14 +24,21 @@ FIGURE_METRICS = ("sms", "sbert_cos", "bertscore_f1", "action_accuracy", "accept
 
 def build_tables(study: Study, keys: list[str], baselines: list[inputs.Baseline]
                  ) -> tuple[dict[str, Table], dict]:
-    """The tables ``keys`` and the per-seed metrics of their recipes (which the claims reuse)."""
-    from socialnav_moe.report.tables import build_all
+    """The tables ``keys`` and the per-seed metrics of their recipes (which the claims reuse); each
+    table over its own seeds (``Study.seeds_of``)."""
+    from socialnav_moe.report.tables import build_table
 
     runs = inputs.load_runs(study, [r for k in keys for r in study.tables[k]])
     extra = {b.label: b.metrics for b in baselines} | inputs.stage_metrics(study)
     paper = inputs.paper_results()
-    tables = build_all(paper, study.tables, runs, study.profile, len(study.seeds), keys,
-                       {t: extra for t in inputs.STAGE_ROW_TABLES})
+    def seeds_in(k: str) -> dict:
+        keep = set(study.seeds_of(k))
+        return {label: [m for m in rows if m.get("seed") in keep or m.get("seed") is None]
+                for label, rows in extra.items()}
+
+    tables = {k: build_table(SPECS[k], paper[k], study.tables[k], inputs.table_runs(study, k, runs),
+                             study.profile, len(study.seeds_of(k)),
+                             seeds_in(k) if k in inputs.STAGE_ROW_TABLES else None) for k in keys}
     return tables, runs
 
 

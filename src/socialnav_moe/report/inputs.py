@@ -40,20 +40,36 @@ def paper_results() -> dict:
 @dataclasses.dataclass(frozen=True)
 class Study:
     """What the report reads of the config, resolved once: the profile, its seeds, the final
-    recipe and each table's recipes (``config.table_recipes``), and where a run lives."""
+    recipe, each table's recipes (``config.table_recipes``) and seeds (``table_seeds``: the
+    first N of the profile's), and where a run lives."""
 
     cfg: dict
     profile: str
     seeds: tuple[int, ...]
     final: Recipe
     tables: dict[str, list[Recipe]]
+    table_seeds: dict[str, tuple[int, ...]] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def of(cls, cfg: dict, profile: str) -> "Study":
         from socialnav_moe.settings import profile_settings
 
-        return cls(cfg, profile, profile_settings(cfg, profile).seeds, config.final_recipe(cfg),
-                   config.table_recipes(cfg))
+        ps, tables = profile_settings(cfg, profile), config.table_recipes(cfg)
+        return cls(cfg, profile, ps.seeds, config.final_recipe(cfg), tables,
+                   {t: ps.seeds_for(t) for t in tables})
+
+    def seeds_of(self, table: str) -> tuple[int, ...]:
+        """The seeds of one table's recipes."""
+        return self.table_seeds.get(table, self.seeds)
+
+    def recipe_seeds(self, recipe: Recipe) -> tuple[int, ...]:
+        """The seeds a recipe runs with: every seed of every table that lists it (the final
+        recipe: all the profile's seeds), in the profile's order."""
+        wanted = set(self.seeds) if recipe == self.final else set()
+        for table, recipes in self.tables.items():
+            if recipe in recipes:
+                wanted |= set(self.seeds_of(table))
+        return tuple(s for s in self.seeds if s in wanted)
 
     def run(self, recipe: Recipe, seed: int) -> Path:
         """The final stage's folder of ``recipe`` and ``seed`` (``config.run_dir``)."""
@@ -95,11 +111,11 @@ def selected_tables(study: Study, tables: Iterable[str] | None) -> list[str]:
 
 def required_inputs(study: Study, out: str | Path, tables: Iterable[str] | None = None) -> list[Path]:
     """Every file the report needs (``tables`` given: only those tables' metrics)."""
-    runs = [r for t in selected_tables(study, tables) for r in study.tables[t]]
-    paths = [study.run(r, s) / METRICS for r in runs for s in study.seeds]
+    paths = [study.run(r, s) / METRICS for t in selected_tables(study, tables) for r in study.tables[t]
+             for s in study.seeds_of(t)]
     if not tables:
         paths += [study.run(r, s) / f for r in figure_recipes(study)
-                  for s in study.seeds for f in (METRICS, PREDICTIONS)]
+                  for s in study.recipe_seeds(r) for f in (METRICS, PREDICTIONS)]
         paths.append(test_file(study.profile))
         paths += [Path(out) / f for f in (*DATASET_FIGURES, DATASET_TABLE)]
     return list(dict.fromkeys(paths))
@@ -135,9 +151,18 @@ def read_jsonl(path: str | Path) -> list[dict]:
 
 
 def load_runs(study: Study, recipes: Iterable[Recipe]) -> dict[Recipe, list[dict]]:
-    """``metrics.json`` of every recipe, one dict per seed (in the config's seed order)."""
-    return {r: [read_json(study.run(r, s) / METRICS) for s in study.seeds]
+    """``metrics.json`` of every recipe, one dict per seed it runs with (``recipe_seeds``, in
+    the config's seed order)."""
+    return {r: [read_json(study.run(r, s) / METRICS) for s in study.recipe_seeds(r)]
             for r in dict.fromkeys(recipes)}
+
+
+def table_runs(study: Study, table: str, runs: Mapping[Recipe, list[dict]]) -> dict[Recipe, list[dict]]:
+    """The per-seed metrics of ``runs`` restricted to one table's seeds (a recipe that another
+    table runs with more seeds shows, in this table, the seeds its neighbours have)."""
+    keep = set(study.seeds_of(table))
+    return {r: [m for s, m in zip(study.recipe_seeds(r), per_seed) if s in keep]
+            for r, per_seed in runs.items() if r in study.tables[table]}
 
 
 def scene_scores(study: Study, runs: Mapping[Recipe, list[dict]]):
@@ -147,7 +172,7 @@ def scene_scores(study: Study, runs: Mapping[Recipe, list[dict]]):
     none (written before per-scene scores existed) or the recipe was not loaded."""
     def values(recipe: Recipe, metric: str) -> dict[int, dict[str, float | None]] | None:
         per_seed = {m.get("seed") if m.get("seed") is not None else s: m.get("per_record")
-                    for s, m in zip(study.seeds, runs.get(recipe, ()))}
+                    for s, m in zip(study.recipe_seeds(recipe), runs.get(recipe, ()))}
         if not per_seed or any(p is None for p in per_seed.values()):
             return None
         return {s: dict(zip(p["id"], p[metric])) for s, p in per_seed.items()}
@@ -156,7 +181,7 @@ def scene_scores(study: Study, runs: Mapping[Recipe, list[dict]]):
 
 
 def load_predictions(study: Study, recipe: Recipe) -> dict[int, list[dict]]:
-    return {s: read_jsonl(study.run(recipe, s) / PREDICTIONS) for s in study.seeds}
+    return {s: read_jsonl(study.run(recipe, s) / PREDICTIONS) for s in study.recipe_seeds(recipe)}
 
 
 def load_test(profile: str) -> dict[str, dict]:
@@ -172,7 +197,7 @@ def rft_summaries(study: Study, recipe: Recipe) -> dict[int, dict]:
     """``rft.json`` (reward before and after RFT) per seed, where it exists."""
     if recipe.rft == "none":
         return {}
-    found = {s: optional_json(study.run(recipe, s).parent / "rft.json") for s in study.seeds}
+    found = {s: optional_json(study.run(recipe, s).parent / "rft.json") for s in study.recipe_seeds(recipe)}
     return {s: d for s, d in found.items() if d is not None}
 
 

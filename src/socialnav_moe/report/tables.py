@@ -272,13 +272,3 @@ def build_table(spec: TableSpec, paper_table: Mapping, recipes: Iterable[Recipe]
     hardware = hardware_text(runs.get(r) or () for r in dict.fromkeys(recipes))
     return Table(spec, caption(spec, paper_table["caption"], profile, n_seeds, hardware), columns, rows,
                  bold_cells(columns, rows), n_seeds)
-
-
-def build_all(paper: Mapping, table_recipes: Mapping[str, list[Recipe]],
-              runs: Mapping[Recipe, Sequence[Mapping]], profile: str, n_seeds: int,
-              keys: Iterable[str] | None = None,
-              extra: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None) -> dict[str, Table]:
-    """The tables ``keys`` (default: every table of the config), ``extra`` per table key."""
-    keys = list(keys or table_recipes)
-    return {k: build_table(SPECS[k], paper[k], table_recipes[k], runs, profile, n_seeds,
-                           (extra or {}).get(k)) for k in keys}
