@@ -61,7 +61,8 @@ profiles:
       pretrain_lm: {epochs: 1, lr: 3.0e-3, batch_size: 32, max_samples: 10000}
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
-      moeft: {epochs: 1, lr: 5.0e-4, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}  # README: Models and training
+      # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
+      moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
       # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,

@@ -25,7 +25,8 @@ RFT = {"rft"} | MOE
 SFT = {"sft", "evaluate_sft"} | RFT
 ALIGN = {"align", "evaluate_align"} | SFT
 PRETRAIN = {"pretrain_vision"} | ALIGN
-AUGMENT = {"augment", "tokenizer", "report_data"} | ALIGN
+LM = {"pretrain_lm"} | ALIGN
+AUGMENT = {"augment", "tokenizer", "report_data"} | LM
 
 # (dotted config path, new value, the rules that read it (rerun for their params), every rule
 # that would run: those and what depends on them).
@@ -35,8 +36,9 @@ CASES = [
     (f"{SMOKE}.train.rft.beta", 0.08, {"rft"}, RFT),
     (f"{SMOKE}.train.sft.lr", 1.0e-3, {"sft"}, SFT),
     (f"{SMOKE}.train.align.lr", 2.0e-3, {"align"}, ALIGN),
-    (f"{SMOKE}.model.text.hidden", 32, {"align"}, ALIGN),
-    (f"{SMOKE}.model.text.vocab_size", 600, {"tokenizer", "align"}, {"tokenizer"} | ALIGN),
+    (f"{SMOKE}.train.pretrain_lm.lr", 1.0e-3, {"pretrain_lm"}, LM),
+    (f"{SMOKE}.model.text.hidden", 32, {"pretrain_lm", "align"}, LM),
+    (f"{SMOKE}.model.text.vocab_size", 600, {"tokenizer", "pretrain_lm", "align"}, {"tokenizer"} | LM),
     (f"{SMOKE}.model.vision.hidden", 48, {"pretrain_vision", "align"}, PRETRAIN),
     (f"{SMOKE}.pretrain_vision.lr", 1.0e-3, {"pretrain_vision"}, PRETRAIN),
     (f"{SMOKE}.augment.seed", 18, {"augment", "report_data"}, AUGMENT),

@@ -212,6 +212,7 @@ $defs:
       aux_loss_coef: {type: number, minimum: 0}
       renormalize: {type: boolean}
       train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
+      train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       group_by_length: {type: boolean}       # batches of similar length (less padding)

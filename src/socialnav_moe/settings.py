@@ -134,6 +134,7 @@ class StageSettings:
     aux_loss_coef: float = 0.01         # moeft: the load-balancing loss (Switch / GShard)
     renormalize: bool = False           # moeft: renormalise the top-k weights (eq. 12 as written: no)
     train_lm: bool = False              # align: also train the language model (tiny LMs)
+    train_tower: bool = False           # align: also train the vision tower (tiny towers)
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
     group_by_length: bool = False       # batches of similar length (less padding)

@@ -6,7 +6,9 @@ loss ``-sum log pi(T_q | V_p)`` covers the caption tokens (and their ``</s>``) o
 
 What is trained (``profiles.<p>.train.align``):
 
-* the vision tower is frozen (as in LLaVA stage 1 and the paper);
+* the vision tower is frozen (as in LLaVA stage 1 and the paper), unless ``train_tower: true``
+  (tiny: a tower pretrained here for minutes is no SigLIP; Step I's 20,000 dense captions then
+  train it too, as ``train_lm`` does the language model);
 * the projector is trained;
 * the language model is trained when ``train_lm: true``. The smoke/tiny language models are
   built here from configs and have no pretraining of their own, so they learn the language of
@@ -110,8 +112,9 @@ def build_paper(settings: ModelSettings, slm: str, vision: str, seed: int):
     return build_pretrained(names[slm], names[vision], seed=seed)
 
 
-def set_trainable(model, train_lm: bool) -> None:
-    """Vision frozen, projector trained, language model (and its head) trained iff ``train_lm``."""
+def set_trainable(model, train_lm: bool, train_tower: bool = False) -> None:
+    """Projector trained; language model (and its head) trained iff ``train_lm``, vision tower
+    iff ``train_tower`` (else frozen)."""
     from socialnav_moe.train.common import freeze, unfreeze
 
     freeze(model)
@@ -119,6 +122,8 @@ def set_trainable(model, train_lm: bool) -> None:
     if train_lm:
         unfreeze(model.model.language_model)
         unfreeze(model.lm_head)
+    if train_tower:
+        unfreeze(model.model.vision_tower)
 
 
 def main(args, cli_ctx) -> int:
@@ -136,7 +141,7 @@ def main(args, cli_ctx) -> int:
                                       getattr(args, "lm", None))
     else:
         model, processor = build_paper(model_settings, args.slm, args.vision, seed)
-    set_trainable(model, stage.train_lm)
+    set_trainable(model, stage.train_lm, stage.train_tower)
     counts = common.trainable_counts(model)
     ctx.timer.mark("start")
     rows = caption_rows(args.corpus, stage.max_samples)
