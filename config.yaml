@@ -67,8 +67,8 @@ profiles:
       # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
-            max_completion_length: 24, max_prompts: null, eval_prompts: 100, eval_samples: 4,
-            dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch (issue 14)
+            max_completion_length: 16, max_prompts: null, eval_prompts: 100, eval_samples: 4,
+            dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch; answers <= 13 tokens
     # The SSR reward scores at MiniLM's layer 4, the evaluation's BERTScore at its last layer (6):
     # GSPO+SSR is not trained on its own grade (benchmarks/scorer_gap.py: how far apart they are).
     metrics: {ssr_model: minilm, ssr_layers: 4}   # SSR reward scorer (bundled all-MiniLM-L6-v2)

@@ -183,6 +183,14 @@ def test_wording_varies_and_caption_is_shorter(sampled):
         assert len(C.caption(sc, rng)) < sum(len(t["value"]) for t in turns)
 
 
+def test_stated_open_moves_reads_back_the_free_space_sentence(sampled):
+    for sc, _, _, rng in sampled[:80]:
+        assert C.stated_open_moves(C.perception(sc, rng)) == tuple(PL.open_moves(sc))
+    assert C.stated_open_moves("The robot has room to fly or turn left.") is None
+    assert C.stated_open_moves("I see a bench.") is None
+    assert C.stated_open_moves(C.NO_FREE_SPACE[1]) == ()
+
+
 def test_caption_states_the_free_space_and_never_the_action(sampled):
     for sc, action, _, rng in sampled[:50]:
         text = C.caption(sc, rng)

@@ -273,7 +273,8 @@ def test_evaluate_writes_both_files_and_logs_to_mlflow(data, model_dir, tmp_path
     assert cli.main(args) == 0
     m = json.loads((out / "metrics.json").read_text())
     rows = [json.loads(line) for line in (out / "predictions.jsonl").read_text().splitlines()]
-    assert set(m) == EXPECTED | set(S.HISTORY_KEYS) and m["profile"] == "smoke" and m["n"] == len(rows) == 8
+    assert set(m) == EXPECTED | set(S.HISTORY_KEYS) | set(S.PERCEPTION_KEYS)
+    assert m["profile"] == "smoke" and m["n"] == len(rows) == 8
     assert all(isinstance(r["truth_history_prediction"], str) for r in rows)   # multi-turn
     assert m["params_active"] < m["params_total"] and set(m["routing"]) >= {"action", "perception"}
     again = S.score_rows(rows, profile_settings(config.load(CONFIG), "smoke").eval, recipe="a/b", seed=1,
@@ -293,3 +294,19 @@ def test_evaluate_bad_model_is_one_error_line_and_no_output(data, tmp_path, caps
                      "--out", str(out)])
     assert code == 2 and not out.exists()
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_free_space_accuracy_compares_the_stated_open_moves_with_the_scene(data):
+    recs = load_split(data, "test")
+    rows = [{"meta": r["meta"], "turns": [{"kind": "perception", "answer": r["conversations"][1]["value"]}]}
+            for r in recs]
+    assert S.free_space_accuracy(rows) == 1.0                  # the annotated descriptions
+    shifted = [{**row, "turns": rows[(i + 1) % len(rows)]["turns"]} for i, row in enumerate(rows)]
+    from socialnav_moe.data.conversations import stated_open_moves
+    from socialnav_moe.data.planner import open_moves
+    from socialnav_moe.data.scene_model import Scene
+
+    expected = sum(stated_open_moves(s["turns"][0]["answer"]) == tuple(open_moves(Scene.from_dict(s["meta"]["scene"])))
+                   for s in shifted) / len(shifted)
+    assert S.free_space_accuracy(shifted) == pytest.approx(expected) and expected < 1.0
+    assert S.free_space_accuracy([{**rows[0], "turns": [{"kind": "action", "answer": "x"}]}]) is None

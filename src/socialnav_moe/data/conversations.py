@@ -8,6 +8,7 @@ built from the scene state; wording is drawn from several templates and synonyms
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
@@ -193,14 +194,33 @@ MOVE_PHRASES = {"move forward": "move straight ahead", "slight left": "make a sl
                 "slight right": "make a slight right", "turn left": "turn left", "turn right": "turn right"}
 
 
+NO_FREE_SPACE = ["There is little free space around the robot.",
+                 "No direction offers enough free space right now."]
+_ROOM = re.compile(r"room to ([^.]*)\.")
+
+
 def _free_space_sentence(scene: Scene, rng: np.random.Generator) -> str:
     moves = open_moves(scene)
     if not moves:
-        return _pick(rng, ["There is little free space around the robot.",
-                           "No direction offers enough free space right now."])
+        return _pick(rng, NO_FREE_SPACE)
     names = [MOVE_PHRASES[m] for m in moves]
     listed = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
     return _pick(rng, [f"There is room to {listed}.", f"The robot has room to {listed}."])
+
+
+def stated_open_moves(text: str) -> tuple[str, ...] | None:
+    """The open moves a perception answer states in the free-space sentence this generator writes
+    (in MOVES order; ``()`` for "little free space"), None when it states none or an unknown move."""
+    if any(s in text for s in NO_FREE_SPACE):
+        return ()
+    m = _ROOM.search(text)
+    if m is None:
+        return None
+    names = [n.strip() for n in re.split(r",| or ", m.group(1)) if n.strip()]
+    moves = {phrase: move for move, phrase in MOVE_PHRASES.items()}
+    if any(n not in moves for n in names):
+        return None
+    return tuple(mv for mv in MOVE_PHRASES if mv in {moves[n] for n in names})
 
 
 # ----------------------------------------------------------------------------- turns

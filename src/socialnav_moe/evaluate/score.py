@@ -9,7 +9,8 @@ the action turn in the batched evaluation (a throughput). Action scores (the act
 :mod:`socialnav_moe.evaluate.actions`): exact-action, direction and speed accuracy, and the share
 of answers that name no complete action (``unparseable_rate``); with multi-turn predictions also
 ``truth_history_action_accuracy``, the exact-action accuracy of the answer given the annotated
-earlier answers instead of the model's own (``predict.truth_history_answers``). On synthetic data (records with
+earlier answers instead of the model's own (``predict.truth_history_answers``); on synthetic data
+with a perception turn, ``perception_free_space_accuracy`` (:func:`free_space_accuracy`). On synthetic data (records with
 ``meta.scene``): the share of predicted actions the social planner accepts (``acceptable_rate``)
 and a closed-loop check: the action is executed for ``horizon_s`` seconds in the scene model
 (:func:`socialnav_moe.data.scene_model.simulate`), giving collision, personal-space intrusion and
@@ -46,6 +47,7 @@ SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotat
 EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe",
               "per_record")
 HISTORY_KEYS = ("truth_history_action_accuracy",)   # multi-turn predictions only
+PERCEPTION_KEYS = ("perception_free_space_accuracy",)  # synthetic, with a perception turn
 FORWARD = ("move forward", "moderate")
 
 
@@ -264,6 +266,18 @@ def closed_loop_metrics(parsed: list[tuple], rows: list[dict], horizon_s: float)
     return out
 
 
+def free_space_accuracy(rows: list[dict]) -> float | None:
+    """Does the model read the scene? The share of rows whose own perception answer states
+    exactly the open moves of the scene (``conversations.stated_open_moves`` against
+    ``planner.open_moves``: what the action turns build on); None without perception turns."""
+    from socialnav_moe.data.conversations import stated_open_moves
+    from socialnav_moe.data.planner import open_moves
+
+    hits = [stated_open_moves(t["answer"]) == tuple(open_moves(_scene(r["meta"])))
+            for r in rows for t in r["turns"][:1] if t.get("kind") == "perception"]
+    return _mean(hits) if hits else None
+
+
 # ----------------------------------------------------------------------------- efficiency
 def fps(rows: list[dict]) -> float | None:
     """1 / mean seconds of generating the action answer in the batched run (a throughput; None
@@ -331,6 +345,9 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
         out["truth_history_action_accuracy"] = action_metrics(given, truth)["action_accuracy"]
     if synthetic(rows):
         out.update(closed_loop_metrics(parsed, rows, settings.horizon_s))
+        free = free_space_accuracy(rows)
+        if free is not None:
+            out["perception_free_space_accuracy"] = free
     return out
 
 

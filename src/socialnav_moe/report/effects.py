@@ -3,7 +3,8 @@
 * ``learning``: the final recipe's action accuracy after each stage, with its *own* earlier
   answers (the paper's multi-turn inference) and with the *ground-truth* ones (teacher forcing:
   what the model does with a correct description), beside the linear probe on its pretrained
-  tower's features, the constant answer and the same models fed blank images.
+  tower's features, the constant answer and the same models fed blank images; and how often its
+  own description states the scene's open moves exactly (does it read the picture?).
 * ``rft_effect``: per RFT recipe of the config, the mean reward on held-out prompts (the test
   split's action turns) before and after RFT, under the run's own reward (DPO: SSR) and under the
   hard reward of eq. 6 (exact match: the action), and the share of GRPO/GSPO groups whose rewards
@@ -34,6 +35,7 @@ LEARNING = TableSpec("learning", "L", (Label("Model", "model"),), (), (
     Metric("action_accuracy", "Action acc. (own history)"),
     Metric("truth_history_action_accuracy", "Action acc. (ground-truth history)"),
     Metric("probe_action_accuracy", "Action acc. (linear probe on the tower)"),
+    Metric("perception_free_space_accuracy", "Free space stated right (own description)"),
     Metric("direction_accuracy", "Direction acc. (own history)"),
     Metric("sms", "SMS")))
 RFT_EFFECT = TableSpec("rft_effect", "R", (Label("RFT", "rft", rft_name),), (), (
