@@ -81,7 +81,8 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
     caption = (f"What the models learn (profile {study.profile}, final recipe {study.final.slug}): exact-action "
                "accuracy on the test split with the model's own earlier answers (the paper's multi-turn "
                "inference) and with the annotated ones; the linear probe predicts the action from the frozen "
-               "tower's pooled features (fitted on the training images); mean ± 95% t-interval over "
+               "tower's pooled features (fitted on the training images); free space stated right: the share of "
+               "the model's own scene descriptions that name exactly the scene's open moves; mean ± 95% t-interval over "
                f"{len(study.seeds)} seed(s).")
     return _table(LEARNING, rows, caption, len(study.seeds))
 
