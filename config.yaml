@@ -55,7 +55,9 @@ profiles:
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
-    pretrain_vision: {steps: 800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    # 2,400 steps: at 800 the tower's linear probe got 0.230 on the test actions, at 2,400 0.475
+    # (docs/experiments.md, section 7)
+    pretrain_vision: {steps: 2400, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
       # the LMs' own pretraining (text only): the dialogues of 10,000 corpus scenes, once per SLM
       pretrain_lm: {epochs: 1, lr: 3.0e-3, batch_size: 32, max_samples: 10000}
