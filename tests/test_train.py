@@ -15,7 +15,7 @@ pytest.importorskip("trl")
 
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
-from socialnav_moe.data.records import load_split  # noqa: E402
+from socialnav_moe.data.records import action_prompt, load_split  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
 from socialnav_moe.model.io import load, save  # noqa: E402
@@ -300,11 +300,11 @@ def test_quick_action_accuracy_and_constant_answer(env, sft_frozen):
 
 def test_action_prompt_uses_ground_truth_history(env):
     rec = records(env, "test")[0]
-    msgs = quick.action_prompt(rec)
+    msgs = action_prompt(rec)
     k = snei.action_pair_index(rec)
     assert len(msgs) == 2 * k + 1 and msgs[-1]["role"] == "user"
     assert [m["content"] for m in msgs[1::2]] == [a for _, a in snei.pairs(rec)[:k]]
-    assert quick.action_prompt(rec, "single") == [msgs[-1]]
+    assert action_prompt(rec, "single") == [msgs[-1]]
 
 
 def test_bad_data_stops_with_one_line_and_no_output(env, sft_frozen, tmp_path, capsys):

@@ -159,14 +159,15 @@ def predict_records(model, processor, records: list[dict], images_dir: str | Pat
 
 
 def truth_history_answers(model, processor, records: list[dict], images_dir: str | Path, *,
-                          blank_images: bool = False, max_new_tokens: int = 64,
+                          turns: str = "multi", blank_images: bool = False, max_new_tokens: int = 64,
                           batch_size: int = 60) -> list[str]:
-    """The greedy action answer of each record after its ground-truth earlier answers."""
+    """The greedy action answer of each record after its ground-truth earlier answers
+    (``turns="single"``: the action question alone)."""
     from socialnav_moe.data.records import action_prompt
     from socialnav_moe.model.decode import generate_batch
 
     images = load_images(records, images_dir, blank_images)
-    convs = [action_prompt(rec, "multi") for rec in records]
+    convs = [action_prompt(rec, turns) for rec in records]
     return generate_batch(model, processor, convs, images, max_new_tokens, batch_size)
 
 

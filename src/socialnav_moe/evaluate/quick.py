@@ -20,10 +20,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from socialnav_moe.data.records import action_prompt
 from socialnav_moe.evaluate.actions import majority_action, parse_action, score
-from socialnav_moe.evaluate.predict import load_images, predict_records
-from socialnav_moe.model.decode import generate_batch
+from socialnav_moe.evaluate.predict import predict_records, truth_history_answers
 
 
 def _truth(record: dict) -> tuple[str, str]:
@@ -43,9 +41,9 @@ def generate_answers(model, processor, records: list[dict], images_dir: str | Pa
     and the action question follows its own answers. Ignored with ``turns="single"``.
     """
     if turns == "single" or history == "truth":
-        convs = [action_prompt(rec, turns) for rec in records]
-        images = load_images(records, images_dir, blank_images)
-        return generate_batch(model, processor, convs, images, max_new_tokens, batch_size)
+        return truth_history_answers(model, processor, records, images_dir, turns=turns,
+                                     blank_images=blank_images, max_new_tokens=max_new_tokens,
+                                     batch_size=batch_size)
     if history != "generated":
         raise ValueError(f"history must be 'truth' or 'generated', got {history!r}")
     rows = predict_records(model, processor, records, images_dir, turns=turns,
