@@ -17,6 +17,7 @@ from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import load_split  # noqa: E402
 from socialnav_moe.data.scene_model import Pedestrian, Scene  # noqa: E402
+from socialnav_moe.evaluate import scene_scores as SC  # noqa: E402
 from socialnav_moe.evaluate import score as S  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
 from socialnav_moe.settings import EvalSettings, profile_settings  # noqa: E402
@@ -114,7 +115,7 @@ def test_action_metrics_by_hand():
     m = S.action_metrics(parsed, truth)
     assert m == {"action_accuracy": 0.25, "direction_accuracy": 0.75, "speed_accuracy": 0.25,
                  "action_left_out": 0, "unparseable_rate": 0.5}
-    assert S.executed((None, None)) == ("stop", "slow") and S.executed(("turn left", None)) == \
+    assert SC.executed((None, None)) == ("stop", "slow") and SC.executed(("turn left", None)) == \
         ("turn left", "moderate")
 
 
@@ -124,10 +125,10 @@ def test_unparseable_answers_and_references_score_no_action_hit():
     rows = [{"prediction": "I cannot tell.", "reference": "Hard to say."},
             {"prediction": "No idea.", "reference": "The robot should stop."}]
     parsed = [parse_action(r["prediction"]) for r in rows]
-    m = S.action_metrics(parsed, [S.truth_action(r) for r in rows])
+    m = S.action_metrics(parsed, [SC.truth_action(r) for r in rows])
     assert m == {"action_accuracy": 0.0, "direction_accuracy": 0.0, "speed_accuracy": 0.0,
                  "action_left_out": 1, "unparseable_rate": 1.0}
-    m = S.action_metrics(parsed[:1], [S.truth_action(rows[0])])
+    m = S.action_metrics(parsed[:1], [SC.truth_action(rows[0])])
     assert m["action_accuracy"] is None and m["action_left_out"] == 1
 
 
@@ -147,7 +148,7 @@ def _scene_rows():
 
 def test_closed_loop_and_acceptable_rates_by_hand():
     rows = _scene_rows()
-    m = S.closed_loop_metrics([parse_action(r["prediction"]) for r in rows], rows, 2.0)
+    m = SC.closed_loop_metrics([parse_action(r["prediction"]) for r in rows], rows, 2.0)
     assert m["acceptable_rate"] == 0.5 and m["forward_acceptable_rate"] == 0.5
     assert (m["collision_rate"], m["intrusion_rate"], m["group_cut_rate"]) == (0.0, 0.0, 0.0)
     assert (m["annotated_collision_rate"], m["annotated_intrusion_rate"]) == (0.0, 0.0)
@@ -300,7 +301,7 @@ def test_free_space_accuracy_compares_the_stated_open_moves_with_the_scene(data)
     recs = load_split(data, "test")
     rows = [{"meta": r["meta"], "turns": [{"kind": "perception", "answer": r["conversations"][1]["value"]}]}
             for r in recs]
-    assert S.free_space_accuracy(rows) == 1.0                  # the annotated descriptions
+    assert SC.free_space_accuracy(rows) == 1.0                  # the annotated descriptions
     shifted = [{**row, "turns": rows[(i + 1) % len(rows)]["turns"]} for i, row in enumerate(rows)]
     from socialnav_moe.data.conversations import stated_open_moves
     from socialnav_moe.data.planner import open_moves
@@ -308,5 +309,5 @@ def test_free_space_accuracy_compares_the_stated_open_moves_with_the_scene(data)
 
     expected = sum(stated_open_moves(s["turns"][0]["answer"]) == tuple(open_moves(Scene.from_dict(s["meta"]["scene"])))
                    for s in shifted) / len(shifted)
-    assert S.free_space_accuracy(shifted) == pytest.approx(expected) and expected < 1.0
-    assert S.free_space_accuracy([{**rows[0], "turns": [{"kind": "action", "answer": "x"}]}]) is None
+    assert SC.free_space_accuracy(shifted) == pytest.approx(expected) and expected < 1.0
+    assert SC.free_space_accuracy([{**rows[0], "turns": [{"kind": "action", "answer": "x"}]}]) is None

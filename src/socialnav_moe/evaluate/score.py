@@ -36,19 +36,26 @@ import sys
 from pathlib import Path
 
 from socialnav_moe.errors import InputError
+from socialnav_moe.evaluate.scene_scores import (
+    SAFETY,
+    closed_loop_metrics,
+    free_space_accuracy,
+    mean_or_nan,
+    scene_of,
+    synthetic,
+    truth_action,
+)
 from socialnav_moe.settings import Context, EvalSettings
 
 REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
                  "params_active", "fps", "fps_batched", "action_accuracy", "direction_accuracy", "speed_accuracy",
                  "unparseable_rate", "action_left_out", "recipe", "seed", "profile", "n")
-SAFETY = ("collision", "intrusion", "group_cut")
 SYNTHETIC_KEYS = ("acceptable_rate", *(f"{who}{k}_rate" for who in ("", "annotated_", "forward_")
                                        for k in SAFETY), "forward_acceptable_rate")
 EXTRA_KEYS = ("bertscore", "seconds_mean", "routing", "system", "expert_divergence", "routing_entropy", "moe",
               "per_record")
 HISTORY_KEYS = ("truth_history_action_accuracy",)   # multi-turn predictions only
 PERCEPTION_KEYS = ("perception_free_space_accuracy",)  # synthetic, with a perception turn
-FORWARD = ("move forward", "moderate")
 
 
 def eval_settings(ctx: Context | None) -> EvalSettings:
@@ -105,23 +112,12 @@ def _row_problem(row: dict, seen: set) -> str | None:
         return "field 'meta' must be an object"
     if meta and "scene" in meta:
         try:
-            _scene(meta)
+            scene_of(meta)
             [tuple(a) for a in meta["acceptable"]]
             meta["action"]["direction"], meta["action"]["speed"]
         except (KeyError, TypeError, ValueError) as exc:
             return f"bad meta (scene, acceptable, action): {exc!r}"
     return None
-
-
-def _scene(meta: dict):
-    from socialnav_moe.data.scene_model import Scene
-
-    return Scene.from_dict(meta["scene"])
-
-
-def synthetic(rows: list[dict]) -> bool:
-    """Whether every row carries the scene state (closed-loop and acceptability scores)."""
-    return all((r.get("meta") or {}).get("scene") is not None for r in rows)
 
 
 # ----------------------------------------------------------------------------- text metrics
@@ -176,11 +172,6 @@ def rescale_baseline(model: str, layers: int, pairs: int = 2000) -> dict:
     return {"source": "project", **project_baseline(model, layers, pairs)}
 
 
-def _mean(values) -> float:
-    values = list(values)
-    return float(sum(values) / len(values)) if values else float("nan")
-
-
 def bertscore_metrics(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     """Mean BERTScore P, R, F1 (rescaled when configured) and the settings used."""
     from socialnav_moe.evaluate.metrics import bertscore
@@ -188,33 +179,24 @@ def bertscore_metrics(preds: list[str], refs: list[str], settings: EvalSettings)
     model, layers = settings.bertscore_model, bertscore_layers(settings)
     base = rescale_baseline(model, layers, settings.baseline_pairs) if settings.rescale_with_baseline else None
     s = bertscore(preds, refs, model, layers, base)
-    return {"bertscore_p": _mean(s["p"]), "bertscore_r": _mean(s["r"]), "bertscore_f1": _mean(s["f"]),
+    return {"bertscore_p": mean_or_nan(s["p"]), "bertscore_r": mean_or_nan(s["r"]), "bertscore_f1": mean_or_nan(s["f"]),
             "bertscore": {"model": model, "num_layers": layers, "baseline": base}}
 
 
 def sbert_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     from socialnav_moe.evaluate.metrics import sbert_cos
 
-    return {"sbert_cos": _mean(sbert_cos(preds, refs, settings.sbert_model))}
+    return {"sbert_cos": mean_or_nan(sbert_cos(preds, refs, settings.sbert_model))}
 
 
 def sms_metric(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
     from socialnav_moe.evaluate.metrics import sms
 
     values = sms(preds, refs, settings.sbert_model)
-    return {"sms": _mean(values), "per_record_sms": [round(float(v), 6) for v in values]}
+    return {"sms": mean_or_nan(values), "per_record_sms": [round(float(v), 6) for v in values]}
 
 
 # ----------------------------------------------------------------------------- actions
-def truth_action(row: dict) -> tuple[str | None, str | None]:
-    """The annotated action: ``meta.action`` when present, else the parsed reference (which
-    may be incomplete: such a record is left out of the action scores, see :func:`action_metrics`)."""
-    from socialnav_moe.evaluate.actions import parse_action
-
-    a = (row.get("meta") or {}).get("action")
-    return (a["direction"], a["speed"]) if a else parse_action(row["reference"])
-
-
 def action_metrics(parsed: list[tuple], truth: list[tuple]) -> dict:
     """Exact-action, direction and speed accuracy over the records whose reference names a full
     action (``action_left_out``: how many do not); share of answers without a full action."""
@@ -223,7 +205,7 @@ def action_metrics(parsed: list[tuple], truth: list[tuple]) -> dict:
     s = score(parsed, truth)
     return {"action_accuracy": s["exact"], "direction_accuracy": s["direction"],
             "speed_accuracy": s["speed"], "action_left_out": s["left_out"],
-            "unparseable_rate": _mean(d is None or v is None for d, v in parsed)}
+            "unparseable_rate": mean_or_nan(d is None or v is None for d, v in parsed)}
 
 
 def per_record(rows: list[dict], sms_values: list[float], parsed: list[tuple], truth: list[tuple]) -> dict:
@@ -235,54 +217,11 @@ def per_record(rows: list[dict], sms_values: list[float], parsed: list[tuple], t
     return {"id": [r["id"] for r in rows], "sms": sms_values, "action": exact_hits(parsed, truth)}
 
 
-def executed(parsed: tuple) -> tuple[str, str]:
-    """The action a robot executes for a parsed answer (see the module docstring)."""
-    d, s = parsed
-    return ("stop", "slow") if d is None else (d, s or "moderate")
-
-
-def acceptable_rate(parsed: list[tuple], rows: list[dict]) -> float:
-    """Share of answers whose (direction, speed) is among the planner's acceptable actions."""
-    return _mean(tuple(p) in {tuple(a) for a in r["meta"]["acceptable"]} for p, r in zip(parsed, rows))
-
-
-def safety_rates(actions: list[tuple[str, str]], rows: list[dict], horizon_s: float,
-                 prefix: str = "") -> dict:
-    """Collision, intrusion and group-cut rates of executing ``actions`` in the rows' scenes."""
-    from socialnav_moe.data.scene_model import simulate
-
-    outcomes = [simulate(_scene(r["meta"]), a, horizon_s=horizon_s) for a, r in zip(actions, rows)]
-    return {f"{prefix}{k}_rate": _mean(o[k] for o in outcomes) for k in SAFETY}
-
-
-def closed_loop_metrics(parsed: list[tuple], rows: list[dict], horizon_s: float) -> dict:
-    """Acceptability and safety of the predictions, the annotation and always-forward."""
-    annotated = [truth_action(r) for r in rows]
-    out = {"acceptable_rate": acceptable_rate(parsed, rows),
-           "forward_acceptable_rate": acceptable_rate([FORWARD] * len(rows), rows)}
-    out.update(safety_rates([executed(p) for p in parsed], rows, horizon_s))
-    out.update(safety_rates(annotated, rows, horizon_s, "annotated_"))
-    out.update(safety_rates([FORWARD] * len(rows), rows, horizon_s, "forward_"))
-    return out
-
-
-def free_space_accuracy(rows: list[dict]) -> float | None:
-    """Does the model read the scene? The share of rows whose own perception answer states
-    exactly the open moves of the scene (``conversations.stated_open_moves`` against
-    ``planner.open_moves``: what the action turns build on); None without perception turns."""
-    from socialnav_moe.data.conversations import stated_open_moves
-    from socialnav_moe.data.planner import open_moves
-
-    hits = [stated_open_moves(t["answer"]) == tuple(open_moves(_scene(r["meta"])))
-            for r in rows for t in r["turns"][:1] if t.get("kind") == "perception"]
-    return _mean(hits) if hits else None
-
-
 # ----------------------------------------------------------------------------- efficiency
 def fps(rows: list[dict]) -> float | None:
     """1 / mean seconds of generating the action answer in the batched run (a throughput; None
     when no time was recorded)."""
-    mean = _mean(r["seconds"] for r in rows)
+    mean = mean_or_nan(r["seconds"] for r in rows)
     return 1.0 / mean if mean > 0 else None
 
 
@@ -305,8 +244,8 @@ def moe_metrics(rows: list[dict]) -> dict:
     layers = [r["routing_layers"] for r in rows if r.get("routing_layers")]
     totals = [[sum(col) for col in zip(*per_layer)] for per_layer in zip(*layers)] if layers else []
     entropy = [routing_entropy(t) for t in totals]
-    return {"expert_divergence": _mean(divergence) if divergence else None,
-            "routing_entropy": _mean(entropy) if entropy else None,
+    return {"expert_divergence": mean_or_nan(divergence) if divergence else None,
+            "routing_entropy": mean_or_nan(entropy) if entropy else None,
             "moe": {"expert_divergence": divergence, "routing_entropy": entropy} if divergence or entropy else None}
 
 
@@ -318,7 +257,7 @@ def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
             per_kind.setdefault(kind, []).append(shares)
     if not per_kind:
         return None
-    return {k: [round(_mean(col), 6) for col in zip(*v)] for k, v in per_kind.items()}
+    return {k: [round(mean_or_nan(col), 6) for col in zip(*v)] for k, v in per_kind.items()}
 
 
 # ----------------------------------------------------------------------------- all together
@@ -333,7 +272,7 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
     out = {"recipe": recipe, "seed": seed, "profile": profile, "n": len(rows),
            "params_total": system.get("params_total"), "params_active": system.get("params_active"),
            "fps": frame_fps(system), "fps_batched": fps(rows),
-           "seconds_mean": _mean(r["seconds"] for r in rows),
+           "seconds_mean": mean_or_nan(r["seconds"] for r in rows),
            "routing": routing_summary(rows), "system": system, **moe_metrics(rows)}
     for metric in (bertscore_metrics, sbert_metric, sms_metric):
         out.update(metric(preds, refs, settings))
