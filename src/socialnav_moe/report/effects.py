@@ -115,9 +115,8 @@ def rft_table(study: Study) -> Table | None:
         if found:
             seeds = max(seeds, len(found))
             extra = _differences(recipe, study.final)
-            rows.append(Row([rft_name(recipe.rft) + (f" ({extra})" if extra else "")], {},
-                            {m.key: summarize_metric([rft_values(s) for s in found.values()], m)
-                             for m in RFT_EFFECT.metrics}, {"rft": recipe.rft}, recipe))
+            rows.append(_row(RFT_EFFECT, rft_name(recipe.rft) + (f" ({extra})" if extra else ""),
+                             [rft_values(s) for s in found.values()], recipe))
     if not rows:
         return None
     caption = (f"What RFT changes (profile {study.profile}): mean greedy reward on held-out prompts (the test "
