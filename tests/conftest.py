@@ -14,6 +14,20 @@ import pytest  # noqa: E402
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _session_mlflow_store(tmp_path_factory):
+    """No test writes into the checkout's own MLflow store (results/mlflow.db, the user's runs):
+    a tracked stage that a test runs without a store of its own logs into this session's."""
+    if os.environ.get("MLFLOW_TRACKING_URI"):
+        yield
+        return
+    os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+    try:
+        yield
+    finally:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+
+
 @pytest.fixture(scope="session")
 def smoke_data(tmp_path_factory):
     """The smoke profile's synthetic train/test set (no pretraining corpus), made once."""

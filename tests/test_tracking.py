@@ -77,3 +77,50 @@ def test_a_dirty_report_names_the_files_that_differed(monkeypatch):
     many = tuple(f"f{i}.py" for i in range(12))
     monkeypatch.setattr(tracking, "_git_state", lambda: ("abc123", many))
     assert commit_text(limit=10).endswith("f9.py, and 2 more)")
+
+
+def test_artifacts_lie_beside_a_sqlite_store_never_under_the_working_directory(tmp_path):
+    db = tmp_path / "store" / "mlflow.db"
+    assert tracking.artifact_location(f"sqlite:///{db}") == (tmp_path / "store" / "mlartifacts").as_uri()
+    assert tracking.artifact_location("http://tracking.example:5000") is None
+
+
+def _writer(args) -> None:
+    """One process of the stress test: 20 runs, the last one failing inside its job."""
+    uri, worker = args
+    import os
+
+    os.environ["MLFLOW_TRACKING_URI"] = uri
+    from socialnav_moe import tracking as tr
+
+    for i in range(20):
+        try:
+            with tr.run("stress", "smoke", params={"worker": worker, "i": i}) as ml:
+                ml.log_metric("value", worker * 100 + i)
+                if i == 19:
+                    raise RuntimeError("the job fails")
+        except RuntimeError:
+            pass
+
+
+@pytest.mark.slow
+def test_eight_processes_writing_one_store_lose_no_run(tmp_path, monkeypatch):
+    """8 processes x 20 runs into one fresh SQLite store (created once, as the workflow's
+    mlflow_store rule does): all 160 runs are there, a failed job's run is FAILED, none RUNNING."""
+    import multiprocessing
+
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    tracking.init_store(["smoke"])
+    with multiprocessing.get_context("spawn").Pool(8) as pool:
+        pool.map(_writer, [(uri, w) for w in range(8)])
+    mlflow.set_tracking_uri(uri)
+    runs = mlflow.search_runs(experiment_names=[tracking.experiment_name("smoke")],
+                              max_results=1000)
+    assert len(runs) == 160
+    assert sorted(runs["metrics.value"].astype(int)) == [w * 100 + i for w in range(8) for i in range(20)]
+    status = runs.set_index("metrics.value")["status"]
+    assert (status[[w * 100 + 19 for w in range(8)]] == "FAILED").all()
+    assert set(status) == {"FINISHED", "FAILED"}

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Iterator, Mapping
 
 DEFAULT_DB = Path("results") / "mlflow.db"
-ARTIFACTS = Path("results") / "mlartifacts"
+ARTIFACTS_DIR = "mlartifacts"   # beside a SQLite store: results/mlartifacts for the default
 
 
 def tracking_uri() -> str:
@@ -65,8 +65,18 @@ def _experiment(mlflow, profile: str) -> str:
             if exp.tags.get(key) != value:
                 mlflow.MlflowClient().set_experiment_tag(exp.experiment_id, key, value)
         return exp.experiment_id
-    location = None if os.environ.get("MLFLOW_TRACKING_URI") else ARTIFACTS.resolve().as_uri()
-    return mlflow.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
+    return mlflow.create_experiment(name, artifact_location=artifact_location(tracking_uri()),
+                                    tags=EXPERIMENT_TAGS)
+
+
+def artifact_location(uri: str) -> str | None:
+    """Where a new experiment keeps its artifacts: ``mlartifacts/`` beside a SQLite store's file
+    (``results/mlartifacts`` for the default store, a test's own folder for a test's store),
+    never MLflow's default ``./mlruns`` under whatever the working directory is; None (the
+    server's own artifact store) for a tracking server."""
+    if uri.startswith("sqlite:///"):
+        return (Path(uri.removeprefix("sqlite:///")).parent / ARTIFACTS_DIR).resolve().as_uri()
+    return None
 
 
 def chain_tags(recipe: str) -> dict[str, str]:
@@ -80,12 +90,23 @@ def chain_tags(recipe: str) -> dict[str, str]:
     return tags
 
 
-def init_store(profiles: list[str]) -> None:
-    """Create the store's tables and one experiment per profile (run once, before jobs)."""
+def _connect():
+    """``mlflow``, pointed at :func:`tracking_uri`. A new SQLite store's table set-up is not
+    reported on stderr, where a stage's one ``error:`` line would drown in it."""
+    import logging
+
     import mlflow
 
-    DEFAULT_DB.parent.mkdir(parents=True, exist_ok=True)
+    for name in ("mlflow.store.db.utils", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
     mlflow.set_tracking_uri(tracking_uri())
+    return mlflow
+
+
+def init_store(profiles: list[str]) -> None:
+    """Create the store's tables and one experiment per profile (run once, before jobs)."""
+    DEFAULT_DB.parent.mkdir(parents=True, exist_ok=True)
+    mlflow = _connect()
     for profile in profiles:
         _experiment(mlflow, profile)
 
@@ -104,10 +125,9 @@ def _flatten(d: Mapping, prefix: str = "") -> dict[str, object]:
 @contextlib.contextmanager
 def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | None = None,
         seed: int | None = None) -> Iterator[object]:
-    """An MLflow run for one job; yields the ``mlflow`` module for ``log_metric`` etc."""
-    import mlflow
-
-    mlflow.set_tracking_uri(tracking_uri())
+    """An MLflow run for one job; yields the ``mlflow`` module for ``log_metric`` etc. A job
+    that raises leaves its run FAILED (MLflow's ``start_run`` context), never RUNNING."""
+    mlflow = _connect()
     tags = {"rule": rule, "profile": profile, "git_commit": git_commit()}
     if recipe is not None:
         tags.update(recipe=recipe, **chain_tags(recipe))

@@ -26,7 +26,7 @@ import albumentations as A
 import numpy as np
 from PIL import Image
 
-from socialnav_moe import io
+from socialnav_moe import imaging, io
 from socialnav_moe.data import snei
 
 DEFAULT_SIZE = 64
@@ -178,8 +178,7 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
         images = tmp / "images"
         snei.copy_images(train + test, src_images, images)
         for (image, _k), (path, effect, child) in plan.items():
-            with Image.open(src_images / image) as im:
-                arr = np.asarray(im.convert("RGB"))
+            arr = np.asarray(imaging.open_rgb(src_images / image))
             dst = images / path
             dst.parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(augment_image(arr, effect, child)).save(dst)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from socialnav_moe import config
+from socialnav_moe import config, imaging
 from socialnav_moe.data import snei
 from socialnav_moe.data.snei import IMAGE_TOKEN
 
@@ -20,11 +20,8 @@ def strip_image_token(text: str) -> str:
 
 
 def load_image(images_dir: str | Path, rel: str):
-    """An RGB PIL image, fully loaded (the file is closed)."""
-    from PIL import Image
-
-    with Image.open(Path(images_dir) / rel) as im:
-        return im.convert("RGB")
+    """An 8-bit RGB PIL image, fully loaded (:func:`socialnav_moe.imaging.open_rgb`)."""
+    return imaging.open_rgb(Path(images_dir) / rel)
 
 
 def load_split(data_dir: str | Path, split: str = "train", cfg: dict | None = None) -> list[dict]:

@@ -9,7 +9,9 @@ Accepted input: a JSON array (first non-space character ``[``) or JSON Lines, of
      "meta": {...}}        # meta optional
 
 ``image`` is relative to the image folder. The conversation alternates human/gpt, starts with
-a human turn holding ``<image>`` (the only ``<image>`` of the dialogue) and ends with a gpt answer.
+a human turn holding ``<image>`` (the only ``<image>`` of the dialogue) and ends with a gpt answer;
+at most ``MAX_TURNS`` turns of at most ``MAX_TURN_CHARS`` characters each. Images are checked by
+:func:`socialnav_moe.imaging.image_problem` (decodable, not tiny, not a decompression bomb).
 ``meta.turn_kinds`` has one entry per human/gpt pair and exactly one ``"action"``: the turn that
 evaluation scores (next-step action prediction). Raw LLaVA / SNEI records have no meta: the
 action turn is then the first pair whose human question matches the action-question pattern
@@ -31,10 +33,14 @@ import shutil
 from pathlib import Path, PurePosixPath
 from typing import Iterable
 
-from socialnav_moe import config, io
+from socialnav_moe import config, imaging, io
 from socialnav_moe.errors import InputError
 
 IMAGE_TOKEN = "<image>"
+# Limits far above any real dialogue (SNEI has 5 pairs of a few hundred characters): a record
+# past them is a broken export, and refusing it keeps a tokenizer or a collator from choking.
+MAX_TURNS = 200
+MAX_TURN_CHARS = 100_000
 SPEAKERS = ("human", "gpt")
 ACTION, OTHER = "action", "other"
 
@@ -91,28 +97,7 @@ class _ImageChecker:
             return f"image file not found: {path}"
         if not path.is_file():
             return f"image path {image!r} is not a file"
-        return _image_problem(path)
-
-
-def _image_problem(path: Path) -> str | None:
-    """None if Pillow fully decodes ``path``; else why not (truncated files fail)."""
-    from PIL import Image, ImageFile
-
-    saved = ImageFile.LOAD_TRUNCATED_IMAGES
-    ImageFile.LOAD_TRUNCATED_IMAGES = False  # a truncated file must fail, whatever was set
-    try:
-        with Image.open(path) as im:
-            im.verify()
-        with Image.open(path) as im:
-            im.load()
-            if im.width < 1 or im.height < 1:
-                return f"image {path} is empty ({im.width}x{im.height})"
-    except Exception as exc:  # noqa: BLE001 - Pillow raises many types for bad files
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        return f"unreadable image {path}: {msg}"
-    finally:
-        ImageFile.LOAD_TRUNCATED_IMAGES = saved
-    return None
+        return imaging.image_problem(path)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -190,6 +175,8 @@ def _validate_one(rec: object, i: int, file: str, checker: _ImageChecker,
         fail(f"field 'conversations' must be an array, got {_type(conv)}")
     if not conv:
         fail("empty conversation")
+    if len(conv) > MAX_TURNS:
+        fail(f"conversation has {len(conv)} turns, more than the limit of {MAX_TURNS}")
     turns = []
     for t, turn in enumerate(conv, start=1):
         if not isinstance(turn, dict):
@@ -209,8 +196,13 @@ def _validate_one(rec: object, i: int, file: str, checker: _ImageChecker,
             fail(f"turn {t}: field 'value' must be a string, got {_type(value)}")
         if not value.strip():
             fail(f"turn {t} has an empty value")
+        if len(value) > MAX_TURN_CHARS:
+            fail(f"turn {t} has {len(value):,} characters, more than the limit of "
+                 f"{MAX_TURN_CHARS:,}")
         if IMAGE_TOKEN in value and t != 1:
             fail(f"turn {t} holds {IMAGE_TOKEN!r}; only the first human turn may")
+        if value.count(IMAGE_TOKEN) > 1:
+            fail(f"turn {t} holds {IMAGE_TOKEN!r} {value.count(IMAGE_TOKEN)} times, expected once")
         turns.append({"from": who, "value": value})
     if IMAGE_TOKEN not in turns[0]["value"]:
         fail(f"the first human turn has no {IMAGE_TOKEN!r} token")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from socialnav_moe import imaging
 from socialnav_moe.io import atomic_path
 
 SPLITS = (("train", "original", "train.jsonl"), ("train_augmented", "augmented", "train.jsonl"),
@@ -82,9 +83,7 @@ def write_stats(stats: dict[str, dict], md_path: Path, csv_path: Path) -> None:
 
 
 def _image(folder: Path, rec: dict) -> np.ndarray:
-    from PIL import Image
-    with Image.open(folder / "images" / rec["image"]) as im:
-        return np.asarray(im.convert("RGB"))
+    return np.asarray(imaging.open_rgb(folder / "images" / rec["image"]))
 
 
 def _savefig(fig, path: Path) -> None:

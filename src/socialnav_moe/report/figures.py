@@ -22,6 +22,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from socialnav_moe import imaging
 from socialnav_moe.data.scene_model import DIRECTIONS
 from socialnav_moe.evaluate.actions import parse_action
 from socialnav_moe.io import atomic_path
@@ -138,9 +139,7 @@ def _savefig(fig, path: Path) -> Path:
 
 
 def _image(path: Path) -> np.ndarray:
-    from PIL import Image
-    with Image.open(path) as im:
-        return np.asarray(im.convert("RGB"))
+    return np.asarray(imaging.open_rgb(path))
 
 
 def draw_action(ax, action: Action, color: str, width: int, height: int, offset: float = 0.0) -> None:

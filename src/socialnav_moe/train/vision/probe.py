@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from socialnav_moe import config
+from socialnav_moe import config, imaging
 from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
 from socialnav_moe.errors import InputError
 from socialnav_moe.train.vision.corpus import Corpus
@@ -229,11 +229,10 @@ def load_probe_split(data_dir: str | Path, split: str, image_size: int,
                 or act.get("speed") not in SPEEDS:
             raise InputError(jsonl, f"meta.action must be {{direction in {list(DIRECTIONS)}, "
                                     f"speed in {list(SPEEDS)}}}, got {act!r}", record=rec["id"])
-        with Image.open(images_dir / rec["image"]) as im:
-            im = im.convert("RGB")
-            if im.size != (image_size, image_size):
-                im = im.resize((image_size, image_size), Image.BICUBIC)
-            imgs.append(np.asarray(im, dtype=np.uint8))
+        im = imaging.open_rgb(images_dir / rec["image"])
+        if im.size != (image_size, image_size):
+            im = im.resize((image_size, image_size), Image.BICUBIC)
+        imgs.append(np.asarray(im, dtype=np.uint8))
         direction.append(DIRECTIONS.index(act["direction"]))
         action.append(action_id(act["direction"], act["speed"]))
         ok = rec["meta"].get("acceptable")
