@@ -1,5 +1,7 @@
-"""benchmarks/stated_facts.py: the parser on a hand-written dialogue, and the JSON of a tiny run."""
+"""benchmarks/stated_facts.py and its helpers stated_parse.py / stated_decide.py: the parser and
+the planner mirror on a hand-written dialogue, and the JSON of a tiny run."""
 
+import importlib
 import importlib.util
 import json
 import sys
@@ -11,6 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config.yaml"
 
 
+HELPERS = ("stated_parse", "stated_decide", "stated_twins")
+
+
 @pytest.fixture(scope="module")
 def sf():
     spec = importlib.util.spec_from_file_location("stated_facts",
@@ -18,10 +23,21 @@ def sf():
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod          # dataclasses look their module up there
     try:
-        spec.loader.exec_module(mod)
+        spec.loader.exec_module(mod)      # puts benchmarks/ on sys.path, imports the helpers
         yield mod
     finally:
-        sys.modules.pop(spec.name, None)
+        for name in (spec.name, *HELPERS):
+            sys.modules.pop(name, None)
+
+
+@pytest.fixture(scope="module")
+def sp(sf):
+    return importlib.import_module("stated_parse")
+
+
+@pytest.fixture(scope="module")
+def sd(sf):
+    return importlib.import_module("stated_decide")
 
 
 def _record(perception, prediction, reasoning, action="The robot should stop.",
@@ -38,7 +54,7 @@ def _record(perception, prediction, reasoning, action="The robot should stop.",
                                     "explanation"]}}
 
 
-def test_parser_reads_a_hand_written_dialogue(sf):
+def test_parser_reads_a_hand_written_dialogue(sp, sd):
     rec = _record(
         "The robot is in a hallway with dim lighting. I see a pedestrian approaching the robot "
         "directly ahead, roughly 5 meters away. I also see a conversational group of three on "
@@ -51,9 +67,9 @@ def test_parser_reads_a_hand_written_dialogue(sf):
         "Proxemics: the robot should not come too close to anyone. When meeting an oncoming "
         "person, the robot should keep to the right.",
         action="The robot should move forward at a fast speed.")
-    answers = sf.stated_answers(rec)
+    answers = sp.stated_answers(rec)
     assert set(answers) == {"perception", "prediction", "reasoning"}   # action turn unread
-    facts = sf.parse(answers)
+    facts = sp.parse(answers)
     assert facts["setting"] == "corridor"
     assert facts["norms"] == ["proxemics", "pass_right"]
     assert facts["free"] == {"left": True, "ahead": False, "right": True}
@@ -66,30 +82,30 @@ def test_parser_reads_a_hand_written_dialogue(sf):
     assert cart == {"kind": "obstacle", "what": "cart", "bearing": "slight", "side": "right",
                     "distance": 2.0}
     assert standing["walking"] is False and standing["facing"] == "away"
-    action, steps, scene = sf.decide(facts)
+    action, steps, scene = sd.decide(facts)
     assert action[0] in ("slight right", "turn right", "stop")    # pass_right: never left
     assert len(scene.pedestrians) == 5 and len(scene.obstacles) == 1
 
 
-def test_decisions_that_the_statement_fixes(sf):
-    crossing = sf.parse(sf.stated_answers(_record(
+def test_decisions_that_the_statement_fixes(sp, sd):
+    crossing = sp.parse(sp.stated_answers(_record(
         "The robot is on an outdoor walkway at dusk. I see someone crossing from left to right "
         "slightly to the left, about 2 meters away. The path ahead is open.",
         "The person slightly to the left, about 2 m away, will cross the robot's path in about "
         "1 second.",
         "A person is about to cross in front, so the robot should yield and let them pass.")))
     assert crossing["entities"][0]["crossing"] and crossing["free"]["left"] is None
-    assert sf.decide(crossing)[0] == ("stop", "slow")
-    clear = sf.parse(sf.stated_answers(_record(
+    assert sd.decide(crossing)[0] == ("stop", "slow")
+    clear = sp.parse(sp.stated_answers(_record(
         "The robot is on a paved footpath in daylight. There are no people or obstacles nearby. "
         "There is free space straight ahead.",
         "Nothing in the scene is expected to move.",
         "The path ahead is clear, so the robot can keep up its speed.")))
     assert clear["entities"] == [] and clear["norms"] == ["clear_path"]
-    assert sf.decide(clear)[0] == ("move forward", "fast")
-    assert sf.decide(clear, geometry=False)[0] == ("move forward", "fast")
+    assert sd.decide(clear)[0] == ("move forward", "fast")
+    assert sd.decide(clear, geometry=False)[0] == ("move forward", "fast")
     # a free-space sentence naming moves gives one flag per move
-    moves = sf._free_space("There is room to make a slight left or turn right.")
+    moves = sp._free_space("There is room to make a slight left or turn right.")
     assert moves == {"move forward": False, "slight left": True, "turn left": False,
                      "slight right": False, "turn right": True}
 
