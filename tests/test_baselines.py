@@ -165,3 +165,23 @@ def test_baselines_come_from_the_config():
 
     with pytest.raises(InputError, match="no baseline named"):
         B.baseline_settings(cfg, "nope")
+
+
+def test_the_key_reaches_no_mlflow_run_log_or_artifact(server, data, tmp_path, monkeypatch, capsys):
+    """The scored baseline, logged to a fresh MLflow store: no byte of the store, of its
+    artifacts or of any file the two stages wrote holds the key (issue 16, item 5)."""
+    monkeypatch.setenv("SNM_TEST_KEY", KEY)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
+    (tmp_path / "store").mkdir()
+    out = tmp_path / "run" / "predictions.jsonl"
+    out.parent.mkdir()
+    assert run_cli(server, data, out, "--limit", 2) == 0
+    assert cli.main(["score", "--predictions", str(out), "--out", str(out.parent / "metrics.json"),
+                     "--config", CONFIG, "--profile", "smoke"]) == 0
+    captured = capsys.readouterr()
+    assert KEY not in captured.out + captured.err
+    written = [p for folder in (tmp_path / "store", tmp_path / "run") for p in folder.rglob("*")
+               if p.is_file()]
+    assert any(p.name == "mlflow.db" for p in written) and len(written) >= 3
+    for p in written:
+        assert KEY.encode() not in p.read_bytes(), p

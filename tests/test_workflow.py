@@ -1,10 +1,14 @@
 """The Snakemake DAG: config validation at load, the dry-run DAG, and the smoke data report."""
 
 import json
+import os
+import shutil
+import time
 from pathlib import Path
 
 import pytest
 from conftest import SMOKE_TARGETS, run_snakemake
+from snei_files import FIXTURE, write_image
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,3 +94,42 @@ def test_smoke_table1_end_to_end_with_one_mlflow_run_per_job(smoke_table1):
     # a second run has nothing to do
     res = snakemake("--cores", "2", "--config", "profile=smoke", "-n", "--", *targets, cwd=tmp_path)
     assert "Nothing to be done" in res.stdout + res.stderr
+
+
+def _rules_to_run(stdout: str) -> set[str]:
+    return set(job_counts(stdout)) if "Job stats:" in stdout else set()
+
+
+@pytest.mark.slow
+def test_editing_the_users_snei_files_reruns_the_import_and_what_reads_it(tmp_path):
+    """The paper profile on a stand-in SNEI folder: import it, then edit an image, the
+    annotations, or nothing; a dry run lists what would rerun (issue 16, item 6)."""
+    for name in ("Snakefile", "config.yaml", "workflow"):
+        src = ROOT / name
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / name)
+    snei = tmp_path / "data" / "SNEI"
+    snei.mkdir(parents=True)
+    shutil.copyfile(FIXTURE, snei / "snei_llava.json")
+    records = json.loads(FIXTURE.read_text(encoding="utf-8"))
+    for i, rec in enumerate(records):
+        write_image(snei / "images" / rec["image"], color=(40 * i, 80, 120))
+    (tmp_path / "config.yaml").write_text((tmp_path / "config.yaml").read_text().replace(
+        "n_test: 60 ", "n_test: 2 "), encoding="utf-8")
+    target = "results/paper/data/augmented"
+    args = ("--cores", "1", "--config", "profile=paper", "--", target)
+    res = snakemake(*args, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert _rules_to_run(snakemake("-n", *args, cwd=tmp_path).stdout) == set()
+
+    # Snakemake compares checksums: a file touched (newer, the same bytes) reruns nothing ...
+    time.sleep(1)
+    os.utime(snei / "snei_llava.json")
+    assert _rules_to_run(snakemake("-n", *args, cwd=tmp_path).stdout) == set()
+    # ... an edited image reruns the import and the augmentation that reads it
+    write_image(snei / "images" / records[0]["image"], color=(1, 2, 3))
+    assert _rules_to_run(snakemake("-n", *args, cwd=tmp_path).stdout) == {"import_snei", "augment"}
+    assert snakemake(*args, cwd=tmp_path).returncode == 0
+    # ... and so do edited annotations
+    records[0]["conversations"][1]["value"] += " The floor is wet."
+    (snei / "snei_llava.json").write_text(json.dumps(records), encoding="utf-8")
+    assert _rules_to_run(snakemake("-n", *args, cwd=tmp_path).stdout) == {"import_snei", "augment"}

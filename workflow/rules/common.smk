@@ -24,8 +24,12 @@ PY = f"{_python()} -m socialnav_moe"
 
 
 def cli(stage):
-    """The shell prefix of one stage: its subcommand with the workflow's config and profile."""
-    return (f"OMP_NUM_THREADS={{threads}} {PY} {stage} --config {CONFIGFILE}"
+    """The shell prefix of one stage: its subcommand with the workflow's config and profile.
+
+    ``exec``: the job's shell becomes the stage's Python process, so that a job killed from
+    outside (Snakemake's own cancel, a cluster's time limit, a user's ``kill``) cannot leave an
+    orphan Python process that writes its output after Snakemake has marked the job failed."""
+    return (f"OMP_NUM_THREADS={{threads}} exec {PY} {stage} --config {CONFIGFILE}"
             " --profile {wildcards.profile}")
 
 

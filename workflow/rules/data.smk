@@ -16,8 +16,20 @@ if settings(PROFILE).synthetic:
 
 else:
 
+    def snei_inputs(w):
+        """The user's files import-snei reads, so that editing the annotations, the test-id
+        list or any image reruns the import (and what depends on it) and nothing else: every
+        file under the image folder, not the folder (whose time changes only when a file is
+        added or removed)."""
+        snei = settings(w.profile).data.snei
+        images = Path(snei.images)
+        files = sorted(str(p) for p in images.rglob("*") if p.is_file()) if images.is_dir() else []
+        return [snei.annotations, *([snei.test_ids] if snei.test_ids else []), *files]
+
     rule import_snei:
-        input: ancient(STORE),
+        input:
+            store=ancient(STORE),
+            snei=snei_inputs,
         output: data=directory(f"{DATA}/original"),
         params: settings=stage_params("import-snei"),
         log: "results/{profile}/logs/import_snei.log",

@@ -57,7 +57,8 @@ def bertscore_baseline(texts: list[str], model: str, num_layers: int, n: int = 2
 @functools.lru_cache(maxsize=2)
 def sentence_model(name: str = "minilm"):
     from sentence_transformers import SentenceTransformer
-    return SentenceTransformer(resolve_model(name), device="cpu")
+    return SentenceTransformer(resolve_model(name), device="cpu",
+                               model_kwargs={"use_safetensors": True})
 
 
 def sbert_cos(preds: list[str], refs: list[str], model: str = "minilm") -> list[float]:

@@ -61,7 +61,7 @@ class BertScorer:
 
         path = resolve_model(model)
         self.tokenizer = AutoTokenizer.from_pretrained(path)
-        self.model = AutoModel.from_pretrained(path).eval()
+        self.model = AutoModel.from_pretrained(path, use_safetensors=True).eval()
         self.num_layers, self.batch_size = num_layers, batch_size
         self._prefix_space = self.tokenizer.__class__.__name__.startswith(("Roberta", "GPT2"))
 

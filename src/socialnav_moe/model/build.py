@@ -185,7 +185,7 @@ def load_vision_tower(name_or_path: str, dtype=None):
     cfg = AutoConfig.from_pretrained(name_or_path)
     vcfg = getattr(cfg, "vision_config", None) or cfg
     cls = SiglipVisionModel if family_of(vcfg) == "siglip" else CLIPVisionModel
-    tower = cls.from_pretrained(name_or_path, dtype=dtype)
+    tower = cls.from_pretrained(name_or_path, dtype=dtype, use_safetensors=True)
     if family_of(vcfg) == "siglip" and getattr(tower, "head", None) is not None:
         del tower.head  # attention-pooling head: unused by LLaVA
         tower.use_head = False
@@ -251,7 +251,7 @@ def build_pretrained(slm_name_or_path: str, vision_name_or_path: str, seed: int 
 
     tokenizer = AutoTokenizer.from_pretrained(slm_name_or_path)
     ensure_image_token(tokenizer)
-    lm = AutoModelForCausalLM.from_pretrained(slm_name_or_path, dtype=dtype)
+    lm = AutoModelForCausalLM.from_pretrained(slm_name_or_path, dtype=dtype, use_safetensors=True)
     tower = load_vision_tower(vision_name_or_path, dtype=dtype)
     config = llava_config(lm.config, tower.config, image_token_id(tokenizer))
     model = _assemble(lm, tower, config, seed)

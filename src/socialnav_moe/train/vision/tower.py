@@ -96,7 +96,7 @@ def build_tower(vision: str, vcfg: VisionSizes, seed: int) -> nn.Module:
 
 def load_tower(path: str | Path, vision: str) -> nn.Module:
     """Load a saved tower folder (``<out>/tower``) in eval mode."""
-    return _tower_class(vision).from_pretrained(str(path)).eval()
+    return _tower_class(vision).from_pretrained(str(path), use_safetensors=True).eval()
 
 
 def pooled_embedding(tower: nn.Module, pixel_values: torch.Tensor) -> torch.Tensor:

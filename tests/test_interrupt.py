@@ -1,0 +1,83 @@
+"""A training job killed with SIGKILL midway (issue 16, item 1): Snakemake never takes its
+output as done, no orphan Python process survives it, and the rerun ends with the weights and
+the metrics of the uninterrupted run (the smoke_table1 fixture's, same config and seed)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import run_snakemake
+
+CHAIN = "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft"
+FINAL = f"{CHAIN}/gspo-ssr/moe-e4k1/metrics.json"
+TIMING = ("fps", "seconds", "system")     # measured times and the machine, not results
+
+
+def _sft_processes(tree: Path) -> list[int]:
+    """PIDs of the processes running an SFT stage in ``tree`` (their working directory)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            if "socialnav_moe sft " in cmd and Path(os.readlink(proc / "cwd")) == tree:
+                pids.append(int(proc.name))
+        except (OSError, ValueError):
+            continue
+    return pids
+
+
+def _tensors(model_dir: Path) -> dict:
+    from safetensors.numpy import load_file
+
+    return load_file(str(model_dir / "model.safetensors"))
+
+
+def _results(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if not k.startswith(TIMING)}
+
+
+@pytest.mark.slow
+def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_path):
+    done, _ = smoke_table1
+    tree = tmp_path / "tree"
+    shutil.copytree(done, tree, symlinks=True)
+    shutil.rmtree(tree / CHAIN)                      # SFT and all after it are to be built
+    for p in (tree / "reports").rglob("*"):
+        p.unlink() if p.is_file() else None
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    cmd = [sys.executable, "-m", "snakemake", "--nolock", "--cores", "1", "--config",
+           "profile=smoke", "--", FINAL]
+    job = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True, start_new_session=True)
+    log = tree / CHAIN / "sft.log"
+    deadline, killed = time.time() + 300, []
+    while time.time() < deadline and job.poll() is None and not killed:
+        text = log.read_text(errors="replace") if log.is_file() else ""
+        if "step " in text:                          # training, not yet saved
+            killed = _sft_processes(tree)
+            for pid in killed:
+                os.kill(pid, signal.SIGKILL)
+        time.sleep(0.05)
+    out, _ = job.communicate(timeout=300)
+    assert killed, f"SFT was never caught running: {out[-2000:]}"
+    assert job.returncode != 0, out[-2000:]
+    time.sleep(1)
+    assert _sft_processes(tree) == []                # no orphan left to write the model
+    assert not (tree / CHAIN / "model").exists()     # nothing partial taken as done
+    assert not [p for p in (tree / CHAIN).glob(".model*")], "a temporary model folder was left"
+
+    res = run_snakemake("--cores", "1", "--config", "profile=smoke", "--", FINAL, cwd=tree)
+    assert res.returncode == 0, res.stderr[-3000:]
+    again, first = _tensors(tree / CHAIN / "model"), _tensors(done / CHAIN / "model")
+    assert again.keys() == first.keys()
+    assert all((again[k] == first[k]).all() for k in first), "SFT weights differ after the rerun"
+    rerun = json.loads((tree / FINAL).read_text())
+    assert _results(rerun) == _results(json.loads((done / FINAL).read_text()))
