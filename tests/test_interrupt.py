@@ -1,6 +1,7 @@
-"""A training job killed with SIGKILL midway (issue 16, item 1): Snakemake never takes its
-output as done, no orphan Python process survives it, and the rerun ends with the weights and
-the metrics of the uninterrupted run (the smoke_table1 fixture's, same config and seed)."""
+"""A second smoke run from a clean tree whose SFT job is killed with SIGKILL midway (issue 16,
+items 1 and 2): Snakemake never takes the killed job's output as done, no orphan Python process
+survives it, and the rerun ends with the same dataset files, the same weights of every stage and
+the same metrics as the uninterrupted run (the smoke_table1 fixture's: same config and seeds)."""
 
 from __future__ import annotations
 
@@ -44,21 +45,25 @@ def _results(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if not k.startswith(TIMING)}
 
 
+def _files(tree: Path, pattern: str) -> dict[str, Path]:
+    return {str(p.relative_to(tree)): p for p in sorted((tree / "results").rglob(pattern))}
+
+
 @pytest.mark.slow
 def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_path):
     done, _ = smoke_table1
     tree = tmp_path / "tree"
-    shutil.copytree(done, tree, symlinks=True)
-    shutil.rmtree(tree / CHAIN)                      # SFT and all after it are to be built
-    for p in (tree / "reports").rglob("*"):
-        p.unlink() if p.is_file() else None
+    tree.mkdir()
+    for name in ("Snakefile", "config.yaml", "workflow"):
+        src = done / name
+        (shutil.copytree if src.is_dir() else shutil.copy)(src, tree / name)
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     cmd = [sys.executable, "-m", "snakemake", "--nolock", "--cores", "1", "--config",
            "profile=smoke", "--", FINAL]
     job = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True, start_new_session=True)
     log = tree / CHAIN / "sft.log"
-    deadline, killed = time.time() + 300, []
+    deadline, killed = time.time() + 900, []
     while time.time() < deadline and job.poll() is None and not killed:
         text = log.read_text(errors="replace") if log.is_file() else ""
         if "step " in text:                          # training, not yet saved
@@ -76,8 +81,17 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_p
 
     res = run_snakemake("--cores", "1", "--config", "profile=smoke", "--", FINAL, cwd=tree)
     assert res.returncode == 0, res.stderr[-3000:]
-    again, first = _tensors(tree / CHAIN / "model"), _tensors(done / CHAIN / "model")
-    assert again.keys() == first.keys()
-    assert all((again[k] == first[k]).all() for k in first), "SFT weights differ after the rerun"
+    # the same dataset files, byte for byte
+    data, first_data = _files(tree, "data/**/*.*"), _files(done, "data/**/*.*")
+    assert data.keys() == first_data.keys() and len(data) > 10
+    differ = [k for k in data if data[k].read_bytes() != first_data[k].read_bytes()]
+    assert differ == [], differ
+    # the same weights, stage by stage (tower, LM, Step I, SFT, RFT, MoEFT)
+    models = _files(tree, "*.safetensors")
+    first_models = _files(done, "*.safetensors")
+    assert len(models) >= 6 and models.keys() <= first_models.keys()
+    for key, path in models.items():
+        a, b = _tensors(path.parent), _tensors(first_models[key].parent)
+        assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a), key
     rerun = json.loads((tree / FINAL).read_text())
     assert _results(rerun) == _results(json.loads((done / FINAL).read_text()))
