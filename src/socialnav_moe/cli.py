@@ -192,6 +192,13 @@ def _moeft(p):
     p.add_argument("--top-k", type=int, required=True, help="experts per token")
 
 
+@command("sizes", "socialnav_moe.train.sizes:main",
+         "total / active parameters of every architecture of the recipes and the estimated memory "
+         "of each training stage, from the checkpoints' published configs (meta device, no weights)")
+def _sizes(p):
+    p.add_argument("--out", default=None, help="also write the figures as JSON")
+
+
 @command("quick-eval", "socialnav_moe.evaluate.quick:main",
          "quick action accuracy of a model on a split (greedy action answers, parsed)", config="optional")
 def _quick_eval(p):
