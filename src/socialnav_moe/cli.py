@@ -199,6 +199,18 @@ def _sizes(p):
     p.add_argument("--out", default=None, help="also write the figures as JSON")
 
 
+@command("act", "socialnav_moe.evaluate.navigator:main",
+         "one frame -> one action: the answer, its direction and speed, and the latency", config=None)
+def _act(p):
+    p.add_argument("--model", required=True, help="a model folder of any stage")
+    p.add_argument("--image", required=True, help="the camera frame")
+    p.add_argument("--question", default=None, help="the action question (default: the SNEI one)")
+    p.add_argument("--history", default=None,
+                   help="JSON array of earlier {question, answer} turns (default: the model answers "
+                        "the perception, prediction and reasoning questions itself)")
+    p.add_argument("--json", action="store_true", help="print the decision as JSON")
+
+
 @command("quick-eval", "socialnav_moe.evaluate.quick:main",
          "quick action accuracy of a model on a split (greedy action answers, parsed)", config="optional")
 def _quick_eval(p):
