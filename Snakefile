@@ -23,6 +23,10 @@ include: "workflow/rules/train.smk"
 include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/report.smk"
 
+# Rules that run in the Snakemake process itself or only gather targets: never sent to a cluster.
+localrules: all, mlflow_store, reports_all, final_model, models_without_rft, models, metrics,
+    claims, table1, table2, table3, table4, table5, table6, table7, table8, table9
+
 
 rule all:
     default_target: True

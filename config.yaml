@@ -78,6 +78,19 @@ profiles:
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]
+    # What one job of each rule group asks the scheduler for (Snakemake threads / resources; the
+    # SLURM executor, profiles/slurm, turns them into sbatch requests). Memory: the model-state
+    # estimate of `python -m socialnav_moe sizes` (host side: the weights are loaded there first)
+    # with room for the data; runtimes are first guesses from the paper's epochs, not measured.
+    resources:
+      import_snei: {threads: 4, mem_mb: 16000, runtime: 30}
+      augment: {threads: 4, mem_mb: 16000, runtime: 60}
+      align: {threads: 8, gpu: 1, cpus_per_gpu: 8, mem_mb: 64000, runtime: 1440}
+      sft: {threads: 8, gpu: 1, cpus_per_gpu: 8, mem_mb: 96000, runtime: 720}
+      rft: {threads: 8, gpu: 1, cpus_per_gpu: 8, mem_mb: 128000, runtime: 1440}
+      moeft: {threads: 8, gpu: 1, cpus_per_gpu: 8, mem_mb: 128000, runtime: 720}
+      evaluate: {threads: 4, gpu: 1, cpus_per_gpu: 4, mem_mb: 64000, runtime: 120}
+      report: {threads: 1, mem_mb: 8000, runtime: 30}
     data:
       source: snei
       snei:

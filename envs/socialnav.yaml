@@ -9,6 +9,7 @@ dependencies:
   - pip
   - pip:
       - snakemake==9.27.1
+      - snakemake-executor-plugin-slurm==2.8.0
       - torch==2.13.0
       - transformers==5.27.1
       - tokenizers==0.23.3

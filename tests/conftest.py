@@ -42,6 +42,17 @@ def smoke_data(tmp_path_factory):
 
 
 SMOKE_TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
+# What a copy of the workflow needs: the rules, the config, the rules' conda environment file
+# (Snakemake records it with each job) and the profiles.
+WORKFLOW_FILES = ("Snakefile", "config.yaml", "workflow", "envs", "profiles")
+
+
+def copy_workflow(src: Path, dst: Path) -> None:
+    """The workflow's files of ``src`` into ``dst`` (no results)."""
+    import shutil
+
+    for name in WORKFLOW_FILES:
+        (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name, dst / name)
 
 
 def run_snakemake(*args, cwd, timeout=900):
@@ -60,13 +71,10 @@ def smoke_table1(tmp_path_factory):
     """A tmp copy of the workflow with the smoke profile's Table I and dataset report built
     (every stage of the final recipe): ``(tree, completed process)``. Built once per session;
     the tests that use it leave its config and outputs as they found them."""
-    import shutil
 
     root = Path(__file__).resolve().parents[1]
     tree = tmp_path_factory.mktemp("smoke-table1")
-    for name in ("Snakefile", "config.yaml", "workflow"):
-        src = root / name
-        (shutil.copytree if src.is_dir() else shutil.copy)(src, tree / name)
+    copy_workflow(root, tree)
     res = run_snakemake("--cores", "2", "--config", "profile=smoke", "--", *SMOKE_TARGETS, cwd=tree)
     assert res.returncode == 0, res.stderr[-3000:]
     return tree, res

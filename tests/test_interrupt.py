@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -15,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_snakemake
+from conftest import copy_workflow, run_snakemake
 
 CHAIN = "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft"
 FINAL = f"{CHAIN}/gspo-ssr/moe-e4k1/metrics.json"
@@ -54,9 +53,7 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_p
     done, _ = smoke_table1
     tree = tmp_path / "tree"
     tree.mkdir()
-    for name in ("Snakefile", "config.yaml", "workflow"):
-        src = done / name
-        (shutil.copytree if src.is_dir() else shutil.copy)(src, tree / name)
+    copy_workflow(done, tree)
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     cmd = [sys.executable, "-m", "snakemake", "--nolock", "--cores", "1", "--config",
            "profile=smoke", "--", FINAL]

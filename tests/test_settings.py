@@ -77,3 +77,19 @@ def test_a_training_stage_without_a_config_is_one_error_line(tmp_path, monkeypat
     assert cli.main(["augment", "--src", "a", "--out", "b"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: config.yaml") and "cannot read config" in err[0]
+
+
+def test_job_resources_come_from_the_profile_and_default_to_one_thread():
+    from socialnav_moe import config
+    from socialnav_moe.settings import JobResources, profile_settings
+
+    cfg = config.load(CONFIG)
+    paper, tiny = profile_settings(cfg, "paper"), profile_settings(cfg, "tiny")
+    block = cfg["profiles"]["paper"]["resources"]["sft"]
+    assert paper.job("sft") == JobResources(**block)
+    assert paper.job("sft").resources() == {"mem_mb": block["mem_mb"], "runtime": block["runtime"],
+                                            "gpu": 1, "cpus_per_gpu": block["cpus_per_gpu"]}
+    assert "gpu" not in paper.job("report").resources()
+    assert tiny.job("sft") == JobResources() and tiny.job("sft").resources() == {}
+    with pytest.raises(ValueError, match="unknown job group"):
+        tiny.job("training")

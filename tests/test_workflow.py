@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import SMOKE_TARGETS, run_snakemake
+from conftest import SMOKE_TARGETS, copy_workflow, run_snakemake
 from snei_files import FIXTURE, write_image
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,13 +24,20 @@ def snakemake(*args, cwd=ROOT):
 def test_bad_config_stops_with_one_line(override, expected):
     res = snakemake("-n", "--config", override, "--", "reports/all")
     assert res.returncode != 0
-    errors = [line for line in res.stderr.splitlines() if line.strip()]
+    errors = [line for line in res.stderr.splitlines() if line.strip()   # Snakemake's own note:
+              and not line.startswith("Using workflow specific profile")]   # profiles/default
     assert len(errors) == 1 and errors[0].startswith("error: ") and expected in errors[0]
 
 
 @pytest.mark.parametrize("profile", ["smoke", "tiny", "paper"])
-def test_dry_run_builds_the_dag(profile):
-    res = snakemake("-n", "--forceall", "--config", f"profile={profile}", "--", "reports/all")
+def test_dry_run_builds_the_dag(profile, tmp_path):
+    """The whole DAG of each profile; the paper's on a stand-in SNEI folder (its annotations
+    and images are the import's inputs)."""
+    cwd = ROOT
+    if profile == "paper":
+        _paper_tree(tmp_path)
+        cwd = tmp_path
+    res = snakemake("-n", "--forceall", "--config", f"profile={profile}", "--", "reports/all", cwd=cwd)
     assert res.returncode == 0, res.stderr[-2000:]
     rule = "synth" if profile != "paper" else "import_snei"
     assert rule in res.stdout and "augment" in res.stdout and "report_data" in res.stdout
@@ -100,13 +107,10 @@ def _rules_to_run(stdout: str) -> set[str]:
     return set(job_counts(stdout)) if "Job stats:" in stdout else set()
 
 
-@pytest.mark.slow
-def test_editing_the_users_snei_files_reruns_the_import_and_what_reads_it(tmp_path):
-    """The paper profile on a stand-in SNEI folder: import it, then edit an image, the
-    annotations, or nothing; a dry run lists what would rerun (issue 16, item 6)."""
-    for name in ("Snakefile", "config.yaml", "workflow"):
-        src = ROOT / name
-        (shutil.copytree if src.is_dir() else shutil.copy)(src, tmp_path / name)
+def _paper_tree(tmp_path: Path) -> tuple[Path, list[dict]]:
+    """A copy of the workflow whose paper profile reads a stand-in SNEI folder (the hand-written
+    fixture, small images, 2 test images): ``(SNEI folder, its records)``."""
+    copy_workflow(ROOT, tmp_path)
     snei = tmp_path / "data" / "SNEI"
     snei.mkdir(parents=True)
     shutil.copyfile(FIXTURE, snei / "snei_llava.json")
@@ -115,6 +119,66 @@ def test_editing_the_users_snei_files_reruns_the_import_and_what_reads_it(tmp_pa
         write_image(snei / "images" / rec["image"], color=(40 * i, 80, 120))
     (tmp_path / "config.yaml").write_text((tmp_path / "config.yaml").read_text().replace(
         "n_test: 60 ", "n_test: 2 "), encoding="utf-8")
+    return snei, records
+
+
+def _jobs(stdout: str) -> list[dict]:
+    """Each job of a dry run's listing: its rule, resources line and shell command."""
+    jobs = []
+    for line in stdout.splitlines():
+        if line.startswith(("rule ", "localrule ")) and line.endswith(":"):
+            jobs.append({"rule": line.split()[1].rstrip(":"), "local": line.startswith("local"),
+                         "resources": {}, "shell": ""})
+        elif jobs and line.strip().startswith("resources:"):
+            pairs = (p.split("=", 1) for p in line.split(":", 1)[1].split(", "))
+            jobs[-1]["resources"] = {k.strip(): v for k, v in pairs}
+        elif jobs and line.startswith("Shell command:"):
+            jobs[-1]["shell"] = line
+    return jobs
+
+
+GPU_RULES = {"align", "sft", "rft", "moeft", "evaluate_moe", "evaluate_sft", "evaluate_align",
+             "evaluate_blank"}
+
+
+def test_slurm_dry_run_asks_gpus_for_the_gpu_rules_only(tmp_path):
+    """The paper profile on a stand-in SNEI folder, dry-run through the SLURM executor with
+    profiles/slurm: GPU rules ask for a GPU, the GPU partition and their threads, CPU rules ask
+    for no GPU, and every job gets the config's memory and runtime (issue 15, item 4)."""
+    _paper_tree(tmp_path)
+    res = snakemake("-n", "-p", "--executor", "slurm", "--workflow-profile", "profiles/slurm",
+                    "--config", "profile=paper", "--", "reports/all", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    jobs = [j for j in _jobs(res.stdout) if j["rule"] not in ("mlflow_store", "reports_all")]
+    rules = {j["rule"] for j in jobs}
+    assert GPU_RULES <= rules and {"import_snei", "augment", "report_table", "report_page"} <= rules
+    from socialnav_moe import config
+    from socialnav_moe.settings import profile_settings
+
+    paper = profile_settings(config.load(tmp_path / "config.yaml"), "paper")
+    for job in jobs:
+        res_ = job["resources"]
+        group = ("evaluate" if job["rule"].startswith("evaluate_") else
+                 "report" if job["rule"].startswith("report") else job["rule"])
+        want = paper.job(group)
+        if job["rule"] in GPU_RULES:
+            assert res_["gpu"] == str(want.gpu) == "1" and res_["slurm_partition"] == "<gpu-partition>", job
+            assert f"OMP_NUM_THREADS={want.threads} exec" in job["shell"], job["shell"][:80]
+        else:
+            assert "gpu" not in res_ and res_["slurm_partition"] == "<cpu-partition>", job
+        assert res_["mem_mb"] == str(want.mem_mb) and res_["runtime"] == str(want.runtime), job
+
+
+def test_the_workflow_lints_clean():
+    res = snakemake("--lint", "--config", "profile=paper")
+    assert res.returncode == 0 and "Lints for" not in res.stdout + res.stderr, res.stdout[-3000:]
+
+
+@pytest.mark.slow
+def test_editing_the_users_snei_files_reruns_the_import_and_what_reads_it(tmp_path):
+    """The paper profile on a stand-in SNEI folder: import it, then edit an image, the
+    annotations, or nothing; a dry run lists what would rerun (issue 16, item 6)."""
+    snei, records = _paper_tree(tmp_path)
     target = "results/paper/data/augmented"
     args = ("--cores", "1", "--config", "profile=paper", "--", target)
     res = snakemake(*args, cwd=tmp_path)

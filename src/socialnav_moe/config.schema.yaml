@@ -104,6 +104,19 @@ $defs:
       table_seeds:             # a table's recipes run with the first N seeds (unlisted: all)
         type: object
         additionalProperties: {type: integer, minimum: 1}
+      resources:               # per rule group: what one job asks the scheduler for
+        type: object
+        propertyNames: {enum: [synth, import_snei, augment, tokenizer, pretrain_vision, pretrain_lm,
+                               align, sft, rft, moeft, evaluate, report]}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          properties:
+            threads: {type: integer, minimum: 1}
+            gpu: {type: integer, minimum: 0}
+            mem_mb: {type: integer, minimum: 1}
+            runtime: {type: integer, minimum: 1}      # minutes
+            cpus_per_gpu: {type: integer, minimum: 1}
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}

@@ -218,6 +218,32 @@ class BaselineSettings:
     params_total: float | None = None   # an estimate, for the efficiency table
 
 
+JOB_GROUPS = ("synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "pretrain_lm",
+              "align", "sft", "rft", "moeft", "evaluate", "report")
+
+
+@dataclasses.dataclass(frozen=True)
+class JobResources:
+    """What one job of a rule group asks the scheduler for (``profiles.<p>.resources.<group>``):
+    Snakemake's ``threads`` and its ``gpu``, ``mem_mb``, ``runtime`` (minutes) and
+    ``cpus_per_gpu`` resources, which the SLURM executor turns into the job's request."""
+
+    threads: int = 1
+    gpu: int = 0
+    mem_mb: int | None = None
+    runtime: int | None = None
+    cpus_per_gpu: int | None = None
+
+    def resources(self) -> dict[str, int]:
+        """The Snakemake ``resources`` of a job: those set, a GPU only where one is asked for."""
+        out = {k: getattr(self, k) for k in ("mem_mb", "runtime") if getattr(self, k) is not None}
+        if self.gpu:
+            out["gpu"] = self.gpu
+            if self.cpus_per_gpu:
+                out["cpus_per_gpu"] = self.cpus_per_gpu
+        return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ProfileSettings:
     """Every settings block of one profile, typed."""
@@ -236,6 +262,13 @@ class ProfileSettings:
     metrics: MetricSettings
     eval: EvalSettings
     table_seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    resources: Mapping[str, JobResources] = dataclasses.field(default_factory=dict)
+
+    def job(self, group: str) -> JobResources:
+        """The resources of one job of ``group`` (:data:`JOB_GROUPS`; unlisted: one thread)."""
+        if group not in JOB_GROUPS:
+            raise ValueError(f"unknown job group {group!r}; expected one of {JOB_GROUPS}")
+        return self.resources.get(group, JobResources())
 
     def seeds_for(self, table: str) -> tuple[int, ...]:
         """The seeds a table's recipes run with: the first ``table_seeds[table]`` of ``seeds``
@@ -267,7 +300,8 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
         moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
         metrics=metrics, eval=eval_settings(p.get("eval"), metrics),
-        table_seeds=dict(p.get("table_seeds") or {}))
+        table_seeds=dict(p.get("table_seeds") or {}),
+        resources={k: _build(JobResources, v) for k, v in (p.get("resources") or {}).items()})
 
 
 def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:

@@ -2,7 +2,6 @@
 # settings each stage reads (its params).
 
 import json
-import os
 from pathlib import Path
 
 # The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
@@ -10,17 +9,25 @@ STORE = "results/mlflow.db"
 
 
 def _python():
-    """The interpreter of the environment that runs Snakemake (make installs the package there),
-    spelled one way: `snakemake` (python3 shebang) and `python -m snakemake` must give the same
-    shell commands, or Snakemake sees changed code and reruns everything. A cluster job with an
-    environment of its own sets SOCIALNAV_PYTHON=python."""
-    if "SOCIALNAV_PYTHON" in os.environ:
-        return os.environ["SOCIALNAV_PYTHON"]
+    """The interpreter that runs each stage. With ``--software-deployment-method conda`` (the
+    SLURM profile) each rule's job runs in its environment (``envs/socialnav.yaml``): its
+    ``python``, with the checkout's ``src`` on the path (the package itself is not pip-installed
+    there). Otherwise the interpreter of the environment that runs Snakemake (make installs the
+    package there), spelled one way: `snakemake` (python3 shebang) and `python -m snakemake`
+    must give the same shell commands, or Snakemake sees changed code and reruns everything."""
+    from snakemake.settings.types import DeploymentMethod
+
+    if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method:
+        return f"PYTHONPATH={Path(workflow.basedir) / 'src'} python"
     env_python = Path(sys.prefix) / "bin" / "python"
     return str(env_python) if env_python.exists() else sys.executable
 
 
 PY = f"{_python()} -m socialnav_moe"
+
+# The conda environment of every rule that runs a stage (used with --software-deployment-method
+# conda; a local run uses the environment Snakemake runs in). Relative to the rule files.
+ENV = "../../envs/socialnav.yaml"
 
 
 def cli(stage):
@@ -38,6 +45,16 @@ def settings(profile):
     from socialnav_moe.settings import profile_settings
 
     return profile_settings(config, profile)
+
+
+def job_threads(group):
+    """A job's threads (``profiles.<profile>.resources.<group>.threads``; default 1)."""
+    return settings(PROFILE).job(group).threads
+
+
+def job_resources(group):
+    """A job's Snakemake resources (gpu, mem_mb, runtime, cpus_per_gpu), from the config."""
+    return settings(PROFILE).job(group).resources()
 
 
 wildcard_constraints:
@@ -92,3 +109,130 @@ def stage_params(stage):
         return json.dumps({p: config_value(p) for p in paths}, sort_keys=True,
                           separators=(",", ":"))
     return settings_json
+
+
+# ----------------------------------------------------------------------------- data (data.smk)
+def snei_inputs(w):
+    """The user's files import-snei reads, so that editing the annotations, the test-id
+    list or any image reruns the import (and what depends on it) and nothing else: every
+    file under the image folder, not the folder (whose time changes only when a file is
+    added or removed)."""
+    snei = settings(w.profile).data.snei
+    images = Path(snei.images)
+    files = sorted(str(p) for p in images.rglob("*") if p.is_file()) if images.is_dir() else []
+    return [snei.annotations, *([snei.test_ids] if snei.test_ids else []), *files]
+
+
+# ----------------------------------------------------------------------------- training (train.smk)
+def synthetic(wildcards):
+    return settings(wildcards.profile).synthetic
+
+
+def pretrained_lm(wildcards):
+    """Whether the profile pretrains its language models (``train.pretrain_lm``, smoke/tiny)."""
+    return settings(wildcards.profile).pretrain_lm is not None
+
+
+def foundation_inputs(wildcards):
+    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer, the pretrained tower
+    and, with ``train.pretrain_lm``, the pretrained language model. The paper profile reads the
+    published checkpoints and ``train.align.corpus`` (LLaVA-558K), outside the DAG like the SNEI
+    files."""
+    if not synthetic(wildcards):
+        return {}
+    p = wildcards.profile
+    out = {"corpus": f"results/{p}/data/pretrain", "tower": f"results/{p}/{wildcards.vision}/pretrain_vision",
+           "tokenizer": f"results/{p}/tokenizer"}
+    if pretrained_lm(wildcards):
+        out["lm"] = f"results/{p}/{wildcards.slm}/pretrain_lm"
+    return out
+
+
+def foundation_args(wildcards, input):
+    if synthetic(wildcards):
+        lm = f" --lm {input.lm}" if pretrained_lm(wildcards) else ""
+        return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}{lm}"
+    return f"--corpus {settings(wildcards.profile).align.corpus}"
+
+
+def recipe_slug(w):
+    """The MoEFT stage's recipe tag (the whole slug); :class:`socialnav_moe.config.Recipe`
+    spells every stage's tag."""
+    return C.Recipe.from_wildcards(w).slug
+
+
+def moeft_init(w):
+    """MoE fine-tuning starts from the RFT-enhanced model, or the SFT model without RFT."""
+    run = RUN.format(**w)
+    return f"{run}/model" if w.rft == "none" else f"{run}/{w.rft}/model"
+
+
+def rft_args(w):
+    method, reward = C.parse_rft(w.rft)
+    return f"--method {method}" + (f" --reward {reward}" if reward else "")
+
+
+def model_targets(profile, rft_methods=None):
+    """The MoEFT model folder of every recipe and each seed it runs with (optionally only some
+    RFT methods)."""
+    from socialnav_moe.report.inputs import Study
+
+    study = Study.of(config, profile)
+    return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
+            for s in study.recipe_seeds(r)
+            if rft_methods is None or r.rft_method in rft_methods]
+
+
+# ----------------------------------------------------------------------------- evaluation (evaluate.smk)
+def eval_recipe(kind):
+    """The recipe slug a stage's metrics.json and MLflow run are tagged with."""
+    def slug(w):
+        recipe = C.Recipe.from_wildcards(w)
+        if kind == "align":
+            return recipe.align_eval_tag
+        if kind == "sft":
+            return recipe.sft_tag
+        return f"{recipe.slug}/{C.BLANK_IMAGES}" if kind == "blank" else recipe.slug
+    return slug
+
+
+def stage_metrics(profile):
+    """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
+    of its models fed blank images (every seed): the report's list of them."""
+    from socialnav_moe.report.inputs import Study, stage_metric_paths
+
+    rows = stage_metric_paths(Study.of(config, profile), optional=False).values()
+    return [str(p) for paths in rows for p in paths]
+
+
+def metrics_targets(profile):
+    """metrics.json of every recipe and each seed it runs with (``table_seeds``), and
+    :func:`stage_metrics`."""
+    from socialnav_moe.report.inputs import Study
+
+    study = Study.of(config, profile)
+    runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config) for s in study.recipe_seeds(r)]
+    return [f"{r}/metrics.json" for r in runs] + stage_metrics(profile)
+
+
+# ----------------------------------------------------------------------------- reports (report.smk)
+def table_files(profile, table):
+    return [f"reports/{profile}/tables/{table}.{ext}" for ext in TABLE_FORMATS]
+
+
+def page_files(profile):
+    """The page, its figures and the tables of our own (report.effects) that only the page writes."""
+    from socialnav_moe.report import effects
+
+    own = [f for t in effects.table_keys(config) for f in table_files(profile, t)]
+    return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
+                                                for f in R.figure_names(C.final_recipe(config))] + own
+
+
+def report_inputs(wildcards, tables=None):
+    """The metrics (and predictions) the report reads, from report.inputs.required_inputs."""
+    out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
+    # a file inside the data folder (a directory output) is required as that folder
+    paths = [data if str(p).startswith(f"{data}/") else str(p)
+             for p in R.required_inputs(R.Study.of(config, wildcards.profile), out, tables)]
+    return list(dict.fromkeys(paths))

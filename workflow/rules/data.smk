@@ -12,19 +12,12 @@ if settings(PROFILE).synthetic:
             pretrain=directory(f"{DATA}/pretrain"),
         params: settings=stage_params("synth"),
         log: "results/{profile}/logs/synth.log",
+        threads: job_threads("synth")
+        resources: **job_resources("synth")
+        conda: ENV
         shell: cli("synth") + " --out {output.data} --pretrain-out {output.pretrain} 2> {log}"
 
 else:
-
-    def snei_inputs(w):
-        """The user's files import-snei reads, so that editing the annotations, the test-id
-        list or any image reruns the import (and what depends on it) and nothing else: every
-        file under the image folder, not the folder (whose time changes only when a file is
-        added or removed)."""
-        snei = settings(w.profile).data.snei
-        images = Path(snei.images)
-        files = sorted(str(p) for p in images.rglob("*") if p.is_file()) if images.is_dir() else []
-        return [snei.annotations, *([snei.test_ids] if snei.test_ids else []), *files]
 
     rule import_snei:
         input:
@@ -33,6 +26,9 @@ else:
         output: data=directory(f"{DATA}/original"),
         params: settings=stage_params("import-snei"),
         log: "results/{profile}/logs/import_snei.log",
+        threads: job_threads("import_snei")
+        resources: **job_resources("import_snei")
+        conda: ENV
         shell: cli("import-snei") + " --out {output.data} 2> {log}"
 
 
@@ -43,4 +39,7 @@ rule augment:
     output: directory(f"{DATA}/augmented"),
     params: settings=stage_params("augment"),
     log: "results/{profile}/logs/augment.log",
+    threads: job_threads("augment")
+    resources: **job_resources("augment")
+    conda: ENV
     shell: cli("augment") + " --src {input.src} --out {output} 2> {log}"

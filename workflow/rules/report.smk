@@ -18,28 +18,6 @@ STAGE_ROW_TABLES = (*STAGE_ROW_TABLES, "claims")
 TABLE_FORMATS = ("md", "csv", "tex")
 
 
-def table_files(profile, table):
-    return [f"reports/{profile}/tables/{table}.{ext}" for ext in TABLE_FORMATS]
-
-
-def page_files(profile):
-    """The page, its figures and the tables of our own (report.effects) that only the page writes."""
-    from socialnav_moe.report import effects
-
-    own = [f for t in effects.table_keys(config) for f in table_files(profile, t)]
-    return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
-                                                for f in R.figure_names(C.final_recipe(config))] + own
-
-
-def report_inputs(wildcards, tables=None):
-    """The metrics (and predictions) the report reads, from report.inputs.required_inputs."""
-    out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
-    # a file inside the data folder (a directory output) is required as that folder
-    paths = [data if str(p).startswith(data + "/") else str(p)
-             for p in R.required_inputs(R.Study.of(config, wildcards.profile), out, tables)]
-    return list(dict.fromkeys(paths))
-
-
 rule report_data:
     input:
         original="results/{profile}/data/original",
@@ -48,6 +26,9 @@ rule report_data:
     output: DATASET_REPORT,
     params: settings=stage_params("report-data"),
     log: "results/{profile}/logs/report_data.log",
+    threads: job_threads("report")
+    resources: **job_resources("report")
+    conda: ENV
     shell: cli("report-data") + " --original {input.original} --augmented {input.augmented}"
            " --out reports/{wildcards.profile} 2> {log}"
 
@@ -61,6 +42,9 @@ rule report_table:
     wildcard_constraints: table="|".join(TABLES),
     params: settings=stage_params("report-table"),
     log: "results/{profile}/logs/report_table-{table}.log",
+    threads: job_threads("report")
+    resources: **job_resources("report")
+    conda: ENV
     shell: cli("report") + " --out reports/{wildcards.profile} --tables {wildcards.table} 2> {log}"
 
 
@@ -73,6 +57,9 @@ rule report_page:
     output: page_files("{profile}"),
     params: settings=stage_params("report"),
     log: "results/{profile}/logs/report.log",
+    threads: job_threads("report")
+    resources: **job_resources("report")
+    conda: ENV
     shell: cli("report") + " --out reports/{wildcards.profile} 2> {log}"
 
 
@@ -93,6 +80,7 @@ rule reports_all:
         tables=[f for t in TABLES for f in table_files(PROFILE, t)],
         page=page_files(PROFILE),
     output: "reports/all",
+    log: f"results/{PROFILE}/logs/reports_all.log",
     run:
         from socialnav_moe.io import atomic_path
         with atomic_path(output[0]) as tmp:

@@ -15,51 +15,9 @@ wildcard_constraints:
     top_k=r"\d+",
 
 
-def synthetic(wildcards):
-    return settings(wildcards.profile).synthetic
-
-
-def pretrained_lm(wildcards):
-    """Whether the profile pretrains its language models (``train.pretrain_lm``, smoke/tiny)."""
-    return settings(wildcards.profile).pretrain_lm is not None
-
-
-def foundation_inputs(wildcards):
-    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer, the pretrained tower
-    and, with ``train.pretrain_lm``, the pretrained language model. The paper profile reads the
-    published checkpoints and ``train.align.corpus`` (LLaVA-558K), outside the DAG like the SNEI
-    files."""
-    if not synthetic(wildcards):
-        return {}
-    p = wildcards.profile
-    out = {"corpus": f"results/{p}/data/pretrain", "tower": f"results/{p}/{wildcards.vision}/pretrain_vision",
-           "tokenizer": f"results/{p}/tokenizer"}
-    if pretrained_lm(wildcards):
-        out["lm"] = f"results/{p}/{wildcards.slm}/pretrain_lm"
-    return out
-
-
-def foundation_args(wildcards, input):
-    if synthetic(wildcards):
-        lm = f" --lm {input.lm}" if pretrained_lm(wildcards) else ""
-        return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}{lm}"
-    return f"--corpus {settings(wildcards.profile).align.corpus}"
-
-
-def recipe_slug(w):
-    """The MoEFT stage's recipe tag (the whole slug); :class:`socialnav_moe.config.Recipe`
-    spells every stage's tag."""
-    return C.Recipe.from_wildcards(w).slug
-
-
-def moeft_init(w):
-    """MoE fine-tuning starts from the RFT-enhanced model, or the SFT model without RFT."""
-    run = RUN.format(**w)
-    return f"{run}/model" if w.rft == "none" else f"{run}/{w.rft}/model"
-
-
 rule mlflow_store:
     output: STORE,
+    log: "results/logs/mlflow_store.log",
     run:
         from pathlib import Path
         from socialnav_moe import tracking
@@ -75,6 +33,9 @@ rule tokenizer:
     output: directory("results/{profile}/tokenizer"),
     params: settings=stage_params("tokenizer"),
     log: "results/{profile}/logs/tokenizer.log",
+    threads: job_threads("tokenizer")
+    resources: **job_resources("tokenizer")
+    conda: ENV
     shell: cli("tokenizer") + " --data {input.data} --corpus {input.corpus} --out {output} 2> {log}"
 
 
@@ -86,6 +47,9 @@ rule pretrain_vision:
     output: directory("results/{profile}/{vision}/pretrain_vision"),
     params: settings=stage_params("pretrain-vision"),
     log: "results/{profile}/logs/pretrain_vision-{vision}.log",
+    threads: job_threads("pretrain_vision")
+    resources: **job_resources("pretrain_vision")
+    conda: ENV
     shell: cli("pretrain-vision") + " --vision {wildcards.vision} --corpus {input.corpus}"
            " --data {input.data} --out {output} 2> {log}"
 
@@ -98,6 +62,9 @@ rule pretrain_lm:
     output: directory("results/{profile}/{slm}/pretrain_lm"),
     params: settings=stage_params("pretrain-lm"),
     log: "results/{profile}/logs/pretrain_lm-{slm}.log",
+    threads: job_threads("pretrain_lm")
+    resources: **job_resources("pretrain_lm")
+    conda: ENV
     shell: cli("pretrain-lm") + " --slm {wildcards.slm} --tokenizer {input.tokenizer}"
            " --corpus {input.corpus} --out {output} 2> {log}"
 
@@ -111,6 +78,9 @@ rule align:
         foundation=foundation_args,
         settings=stage_params("align"),
     log: "results/{profile}/logs/align-{slm}-{vision}.log",
+    threads: job_threads("align")
+    resources: **job_resources("align")
+    conda: ENV
     shell: cli("align") + " --slm {wildcards.slm} --vision {wildcards.vision} {params.foundation}"
            " --out {output} 2> {log}"
 
@@ -126,14 +96,12 @@ rule sft:
         recipe=lambda w: C.Recipe.from_wildcards(w).sft_tag,
         settings=stage_params("sft"),
     log: f"{RUN}/sft.log",
+    threads: job_threads("sft")
+    resources: **job_resources("sft")
+    conda: ENV
     shell: cli("sft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " --vision-frozen {params.frozen} --seed {wildcards.seed} --recipe {params.recipe}"
            " --out {output} 2> {log}"
-
-
-def rft_args(w):
-    method, reward = C.parse_rft(w.rft)
-    return f"--method {method}" + (f" --reward {reward}" if reward else "")
 
 
 rule rft:
@@ -151,6 +119,9 @@ rule rft:
         recipe=lambda w: C.Recipe.from_wildcards(w).rft_tag,
         settings=stage_params("rft"),
     log: f"{RUN}/{{rft}}/rft.log",
+    threads: job_threads("rft")
+    resources: **job_resources("rft")
+    conda: ENV
     shell: cli("rft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " {params.method} --vision-frozen {params.frozen} --seed {wildcards.seed}"
            " --recipe {params.recipe} --out $(dirname {output.model}) 2> {log}"
@@ -166,20 +137,12 @@ rule moeft:
         recipe=recipe_slug,
         settings=stage_params("moeft"),
     log: f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}/moeft.log",
+    threads: job_threads("moeft")
+    resources: **job_resources("moeft")
+    conda: ENV
     shell: cli("moeft") + " --init {input.init} --data {input.data} --turns {wildcards.turns}"
            " --experts {wildcards.experts} --top-k {wildcards.top_k} --seed {wildcards.seed}"
            " --recipe {params.recipe} --out {output} 2> {log}"
-
-
-def model_targets(profile, rft_methods=None):
-    """The MoEFT model folder of every recipe and each seed it runs with (optionally only some
-    RFT methods)."""
-    from socialnav_moe.report.inputs import Study
-
-    study = Study.of(config, profile)
-    return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
-            for s in study.recipe_seeds(r)
-            if rft_methods is None or r.rft_method in rft_methods]
 
 
 rule final_model:
