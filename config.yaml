@@ -108,14 +108,19 @@ profiles:
         qwen: Qwen/Qwen1.5-1.8B
         stablelm: stabilityai/stablelm-2-1_6b
     train:                     # Section IV-A
+      # gradient checkpointing in every stage: without it the activations of a 5.7 B model at
+      # these batch sizes come on top of the model state of `sizes` (46-63 GB)
       align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false,
-              corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json}   # LLaVA-558K
-      sft: {epochs: 20, lr: 2.0e-5, batch_size: 4}
-      moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false}
+              corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json,   # LLaVA-558K
+              gradient_checkpointing: true}
+      sft: {epochs: 20, lr: 2.0e-5, batch_size: 4, gradient_checkpointing: true}
+      moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false,
+              gradient_checkpointing: true}
       # RFT: 3 epochs, lr 2e-6, group size 8 (Sec. IV-A); beta, clip, temperature: GRPO/GSPO papers
       rft: {epochs: 3, lr: 2.0e-6, batch_size: 16, num_generations: 8, steps_per_generation: 4, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
-            max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4}
+            max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4,
+            gradient_checkpointing: true}
     metrics: {ssr_model: bert-base-uncased, ssr_layers: 9}   # SSR: "a pretrained BERT encoder" (bert_score's layer for it)
     eval: {bertscore_model: roberta-large, bertscore_layers: 17, rescale_with_baseline: true}  # bert_score's English default
 

@@ -233,6 +233,29 @@ def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
     assert set(out["times"]) == {"generation", "reward", "rollout_forwards", "update"}
 
 
+def test_gradient_checkpointing_gives_the_same_gspo_update(env, sft_model):
+    """RFT with gradient checkpointing (the paper profile's setting) trains the same weights as
+    without, on CPU: the recomputed forward is the same forward."""
+    import torch
+
+    from socialnav_moe.model.io import load
+
+    rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
+    weights = []
+    for gc in (False, True):
+        model, processor = load(sft_model)
+        settings = dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=1, max_completion_length=8,
+                                       batch_size=8, steps_per_generation=2, gradient_checkpointing=gc)
+        train_grpo(model, processor, rows, "gspo", RewardAdapter("char"), settings, seed=0)
+        assert model.is_gradient_checkpointing == gc     # the trainer did switch it on
+        weights.append({k: v.detach().clone() for k, v in model.state_dict().items()})
+    plain, checkpointed = weights
+    moved = [k for k in plain if not torch.equal(plain[k], load(sft_model)[0].state_dict()[k])]
+    assert moved, "the run changed no weight"
+    for k in plain:
+        assert torch.allclose(plain[k], checkpointed[k], atol=1e-5), k
+
+
 @pytest.fixture(scope="module")
 def small_config(env, cfg):
     """config.yaml with a smaller smoke RFT block (2 prompts, short answers), for the CLI runs."""

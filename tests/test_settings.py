@@ -93,3 +93,25 @@ def test_job_resources_come_from_the_profile_and_default_to_one_thread():
     assert tiny.job("sft") == JobResources() and tiny.job("sft").resources() == {}
     with pytest.raises(ValueError, match="unknown job group"):
         tiny.job("training")
+
+
+def test_trainer_arguments_carry_accumulation_checkpointing_and_the_precision():
+    """The stage settings reach TRL's arguments (SFT-style stages and RFT); on a CPU the
+    precision is plain fp32 (no bf16 autocast, no TF32)."""
+    from socialnav_moe import config
+    from socialnav_moe.settings import RFTSettings, StageSettings, profile_settings
+    from socialnav_moe.train.rft.base import _common_kwargs
+    from socialnav_moe.train.trainer import training_args
+
+    args = training_args(StageSettings(epochs=1, lr=1e-3, batch_size=2, gradient_accumulation_steps=4,
+                                       gradient_checkpointing=True), seed=0, output_dir="/tmp/x")
+    assert args.gradient_accumulation_steps == 4 and args.activation_checkpointing
+    assert args.activation_checkpointing_kwargs == {"use_reentrant": False}
+    assert not args.bf16 and not args.tf32 and args.use_cpu
+    rft = _common_kwargs(RFTSettings(epochs=1, lr=1e-5, batch_size=8, gradient_checkpointing=True),
+                         0, "/tmp/x", None)
+    assert rft["activation_checkpointing"] and rft["gradient_accumulation_steps"] == 1
+    paper = profile_settings(config.load(CONFIG), "paper")
+    assert all(s.gradient_checkpointing for s in (paper.align, paper.sft, paper.moeft, paper.rft))
+    tiny = profile_settings(config.load(CONFIG), "tiny")
+    assert not tiny.sft.gradient_checkpointing and tiny.sft.gradient_accumulation_steps == 1

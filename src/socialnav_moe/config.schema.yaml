@@ -228,6 +228,7 @@ $defs:
       train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+      gradient_accumulation_steps: {type: integer, minimum: 1}  # global batch: batch_size x this x GPUs
       group_by_length: {type: boolean}       # batches of similar length (less padding)
 
   train:
@@ -260,6 +261,7 @@ $defs:
       # false: the KL of eq. 5 as the paper writes it (plain k3); true: TRL's importance-
       # weighted k3 (use_bias_correction_kl)
       kl_bias_correction: {type: boolean}
+      gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       temperature: {type: number, exclusiveMinimum: 0}
       max_completion_length: {type: integer, minimum: 1}
       max_prompts: {type: [integer, "null"], minimum: 1}   # a fixed subset of the training prompts

@@ -137,6 +137,7 @@ class StageSettings:
     train_tower: bool = False           # align: also train the vision tower (tiny towers)
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
+    gradient_accumulation_steps: int = 1  # global batch = batch_size x this x GPUs
     group_by_length: bool = False       # batches of similar length (less padding)
 
 
@@ -162,6 +163,7 @@ class RFTSettings:
     weight_decay: float = 0.0
     dpo_beta: float = 0.1               # DPO's own default; the paper gives none
     dpo_batch_size: int = 4
+    gradient_checkpointing: bool = False  # non-reentrant, as in the SFT-style stages
 
     def clip(self, method: str) -> tuple[float, float]:
         """``(epsilon_low, epsilon_high)`` of eq. 2 for ``grpo`` or ``gspo``."""

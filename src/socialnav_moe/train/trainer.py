@@ -10,8 +10,9 @@ trainer class and its CPU loss.
   :func:`plain_causal_lm_loss`. Optional batches of similar length (``group_by_length``).
 * **Arguments** (:func:`training_args`): CPU-deterministic defaults — ``seed`` and
   ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16
-  on CPU (bf16 on a GPU that supports it), no gradient checkpointing unless the stage config
-  asks (then non-reentrant, which keeps the aux-loss gradient), ``max_length=None``, no
+  on CPU (bf16 autocast and TF32 on a GPU that supports them: ``common.precision_kwargs``), no
+  gradient checkpointing unless the stage config asks (then non-reentrant, which keeps the
+  aux-loss gradient), ``gradient_accumulation_steps`` from the stage config, ``max_length=None``, no
   checkpoints (``save_strategy="no"``), ``report_to=[]``, loss logged every step, cosine
   schedule with linear warm-up (``warmup_ratio``, LLaVA's 0.03), AdamW.
 """
@@ -25,21 +26,18 @@ from socialnav_moe.settings import StageSettings
 
 def training_args(settings: StageSettings, seed: int, output_dir: str | Path, max_steps: int | None = None):
     """``trl.SFTConfig`` of one stage (see the module docstring)."""
-    import torch
     from trl import SFTConfig
 
-    cuda = torch.cuda.is_available()
-    bf16 = bool(cuda and torch.cuda.is_bf16_supported())
-    gc = settings.gradient_checkpointing
+    from socialnav_moe.train.common import checkpointing_kwargs, precision_kwargs
+
     kw = dict(
         output_dir=str(output_dir), num_train_epochs=settings.epochs,
         learning_rate=settings.lr, per_device_train_batch_size=settings.batch_size,
-        gradient_accumulation_steps=1, weight_decay=settings.weight_decay,
+        gradient_accumulation_steps=settings.gradient_accumulation_steps,
+        weight_decay=settings.weight_decay,
         warmup_steps=settings.warmup_ratio, lr_scheduler_type="cosine",
         optim="adamw_torch", max_grad_norm=1.0,
-        bf16=bf16, fp16=False, use_cpu=not cuda,
-        activation_checkpointing=gc,  # transformers >= 5.23 name of gradient checkpointing
-        activation_checkpointing_kwargs={"use_reentrant": False} if gc else None,
+        **precision_kwargs(), **checkpointing_kwargs(settings.gradient_checkpointing),
         max_length=None, assistant_only_loss=True, packing=False, padding_free=False,
         logging_strategy="steps", logging_steps=1, logging_first_step=True,
         save_strategy="no", eval_strategy="no", report_to=[], disable_tqdm=True,

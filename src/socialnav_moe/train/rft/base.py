@@ -80,14 +80,9 @@ def to_dataset(rows: list[dict], columns: Sequence[str] = ("prompt", "reference"
 
 
 # ----------------------------------------------------------------------------- trainers
-def _device_kwargs() -> dict:
-    import torch
-
-    cuda = torch.cuda.is_available()
-    return {"bf16": bool(cuda and torch.cuda.is_bf16_supported()), "fp16": False, "use_cpu": not cuda}
-
-
 def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int | None) -> dict:
+    from socialnav_moe.train.common import checkpointing_kwargs, precision_kwargs
+
     kw = dict(output_dir=str(output_dir), num_train_epochs=settings.epochs,
               learning_rate=settings.lr, gradient_accumulation_steps=1,
               weight_decay=settings.weight_decay, lr_scheduler_type="constant",
@@ -95,7 +90,7 @@ def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int 
               logging_first_step=True, save_strategy="no", eval_strategy="no", report_to=[],
               disable_tqdm=True, seed=seed, data_seed=seed, dataloader_num_workers=0,
               dataloader_pin_memory=False, push_to_hub=False, remove_unused_columns=False,
-              **_device_kwargs())
+              **precision_kwargs(), **checkpointing_kwargs(settings.gradient_checkpointing))
     if max_steps is not None:
         kw["max_steps"] = max_steps
     return kw
