@@ -111,8 +111,8 @@ profiles:
       # gradient checkpointing in every stage: without it the activations of a 5.7 B model at
       # these batch sizes come on top of the model state of `sizes` (46-63 GB)
       align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false,
-              corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json,   # LLaVA-558K
-              gradient_checkpointing: true}
+              corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json,   # LLaVA-558K, images/ beside it
+              gradient_checkpointing: true, dataloader_workers: 8}
       sft: {epochs: 20, lr: 2.0e-5, batch_size: 4, gradient_checkpointing: true}
       moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false,
               gradient_checkpointing: true}

@@ -359,3 +359,34 @@ def test_llava_format_alignment_corpus(env, tmp_path):
     assert rows[0]["messages"][0]["content"] == "Render a clear and concise summary of the photo."
     npy_rows = caption_rows(env["pretrain"], max_samples=5)
     assert len(npy_rows) == 5 and npy_rows[0]["images"][0].size == (32, 32)
+
+
+def test_llava_558k_shaped_corpus_is_read_from_its_file_path_and_opened_lazily(tmp_path):
+    """The paper profile's corpus: the path of ``blip_laion_cc_sbu_558k.json`` (a ``_meta.json``
+    beside it), images under ``images/<shard>/``; rows hold paths, the dataset opens an image when
+    its row is read; a missing image is one InputError naming its record."""
+    from PIL import Image
+
+    root = tmp_path / "LLaVA-Pretrain"
+    recs = []
+    for i in range(3):
+        path = root / "images" / "00000" / f"00000{i}.jpg"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(np.full((24, 24, 3), 60 * i, dtype=np.uint8)).save(path)
+        recs.append({"id": f"00000{i}", "image": f"00000/00000{i}.jpg", "conversations": [
+            {"from": "human", "value": "Give a brief description of the image.\n<image>"},
+            {"from": "gpt", "value": f"a grey square {i}"}]})
+    (root / "blip_laion_cc_sbu_558k.json").write_text(json.dumps(recs))
+    (root / "blip_laion_cc_sbu_558k_meta.json").write_text(json.dumps([{"id": "x", "blip_caption": "y"}]))
+    rows = caption_rows(root / "blip_laion_cc_sbu_558k.json")
+    assert [r["images"][0] for r in rows] == [str(root / "images" / r["image"]) for r in recs]
+    assert caption_rows(root) == rows                      # the folder: the meta file left out
+    ds = to_dataset(rows)
+    first = ds[1]["images"][0]
+    assert first.mode == "RGB" and first.size == (24, 24) and first.getpixel((0, 0)) == (60, 60, 60)
+    recs[2]["image"] = "00000/missing.jpg"
+    (root / "blip_laion_cc_sbu_558k.json").write_text(json.dumps(recs))
+    from socialnav_moe.errors import InputError
+
+    with pytest.raises(InputError, match="000002.*image file not found"):
+        caption_rows(root / "blip_laion_cc_sbu_558k.json")

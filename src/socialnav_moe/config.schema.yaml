@@ -229,6 +229,7 @@ $defs:
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       gradient_accumulation_steps: {type: integer, minimum: 1}  # global batch: batch_size x this x GPUs
+      dataloader_workers: {type: integer, minimum: 0}  # processes that open the images
       group_by_length: {type: boolean}       # batches of similar length (less padding)
 
   train:

@@ -138,6 +138,7 @@ class StageSettings:
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
     gradient_accumulation_steps: int = 1  # global batch = batch_size x this x GPUs
+    dataloader_workers: int = 0         # processes that open the images (LLaVA-558K: from disk)
     group_by_length: bool = False       # batches of similar length (less padding)
 
 

@@ -73,35 +73,48 @@ def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dic
     return _llava_caption_rows(corpus, max_samples)
 
 
-def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
-    """Rows of a LLaVA-format alignment set (e.g. LLaVA-558K's ``blip_laion_cc_sbu_558k.json``)."""
-    from socialnav_moe.data.snei import read_records
-
-    files = sorted([*corpus.glob("*.json"), *corpus.glob("*.jsonl")])
+def llava_corpus_file(corpus: Path) -> Path:
+    """The caption file of a LLaVA-format alignment corpus: ``corpus`` itself when it is a
+    ``.json``/``.jsonl`` file (the paper profile names ``blip_laion_cc_sbu_558k.json``), else the
+    one such file in the folder ``corpus``, a ``*_meta.json`` beside it left out (LLaVA-Pretrain
+    ships ``blip_laion_cc_sbu_558k_meta.json``)."""
+    if corpus.is_file():
+        return corpus
+    files = sorted(f for f in [*corpus.glob("*.json"), *corpus.glob("*.jsonl")]
+                   if not f.name.endswith("_meta.json"))
     if len(files) != 1:
         raise InputError(corpus, "expected images.npy + captions.jsonl, or exactly one LLaVA-format "
                          f".json/.jsonl file, found {[f.name for f in files]}")
-    images_dir = corpus / "images"
+    return files[0]
+
+
+def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
+    """Rows of a LLaVA-format alignment set (e.g. LLaVA-558K's ``blip_laion_cc_sbu_558k.json``,
+    images under ``images/`` beside it). The rows hold image *paths*, each checked to exist;
+    :func:`to_dataset` opens an image only when its row is read (by a DataLoader worker where the
+    stage has ``dataloader_workers``), so 558K images are never all in memory."""
+    from socialnav_moe.data.snei import read_records
+
+    file = llava_corpus_file(corpus)
+    images_dir = file.parent / "images"
     rows = []
-    for i, rec in enumerate(read_records(files[0])):
+    for i, rec in enumerate(read_records(file)):
         if max_samples is not None and len(rows) >= int(max_samples):
             break
+        where = rec.get("id", f"record {i + 1}") if isinstance(rec, dict) else f"record {i + 1}"
         try:
             conv = rec["conversations"]
             question, answer = conv[0]["value"], conv[1]["value"]
-            image = rec["image"]
+            image = images_dir / rec["image"]
         except (KeyError, IndexError, TypeError):
-            raise InputError(files[0], "expected 'image' and a human/gpt 'conversations' pair",
-                             record=rec.get("id", f"record {i + 1}") if isinstance(rec, dict)
-                             else f"record {i + 1}") from None
-        try:
-            img = load_image(images_dir, image)
-        except OSError as exc:
-            raise InputError(files[0], f"cannot read image {image!r}: {exc}", record=rec.get("id")) from None
+            raise InputError(file, "expected 'image' and a human/gpt 'conversations' pair",
+                             record=where) from None
+        if not image.is_file():
+            raise InputError(file, f"image file not found: {image}", record=where)
         rows.append({"messages": [{"role": "user", "content": strip_image_token(question)},
-                                  {"role": "assistant", "content": answer}], "images": [img]})
+                                  {"role": "assistant", "content": answer}], "images": [str(image)]})
     if not rows:
-        raise InputError(files[0], "no records")
+        raise InputError(file, "no records")
     return rows
 
 
@@ -136,8 +149,16 @@ def row_length(row: dict) -> int:
     return sum(len(m["content"]) for m in row["messages"])
 
 
+def _opened(image):
+    """A row's image: a PIL image as it is, a path opened now (:func:`socialnav_moe.imaging.open_rgb`)."""
+    from socialnav_moe import imaging
+
+    return imaging.open_rgb(image) if isinstance(image, (str, Path)) else image
+
+
 def to_dataset(rows: list[dict]):
-    """A ``datasets.Dataset`` of the rows' messages; the images stay in memory.
+    """A ``datasets.Dataset`` of the rows' messages; in-memory images stay in memory, image paths
+    (the LLaVA-558K corpus) are opened when their row is read.
 
     ``Dataset.from_list`` would PNG-encode every image into Arrow (seconds for thousands of
     small images); instead the dataset holds the messages and a row index, and a format
@@ -154,6 +175,7 @@ def to_dataset(rows: list[dict]):
     ds = Dataset.from_dict({"messages": [r["messages"] for r in rows], "row": list(range(len(rows)))})
 
     def fetch(batch: dict) -> dict:
-        return {"messages": batch["messages"], "images": [images[i] for i in batch["row"]]}
+        return {"messages": batch["messages"],
+                "images": [[_opened(im) for im in images[i]] for i in batch["row"]]}
 
     return ds.with_transform(fetch)

@@ -41,7 +41,7 @@ def training_args(settings: StageSettings, seed: int, output_dir: str | Path, ma
         max_length=None, assistant_only_loss=True, packing=False, padding_free=False,
         logging_strategy="steps", logging_steps=1, logging_first_step=True,
         save_strategy="no", eval_strategy="no", report_to=[], disable_tqdm=True,
-        seed=seed, data_seed=seed, dataloader_num_workers=0,
+        seed=seed, data_seed=seed, dataloader_num_workers=settings.dataloader_workers,
         dataloader_pin_memory=False, dataloader_drop_last=False, push_to_hub=False,
         remove_unused_columns=False,  # rows carry exactly what the collator reads (to_dataset)
     )
