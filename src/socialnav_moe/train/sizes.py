@@ -60,8 +60,9 @@ def published_config(name: str):
     return AutoConfig.for_model(fields.pop("model_type"), **fields)
 
 
-def meta_model(slm_cfg, vision_cfg, moe: tuple[int, int] | None = None):
-    """The VLM of these configs on the meta device; upcycled to ``moe = (experts, top_k)``."""
+def meta_model(slm_cfg, vision_cfg, moe: tuple[int, int] | None = None, device: str = "meta"):
+    """The VLM of these configs on the meta device (no memory; ``device="cpu"``: initialised
+    weights), upcycled to ``moe = (experts, top_k)``."""
     import torch
     from transformers import LlavaForConditionalGeneration
 
@@ -71,7 +72,7 @@ def meta_model(slm_cfg, vision_cfg, moe: tuple[int, int] | None = None):
     if getattr(vision_cfg, "model_type", "") == "siglip_vision_model":
         vision_cfg.vision_use_head = False          # LLaVA never uses SigLIP's pooling head
     cfg = llava_config(slm_cfg, vision_cfg, image_token_id=slm_cfg.vocab_size - 1)
-    with torch.device("meta"):
+    with torch.device(device):
         model = LlavaForConditionalGeneration(cfg)
         if moe is not None:
             upcycle(model, experts=moe[0], top_k=moe[1])
