@@ -1,5 +1,6 @@
 """Process helpers of every stage (the ground floor: imports nothing of the package).
 
+* :func:`accelerator` names the device a stage computes on.
 * :func:`quiet` turns off the progress bars of transformers and datasets; :func:`set_threads`
   gives torch ``$OMP_NUM_THREADS`` threads.
 
@@ -17,6 +18,14 @@ from __future__ import annotations
 import os
 import sys
 import time
+
+
+def accelerator() -> str:
+    """``"cuda"`` where a CUDA GPU is visible, else ``"cpu"``: where a stage puts its models
+    (the policy before RFT's own evaluation and DPO's sampling, the scorers)."""
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def quiet() -> None:

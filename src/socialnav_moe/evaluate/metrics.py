@@ -57,7 +57,10 @@ def bertscore_baseline(texts: list[str], model: str, num_layers: int, n: int = 2
 @functools.lru_cache(maxsize=2)
 def sentence_model(name: str = "minilm"):
     from sentence_transformers import SentenceTransformer
-    return SentenceTransformer(resolve_model(name), device="cpu",
+
+    from socialnav_moe.proc import accelerator
+
+    return SentenceTransformer(resolve_model(name), device=accelerator(),
                                model_kwargs={"use_safetensors": True})
 
 

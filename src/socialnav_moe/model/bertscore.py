@@ -61,7 +61,9 @@ class BertScorer:
 
         path = resolve_model(model)
         self.tokenizer = AutoTokenizer.from_pretrained(path)
-        self.model = AutoModel.from_pretrained(path, use_safetensors=True).eval()
+        from socialnav_moe.proc import accelerator
+
+        self.model = AutoModel.from_pretrained(path, use_safetensors=True).eval().to(accelerator())
         self.num_layers, self.batch_size = num_layers, batch_size
         self._prefix_space = self.tokenizer.__class__.__name__.startswith(("Roberta", "GPT2"))
 
@@ -81,9 +83,10 @@ class BertScorer:
             pad = self.tokenizer.pad_token_id or 0
             input_ids = torch.tensor([x + [pad] * (width - len(x)) for x in ids])
             mask = torch.tensor([[1] * len(x) + [0] * (width - len(x)) for x in ids])
-            hidden = self.model(input_ids=input_ids, attention_mask=mask,
+            dev = self.model.device
+            hidden = self.model(input_ids=input_ids.to(dev), attention_mask=mask.to(dev),
                                 output_hidden_states=True).hidden_states[self.num_layers]
-            hidden = torch.nn.functional.normalize(hidden.float(), dim=-1)
+            hidden = torch.nn.functional.normalize(hidden.float(), dim=-1).cpu()
             for row, x in zip(hidden, ids):
                 content = torch.tensor([t not in special for t in x])
                 out.append((row[: len(x)], content))

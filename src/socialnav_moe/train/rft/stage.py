@@ -62,7 +62,7 @@ import sys
 from pathlib import Path
 
 from socialnav_moe.data.records import load_split
-from socialnav_moe.proc import PhaseTimer
+from socialnav_moe.proc import PhaseTimer, accelerator
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
 from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
@@ -99,6 +99,7 @@ def main(args, cli_ctx) -> int:
         raise InputError(cli_ctx.config_file, f"--method {method} needs --reward hard|char|ssr")
     settings, metrics = ctx.settings.rft, ctx.settings.metrics
     model, processor = load(args.init)
+    model.to(accelerator())   # its own before-evaluation and DPO's sampling too, not only TRL's steps
     common.unfreeze(model)
     frozen = common.parse_bool(getattr(args, "vision_frozen", True))
     if frozen:
