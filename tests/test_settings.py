@@ -115,3 +115,18 @@ def test_trainer_arguments_carry_accumulation_checkpointing_and_the_precision():
     assert all(s.gradient_checkpointing for s in (paper.align, paper.sft, paper.moeft, paper.rft))
     tiny = profile_settings(config.load(CONFIG), "tiny")
     assert not tiny.sft.gradient_checkpointing and tiny.sft.gradient_accumulation_steps == 1
+
+
+def test_several_gpus_in_one_training_process_are_refused(monkeypatch):
+    """No silent DataParallel: two visible GPUs without a distributed launcher stop the stage."""
+    import torch
+
+    from socialnav_moe.errors import InputError
+    from socialnav_moe.train.trainer import check_one_gpu_per_process
+
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    with pytest.raises(InputError, match="2 GPUs are visible to one training process"):
+        check_one_gpu_per_process()
+    monkeypatch.setenv("WORLD_SIZE", "2")          # one process per GPU: fine
+    check_one_gpu_per_process()

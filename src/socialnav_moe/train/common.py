@@ -42,25 +42,6 @@ def parse_bool(value: str | bool) -> bool:
 
 
 # ----------------------------------------------------------------------------- freezing
-def precision_kwargs() -> dict:
-    """The precision of every trainer (the stage's ``TrainingArguments``): on a CUDA GPU bf16
-    autocast over fp32 weights (where the GPU has bf16; the optimiser keeps fp32 state) with TF32
-    matrix products; on a CPU plain fp32."""
-    import torch
-
-    cuda = torch.cuda.is_available()
-    return {"bf16": bool(cuda and torch.cuda.is_bf16_supported()), "fp16": False,
-            "tf32": True if cuda and torch.cuda.get_device_capability()[0] >= 8 else None,
-            "use_cpu": not cuda}
-
-
-def checkpointing_kwargs(enabled: bool) -> dict:
-    """Gradient (activation) checkpointing, non-reentrant (which keeps the MoE aux-loss
-    gradient); ``activation_checkpointing`` is transformers' (>= 5.23) name for it."""
-    return {"activation_checkpointing": enabled,
-            "activation_checkpointing_kwargs": {"use_reentrant": False} if enabled else None}
-
-
 def freeze(module) -> None:
     """``requires_grad=False`` for every parameter of ``module``."""
     for p in module.parameters():

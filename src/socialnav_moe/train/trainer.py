@@ -10,7 +10,7 @@ trainer class and its CPU loss.
   :func:`plain_causal_lm_loss`. Optional batches of similar length (``group_by_length``).
 * **Arguments** (:func:`training_args`): CPU-deterministic defaults — ``seed`` and
   ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16
-  on CPU (bf16 autocast and TF32 on a GPU that supports them: ``common.precision_kwargs``), no
+  on CPU (bf16 autocast and TF32 on a GPU that supports them: ``precision_kwargs``), no
   gradient checkpointing unless the stage config asks (then non-reentrant, which keeps the
   aux-loss gradient), ``gradient_accumulation_steps`` from the stage config, ``max_length=None``, no
   checkpoints (``save_strategy="no"``), ``report_to=[]``, loss logged every step, cosine
@@ -21,15 +21,48 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from socialnav_moe.errors import InputError
 from socialnav_moe.settings import StageSettings
+
+
+def precision_kwargs() -> dict:
+    """The precision of every trainer (the stage's ``TrainingArguments``): on a CUDA GPU bf16
+    autocast over fp32 weights (where the GPU has bf16; the optimiser keeps fp32 state) with TF32
+    matrix products; on a CPU plain fp32."""
+    import torch
+
+    cuda = torch.cuda.is_available()
+    return {"bf16": bool(cuda and torch.cuda.is_bf16_supported()), "fp16": False,
+            "tf32": True if cuda and torch.cuda.get_device_capability()[0] >= 8 else None,
+            "use_cpu": not cuda}
+
+
+def check_one_gpu_per_process() -> None:
+    """Refuse the Trainer's silent ``DataParallel``: with several GPUs visible to one process
+    (no ``WORLD_SIZE`` from a distributed launcher), transformers would wrap the model in
+    ``torch.nn.DataParallel``, whose replicas our loss and TRL's RFT loss do not handle."""
+    import os
+
+    import torch
+
+    if torch.cuda.device_count() > 1 and "WORLD_SIZE" not in os.environ:
+        raise InputError("CUDA_VISIBLE_DEVICES", f"{torch.cuda.device_count()} GPUs are visible to "
+                         "one training process: pick one (CUDA_VISIBLE_DEVICES=0) or launch the "
+                         "stage with a distributed launcher (one process per GPU)")
+
+
+def checkpointing_kwargs(enabled: bool) -> dict:
+    """Gradient (activation) checkpointing, non-reentrant (which keeps the MoE aux-loss
+    gradient); ``activation_checkpointing`` is transformers' (>= 5.23) name for it."""
+    return {"activation_checkpointing": enabled,
+            "activation_checkpointing_kwargs": {"use_reentrant": False} if enabled else None}
 
 
 def training_args(settings: StageSettings, seed: int, output_dir: str | Path, max_steps: int | None = None):
     """``trl.SFTConfig`` of one stage (see the module docstring)."""
     from trl import SFTConfig
 
-    from socialnav_moe.train.common import checkpointing_kwargs, precision_kwargs
-
+    check_one_gpu_per_process()
     kw = dict(
         output_dir=str(output_dir), num_train_epochs=settings.epochs,
         learning_rate=settings.lr, per_device_train_batch_size=settings.batch_size,

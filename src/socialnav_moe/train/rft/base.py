@@ -81,8 +81,13 @@ def to_dataset(rows: list[dict], columns: Sequence[str] = ("prompt", "reference"
 
 # ----------------------------------------------------------------------------- trainers
 def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int | None) -> dict:
-    from socialnav_moe.train.common import checkpointing_kwargs, precision_kwargs
+    from socialnav_moe.train.trainer import (
+        check_one_gpu_per_process,
+        checkpointing_kwargs,
+        precision_kwargs,
+    )
 
+    check_one_gpu_per_process()
     kw = dict(output_dir=str(output_dir), num_train_epochs=settings.epochs,
               learning_rate=settings.lr, gradient_accumulation_steps=1,
               weight_decay=settings.weight_decay, lr_scheduler_type="constant",
