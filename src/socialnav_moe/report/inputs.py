@@ -110,9 +110,11 @@ def selected_tables(study: Study, tables: Iterable[str] | None) -> list[str]:
 
 
 def required_inputs(study: Study, out: str | Path, tables: Iterable[str] | None = None) -> list[Path]:
-    """Every file the report needs (``tables`` given: only those tables' metrics)."""
+    """Every file the report needs (``tables`` given: only those tables' metrics). A table's
+    recipe is read with every seed it runs with (:func:`load_runs`: ``recipe_seeds``), not only
+    the table's own: the final recipe in an ablation table waits for all its seeds."""
     paths = [study.run(r, s) / METRICS for t in selected_tables(study, tables) for r in study.tables[t]
-             for s in study.seeds_of(t)]
+             for s in study.recipe_seeds(r)]
     if not tables:
         paths += [study.run(r, s) / f for r in figure_recipes(study)
                   for s in study.recipe_seeds(r) for f in (METRICS, PREDICTIONS)]
