@@ -198,6 +198,11 @@ def test_table_seeds_run_a_table_with_the_first_n_seeds(tmp_path):
     assert study.recipe_seeds(final) == (0, 1, 2)            # the final recipe runs every seed
     paths = inputs.required_inputs(study, tmp_path, ["table4_topk"])
     assert paths and all("seed0" in p.parts for p in paths)
+    # a table waits for every seed that load_runs reads: the final recipe in Table VII, all three
+    # (the tiny DAG once ran report_table table7_rft before seed 1 of the final recipe existed)
+    t7 = inputs.required_inputs(study, tmp_path, ["table7_rft"])
+    assert {study.run(final, s) / inputs.METRICS for s in (0, 1, 2)} <= set(t7)
+    assert study.run(only_t7, 2) / inputs.METRICS not in t7
     runs = {final: [{"seed": s} for s in (0, 1, 2)], only_t7: [{"seed": 0}, {"seed": 1}]}
     assert inputs.table_runs(study, "table7_rft", runs) == {final: [{"seed": 0}, {"seed": 1}],
                                                            only_t7: [{"seed": 0}, {"seed": 1}]}
