@@ -197,7 +197,10 @@ def test_table_seeds_run_a_table_with_the_first_n_seeds(tmp_path):
     assert study.recipe_seeds(only_t4) == (0,) and study.recipe_seeds(only_t7) == (0, 1)
     assert study.recipe_seeds(final) == (0, 1, 2)            # the final recipe runs every seed
     paths = inputs.required_inputs(study, tmp_path, ["table4_topk"])
-    assert paths and all("seed0" in p.parts for p in paths)
+    assert paths == [study.run(r, s) / inputs.METRICS for r in study.tables["table4_topk"]
+                     for s in study.recipe_seeds(r)]
+    assert study.run(only_t4, 0) / inputs.METRICS in paths       # a Table IV-only recipe: seed 0
+    assert study.run(only_t4, 1) / inputs.METRICS not in paths
     # a table waits for every seed that load_runs reads: the final recipe in Table VII, all three
     # (the tiny DAG once ran report_table table7_rft before seed 1 of the final recipe existed)
     t7 = inputs.required_inputs(study, tmp_path, ["table7_rft"])
