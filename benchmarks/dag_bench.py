@@ -1,6 +1,7 @@
 """The whole DAG: ``snakemake --cores 2 reports/all`` from a clean ``results/``, then a no-op rerun.
 
     python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep] [--prioritize FILE ...]
+    python benchmarks/dag_bench.py --summarize FIRST.log [LATER.log ...]   # a run that was resumed
 
 Removes ``results/<profile>``, ``reports/<profile>/index.html``, ``reports/all`` and the MLflow
 store unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
@@ -9,6 +10,11 @@ gives its start-up / data / steps split; Snakemake's per-job start and end lines
 time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
 wall time in all, per rule (jobs, summed job seconds, summed start-up seconds), the foundation
 stages (tokenizer, pretrain_vision, align) vs the per-seed stages, and the no-op rerun.
+
+``--summarize`` runs nothing: it reads the Snakemake output of a run that stopped and of the
+``--keep`` runs that finished it (the first one clean), adds their jobs and their ``Elapsed time``
+and writes the same JSON with ``"clean": false`` and ``"parts"``: each part's wall time and jobs
+(the no-op rerun's figures are kept from the ``dag_<profile>.json`` of the last part).
 """
 
 from __future__ import annotations
@@ -65,6 +71,58 @@ def stage_timings(results: Path) -> dict[str, list[dict]]:
     return out
 
 
+ELAPSED = re.compile(r"^Elapsed time: (?:(\d+) days?, )?(\d+):(\d+):([\d.]+)", re.M)
+
+
+def elapsed_seconds(log: str) -> float:
+    """Snakemake's own ``Elapsed time`` of one run, from its output."""
+    m = ELAPSED.findall(log)
+    if not m:
+        raise SystemExit("no 'Elapsed time' line in the log")
+    d, h, mi, sec = m[-1]
+    return int(d or 0) * 86400 + int(h) * 3600 + int(mi) * 60 + float(sec)
+
+
+def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean: bool,
+            noop: dict) -> dict:
+    """The JSON of :func:`main` from the Snakemake output of one run or of its parts."""
+    jobs = [j for log in logs for j in parse_jobs(log)]
+    per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
+    for j in jobs:
+        per_rule[j["rule"]]["jobs"] += 1
+        per_rule[j["rule"]]["job_seconds"] += j["seconds"]
+    timings = stage_timings(ROOT / "results" / profile)   # "evaluate" covers every evaluate_* rule
+    found = sum(v["job_seconds"] for k, v in per_rule.items() if k in FOUNDATION)
+    rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
+    out = {
+        "profile": profile, "cores": cores, "wall_seconds": round(sum(walls), 1),
+        # clean: results/<profile>, the report's target and the MLflow store were removed first,
+        # so every job of the DAG, the foundation included, ran in this measurement
+        "clean": clean, "git_commit": git_commit(), **noop,
+        "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
+        "per_seed_and_report_job_seconds": round(rest, 1),
+        "per_rule": {k: {**v, "job_seconds": round(v["job_seconds"], 1)}
+                     for k, v in sorted(per_rule.items())},
+        "stage_timing_means": {s: {k: round(sum(r.get(k, 0) for r in rows) / len(rows), 1)
+                                   for k in rows[0]} for s, rows in timings.items()},
+        "startup_seconds": {s: round(sum(r.get("start", 0.0) for r in rows), 1)
+                            for s, rows in timings.items()},
+        "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
+    }
+    if len(logs) > 1:
+        out["parts"] = [{"wall_seconds": round(w, 1), "jobs": len(parse_jobs(log))}
+                        for log, w in zip(logs, walls)]
+    return out
+
+
+def write(profile: str, result: dict) -> None:
+    out = ROOT / "benchmarks" / "results" / f"dag_{profile}.json"
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in result.items() if k != "per_rule"}, indent=2))
+    for rule, v in result["per_rule"].items():
+        print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s")
+
+
 def git_commit() -> str:
     """HEAD, with -dirty when tracked files differ (what the measured code was)."""
     from socialnav_moe import tracking
@@ -79,8 +137,18 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="do not clean results/ first")
     ap.add_argument("--prioritize", nargs="+", default=[], metavar="FILE",
                     help="targets (and their inputs) to build first (Snakemake's --prioritize)")
+    ap.add_argument("--summarize", nargs="+", default=None, metavar="LOG",
+                    help="run nothing: combine the Snakemake output of a stopped run and its --keep parts")
     args = ap.parse_args()
     results = ROOT / "results" / args.profile
+    if args.summarize:
+        logs = [Path(p).read_text(errors="replace") for p in args.summarize]
+        last = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
+        noop = {k: v for k, v in (json.loads(last.read_text()) if last.is_file() else {}).items()
+                if k.startswith("noop_")}
+        write(args.profile, summary(args.profile, args.cores, logs, [elapsed_seconds(x) for x in logs],
+                                    False, noop))
+        return 0
     if not args.keep:
         # reports/all too: Snakemake does not rebuild an existing target for missing inputs
         for path in (results, ROOT / "reports" / args.profile / "index.html", ROOT / "reports" / "all"):
@@ -100,37 +168,10 @@ def main() -> int:
     t1 = time.perf_counter()
     noop = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     noop_wall = time.perf_counter() - t1
-
-    jobs = parse_jobs(res.stdout + res.stderr)
-    per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
-    for j in jobs:
-        per_rule[j["rule"]]["jobs"] += 1
-        per_rule[j["rule"]]["job_seconds"] += j["seconds"]
-    timings = stage_timings(results)   # per stage; "evaluate" covers every evaluate_* rule
-    found = sum(v["job_seconds"] for k, v in per_rule.items() if k in FOUNDATION)
-    rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
-    summary = {
-        "profile": args.profile, "cores": args.cores, "wall_seconds": round(wall, 1),
-        # clean: results/<profile>, the report's target and the MLflow store were removed first,
-        # so every job of the DAG, the foundation included, ran in this measurement
-        "clean": not args.keep, "git_commit": git_commit(),
-        "noop_rerun_seconds": round(noop_wall, 1),
-        "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr,
-        "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
-        "per_seed_and_report_job_seconds": round(rest, 1),
-        "per_rule": {k: {**v, "job_seconds": round(v["job_seconds"], 1)}
-                     for k, v in sorted(per_rule.items())},
-        "stage_timing_means": {s: {k: round(sum(r.get(k, 0) for r in rows) / len(rows), 1)
-                                   for k in rows[0]} for s, rows in timings.items()},
-        "startup_seconds": {s: round(sum(r.get("start", 0.0) for r in rows), 1)
-                            for s, rows in timings.items()},
-        "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
-    }
-    out = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
-    out.write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps({k: v for k, v in summary.items() if k != "per_rule"}, indent=2))
-    for rule, v in summary["per_rule"].items():
-        print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s")
+    write(args.profile, summary(args.profile, args.cores, [res.stdout + res.stderr], [wall],
+                                not args.keep,
+                                {"noop_rerun_seconds": round(noop_wall, 1),
+                                 "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr}))
     return 0
 
 

@@ -1,0 +1,35 @@
+"""benchmarks/dag_bench.py: the jobs and the wall time read from Snakemake's output, one run or
+the parts of a resumed one."""
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("dag_bench", ROOT / "benchmarks" / "dag_bench.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _log(rule: str, jobid: int, start: str, end: str, elapsed: str) -> str:
+    return (f"[Wed Dec 16 {start} 2026]\nlocalrule {rule}:\n    output: x\n    jobid: {jobid}\n"
+            f"[Wed Dec 16 {end} 2026]\nFinished jobid: {jobid} (Rule: {rule})\n"
+            f"Elapsed time: {elapsed}\n")
+
+
+def test_parts_of_a_resumed_run_add_up(monkeypatch):
+    D = _bench()
+    first = _log("sft", 3, "20:00:00", "20:06:40", "1:35:51.5")
+    second = _log("report_table", 7, "22:30:00", "22:30:05", "0:09:10")
+    assert [j["seconds"] for j in D.parse_jobs(first)] == [400.0]
+    assert D.elapsed_seconds(first) == 5751.5 and D.elapsed_seconds(second) == 550.0
+    monkeypatch.setattr(D, "git_commit", lambda: "abc")
+    out = D.summary("tiny", 2, [first, second], [5751.5, 550.0], False, {"noop_rerun_seconds": 2.0})
+    assert out["wall_seconds"] == 6301.5 and out["jobs"] == 2 and out["clean"] is False
+    assert out["per_rule"] == {"report_table": {"jobs": 1, "job_seconds": 5.0},
+                               "sft": {"jobs": 1, "job_seconds": 400.0}}
+    assert out["parts"] == [{"wall_seconds": 5751.5, "jobs": 1}, {"wall_seconds": 550.0, "jobs": 1}]
+    assert out["noop_rerun_seconds"] == 2.0
