@@ -9,6 +9,7 @@ dependencies:
   - pip
   - pip:
       - snakemake==9.27.1
+      - snakemake-executor-plugin-slurm==2.8.0
       - torch==2.13.0
       - transformers==5.27.1
       - tokenizers==0.23.3
@@ -29,4 +30,5 @@ dependencies:
       - jsonschema==4.26.0
       - openai==3.68.0
       - pytest==9.2.0
+      - hypothesis==6.173.3
       - ruff==0.17.7

@@ -77,3 +77,56 @@ def test_a_training_stage_without_a_config_is_one_error_line(tmp_path, monkeypat
     assert cli.main(["augment", "--src", "a", "--out", "b"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: config.yaml") and "cannot read config" in err[0]
+
+
+def test_job_resources_come_from_the_profile_and_default_to_one_thread():
+    from socialnav_moe import config
+    from socialnav_moe.settings import JobResources, profile_settings
+
+    cfg = config.load(CONFIG)
+    paper, tiny = profile_settings(cfg, "paper"), profile_settings(cfg, "tiny")
+    block = cfg["profiles"]["paper"]["resources"]["sft"]
+    assert paper.job("sft") == JobResources(**block)
+    assert paper.job("sft").resources() == {"mem_mb": block["mem_mb"], "runtime": block["runtime"],
+                                            "gpu": 1, "cpus_per_gpu": block["cpus_per_gpu"]}
+    assert "gpu" not in paper.job("report").resources()
+    assert tiny.job("sft") == JobResources() and tiny.job("sft").resources() == {}
+    with pytest.raises(ValueError, match="unknown job group"):
+        tiny.job("training")
+
+
+def test_trainer_arguments_carry_accumulation_checkpointing_and_the_precision():
+    """The stage settings reach TRL's arguments (SFT-style stages and RFT); on a CPU the
+    precision is plain fp32 (no bf16 autocast, no TF32)."""
+    from socialnav_moe import config
+    from socialnav_moe.settings import RFTSettings, StageSettings, profile_settings
+    from socialnav_moe.train.rft.base import _common_kwargs
+    from socialnav_moe.train.trainer import training_args
+
+    args = training_args(StageSettings(epochs=1, lr=1e-3, batch_size=2, gradient_accumulation_steps=4,
+                                       gradient_checkpointing=True), seed=0, output_dir="/tmp/x")
+    assert args.gradient_accumulation_steps == 4 and args.activation_checkpointing
+    assert args.activation_checkpointing_kwargs == {"use_reentrant": False}
+    assert not args.bf16 and not args.tf32 and args.use_cpu
+    rft = _common_kwargs(RFTSettings(epochs=1, lr=1e-5, batch_size=8, gradient_checkpointing=True),
+                         0, "/tmp/x", None)
+    assert rft["activation_checkpointing"] and rft["gradient_accumulation_steps"] == 1
+    paper = profile_settings(config.load(CONFIG), "paper")
+    assert all(s.gradient_checkpointing for s in (paper.align, paper.sft, paper.moeft, paper.rft))
+    tiny = profile_settings(config.load(CONFIG), "tiny")
+    assert not tiny.sft.gradient_checkpointing and tiny.sft.gradient_accumulation_steps == 1
+
+
+def test_several_gpus_in_one_training_process_are_refused(monkeypatch):
+    """No silent DataParallel: two visible GPUs without a distributed launcher stop the stage."""
+    import torch
+
+    from socialnav_moe.errors import InputError
+    from socialnav_moe.train.trainer import check_one_gpu_per_process
+
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    with pytest.raises(InputError, match="2 GPUs are visible to one training process"):
+        check_one_gpu_per_process()
+    monkeypatch.setenv("WORLD_SIZE", "2")          # one process per GPU: fine
+    check_one_gpu_per_process()

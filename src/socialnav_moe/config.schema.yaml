@@ -104,6 +104,19 @@ $defs:
       table_seeds:             # a table's recipes run with the first N seeds (unlisted: all)
         type: object
         additionalProperties: {type: integer, minimum: 1}
+      resources:               # per rule group: what one job asks the scheduler for
+        type: object
+        propertyNames: {enum: [synth, import_snei, augment, tokenizer, pretrain_vision, pretrain_lm,
+                               align, sft, rft, moeft, evaluate, report]}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          properties:
+            threads: {type: integer, minimum: 1}
+            gpu: {type: integer, minimum: 0}
+            mem_mb: {type: integer, minimum: 1}
+            runtime: {type: integer, minimum: 1}      # minutes
+            cpus_per_gpu: {type: integer, minimum: 1}
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}
@@ -215,6 +228,8 @@ $defs:
       train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+      gradient_accumulation_steps: {type: integer, minimum: 1}  # global batch: batch_size x this x GPUs
+      dataloader_workers: {type: integer, minimum: 0}  # processes that open the images
       group_by_length: {type: boolean}       # batches of similar length (less padding)
 
   train:
@@ -247,6 +262,7 @@ $defs:
       # false: the KL of eq. 5 as the paper writes it (plain k3); true: TRL's importance-
       # weighted k3 (use_bias_correction_kl)
       kl_bias_correction: {type: boolean}
+      gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       temperature: {type: number, exclusiveMinimum: 0}
       max_completion_length: {type: integer, minimum: 1}
       max_prompts: {type: [integer, "null"], minimum: 1}   # a fixed subset of the training prompts

@@ -137,6 +137,8 @@ class StageSettings:
     train_tower: bool = False           # align: also train the vision tower (tiny towers)
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
+    gradient_accumulation_steps: int = 1  # global batch = batch_size x this x GPUs
+    dataloader_workers: int = 0         # processes that open the images (LLaVA-558K: from disk)
     group_by_length: bool = False       # batches of similar length (less padding)
 
 
@@ -162,6 +164,7 @@ class RFTSettings:
     weight_decay: float = 0.0
     dpo_beta: float = 0.1               # DPO's own default; the paper gives none
     dpo_batch_size: int = 4
+    gradient_checkpointing: bool = False  # non-reentrant, as in the SFT-style stages
 
     def clip(self, method: str) -> tuple[float, float]:
         """``(epsilon_low, epsilon_high)`` of eq. 2 for ``grpo`` or ``gspo``."""
@@ -218,6 +221,32 @@ class BaselineSettings:
     params_total: float | None = None   # an estimate, for the efficiency table
 
 
+JOB_GROUPS = ("synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "pretrain_lm",
+              "align", "sft", "rft", "moeft", "evaluate", "report")
+
+
+@dataclasses.dataclass(frozen=True)
+class JobResources:
+    """What one job of a rule group asks the scheduler for (``profiles.<p>.resources.<group>``):
+    Snakemake's ``threads`` and its ``gpu``, ``mem_mb``, ``runtime`` (minutes) and
+    ``cpus_per_gpu`` resources, which the SLURM executor turns into the job's request."""
+
+    threads: int = 1
+    gpu: int = 0
+    mem_mb: int | None = None
+    runtime: int | None = None
+    cpus_per_gpu: int | None = None
+
+    def resources(self) -> dict[str, int]:
+        """The Snakemake ``resources`` of a job: those set, a GPU only where one is asked for."""
+        out = {k: getattr(self, k) for k in ("mem_mb", "runtime") if getattr(self, k) is not None}
+        if self.gpu:
+            out["gpu"] = self.gpu
+            if self.cpus_per_gpu:
+                out["cpus_per_gpu"] = self.cpus_per_gpu
+        return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ProfileSettings:
     """Every settings block of one profile, typed."""
@@ -236,6 +265,13 @@ class ProfileSettings:
     metrics: MetricSettings
     eval: EvalSettings
     table_seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    resources: Mapping[str, JobResources] = dataclasses.field(default_factory=dict)
+
+    def job(self, group: str) -> JobResources:
+        """The resources of one job of ``group`` (:data:`JOB_GROUPS`; unlisted: one thread)."""
+        if group not in JOB_GROUPS:
+            raise ValueError(f"unknown job group {group!r}; expected one of {JOB_GROUPS}")
+        return self.resources.get(group, JobResources())
 
     def seeds_for(self, table: str) -> tuple[int, ...]:
         """The seeds a table's recipes run with: the first ``table_seeds[table]`` of ``seeds``
@@ -267,7 +303,8 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
         moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
         metrics=metrics, eval=eval_settings(p.get("eval"), metrics),
-        table_seeds=dict(p.get("table_seeds") or {}))
+        table_seeds=dict(p.get("table_seeds") or {}),
+        resources={k: _build(JobResources, v) for k, v in (p.get("resources") or {}).items()})
 
 
 def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:

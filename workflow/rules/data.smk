@@ -12,15 +12,23 @@ if settings(PROFILE).synthetic:
             pretrain=directory(f"{DATA}/pretrain"),
         params: settings=stage_params("synth"),
         log: "results/{profile}/logs/synth.log",
+        threads: job_threads("synth")
+        resources: **job_resources("synth")
+        conda: ENV
         shell: cli("synth") + " --out {output.data} --pretrain-out {output.pretrain} 2> {log}"
 
 else:
 
     rule import_snei:
-        input: ancient(STORE),
+        input:
+            store=ancient(STORE),
+            snei=snei_inputs,
         output: data=directory(f"{DATA}/original"),
         params: settings=stage_params("import-snei"),
         log: "results/{profile}/logs/import_snei.log",
+        threads: job_threads("import_snei")
+        resources: **job_resources("import_snei")
+        conda: ENV
         shell: cli("import-snei") + " --out {output.data} 2> {log}"
 
 
@@ -31,4 +39,7 @@ rule augment:
     output: directory(f"{DATA}/augmented"),
     params: settings=stage_params("augment"),
     log: "results/{profile}/logs/augment.log",
+    threads: job_threads("augment")
+    resources: **job_resources("augment")
+    conda: ENV
     shell: cli("augment") + " --src {input.src} --out {output} 2> {log}"
