@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
-GROUND = {"errors", "io", "proc", "config", "settings", "tracking"}
+GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking"}
 FLOORS = ["ground", "data", "model", "train", "evaluate", "report", "cli"]
 
 
