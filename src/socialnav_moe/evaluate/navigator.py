@@ -49,10 +49,12 @@ def as_rgb(image):
     from socialnav_moe import imaging
 
     if isinstance(image, (str, Path)):
-        problem = imaging.image_problem(image)
-        if problem:
-            raise InputError(image, problem)
-        return imaging.open_rgb(image)
+        try:                     # one decode per frame; the validator's check names a failure
+            return imaging.open_rgb(image)
+        except InputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - Pillow raises many types for bad files
+            raise InputError(image, imaging.image_problem(image) or str(exc)) from None
     if isinstance(image, np.ndarray):
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise ValueError(f"an image array must be H x W x 3 uint8, got {image.dtype} {image.shape}")
