@@ -11,41 +11,51 @@ from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def vis():
-    spec = importlib.util.spec_from_file_location("visibility_bench",
-                                                  ROOT / "benchmarks" / "visibility.py")
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture(scope="module")
+def vis():
+    """The probe script (``main``)."""
+    return _load("visibility")
+
+
+@pytest.fixture(scope="module")
+def facts():
+    """The fact labels (``labels``, ``FACTS``, ``PERSON_FACTS``)."""
+    return _load("visibility_facts")
 
 
 def _scene(people=(), obstacles=(), half_width=2.5):
     return Scene("walkway", half_width, "day", 0.0, tuple(people), tuple(obstacles))
 
 
-def test_one_person_standing_left_facing_robot(vis):
+def test_one_person_standing_left_facing_robot(facts):
     # 2 m ahead, 0.8 m to the left (bearing about 22 degrees: "slightly to the left")
-    lab = vis.labels(_scene([Pedestrian(-0.8, 2.0, "toward")]))
+    lab = facts.labels(_scene([Pedestrian(-0.8, 2.0, "toward")]))
     assert lab["p1_side"] == "left"
     assert lab["p1_lane"] == "edge"
     assert lab["p1_distance_m"] == "2"          # hypot(0.8, 2.0) = 2.15 -> "about 2 meters"
     assert lab["p1_facing"] == "toward"
     assert lab["p1_walking"] == "no"
     assert lab["p1_in_group"] == "no"
-    assert all(lab[f"p2_{k}"] == "none" for k in vis.PERSON_FACTS)
+    assert all(lab[f"p2_{k}"] == "none" for k in facts.PERSON_FACTS)
     assert lab["people_ahead"] == "1"
     assert lab["nearest_band"] == "<2.5"
     assert lab["obstacle_in_lane"] == "no"
     assert lab["narrow"] == "no"
 
 
-def test_slots_groups_obstacle_and_bands(vis):
+def test_slots_groups_obstacle_and_bands(facts):
     far = Pedestrian(0.1, 6.0, "away", speed=1.0)                     # nearest is the pair
     pair = [Pedestrian(1.2, 1.5, "right", group=0), Pedestrian(2.1, 1.5, "left", group=0)]
     lone_group_id = Pedestrian(-2.0, 5.0, "left", group=3)            # a "group" of one
     box = Obstacle("cardboard box", 0.2, 2.5, 0.7, 0.6, 0.55)
-    lab = vis.labels(_scene([far, *pair, lone_group_id], [box], half_width=1.85))
+    lab = facts.labels(_scene([far, *pair, lone_group_id], [box], half_width=1.85))
     assert (lab["p1_side"], lab["p1_lane"], lab["p1_distance_m"]) == ("right", "out", "2")
     assert (lab["p1_facing"], lab["p1_in_group"]) == ("right", "yes")
     assert (lab["p2_facing"], lab["p2_in_group"], lab["p2_distance_m"]) == ("left", "yes", "3")
@@ -53,17 +63,17 @@ def test_slots_groups_obstacle_and_bands(vis):
     assert lab["people_ahead"] == "3+"                                # |x| < 2.5, y < 5.5
     assert lab["nearest_band"] == "<2.5"                              # hypot(1.2, 1.5) = 1.92
     assert lab["narrow"] == "yes"                                     # fast turn hits the wall
-    lab = vis.labels(_scene([far, lone_group_id]))
+    lab = facts.labels(_scene([far, lone_group_id]))
     assert (lab["p1_in_group"], lab["p2_in_group"]) == ("no", "no")
     assert (lab["p1_side"], lab["p1_lane"]) == ("left", "out")        # (-2, 5) nearer than far
     assert (lab["p2_side"], lab["p2_lane"], lab["p2_walking"]) == ("centre", "in", "yes")
     assert lab["obstacle_in_lane"] == "no" and lab["nearest_band"] == "4.5+"
-    empty = vis.labels(_scene())
+    empty = facts.labels(_scene())
     assert empty["p1_side"] == "none" and empty["people_ahead"] == "0"
     assert empty["nearest_band"] == "4.5+"
 
 
-def test_main_writes_json(vis, tmp_path):
+def test_main_writes_json(vis, facts, tmp_path):
     out = tmp_path / "vis.json"
     args = ["--profile", "smoke", "--scenes", "48", "--heldout", "24", "--size", "32",
             "--epochs", "1", "--batch-size", "16", "--out", str(out)]
@@ -72,10 +82,10 @@ def test_main_writes_json(vis, tmp_path):
     assert data == json.loads(json.dumps(res))
     assert (data["profile"], data["image_size"]) == ("smoke", 32)
     assert data["scenes"]["train"] == 48 and data["scenes"]["heldout"] == 24
-    assert set(data["facts"]) == set(vis.FACTS)
+    assert set(data["facts"]) == set(facts.FACTS)
     for name, f in data["facts"].items():
         assert 0 <= f["accuracy"] <= 1 and 0 <= f["majority"] <= 1
-        assert f["classes"] == list(vis.FACTS[name][0])
+        assert f["classes"] == list(facts.FACTS[name][0])
         assert sum(f["heldout_counts"].values()) == 24
         assert f["target_met"] == (f["accuracy"] >= 0.9)
         assert f["visible"] == (f["target_met"] and f["beats_majority"])
