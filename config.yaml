@@ -30,7 +30,8 @@ profiles:
     train:
       pretrain_lm: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 200}
       align: {epochs: 1, lr: 1.0e-3, batch_size: 16, max_samples: 400, train_lm: true}
-      sft: {epochs: 2, lr: 2.0e-3, batch_size: 8, group_by_length: true}
+      # checkpoints: the interrupted-job test (tests/test_interrupt.py) resumes a killed SFT
+      sft: {epochs: 2, lr: 2.0e-3, batch_size: 8, group_by_length: true, checkpoint_steps: 3}
       moeft: {epochs: 1, lr: 5.0e-4, batch_size: 8, aux_loss_coef: 0.01, renormalize: false}
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
@@ -112,15 +113,16 @@ profiles:
       # these batch sizes come on top of the model state of `sizes` (46-63 GB)
       align: {epochs: 1, lr: 1.0e-3, batch_size: 32, max_samples: null, train_lm: false,
               corpus: data/LLaVA-Pretrain/blip_laion_cc_sbu_558k.json,   # LLaVA-558K, images/ beside it
-              gradient_checkpointing: true, dataloader_workers: 8}
-      sft: {epochs: 20, lr: 2.0e-5, batch_size: 4, gradient_checkpointing: true}
+              gradient_checkpointing: true, dataloader_workers: 8, checkpoint_steps: 1000}
+      # checkpoint_steps: a job killed at its wall-time limit resumes from its last checkpoint
+      sft: {epochs: 20, lr: 2.0e-5, batch_size: 4, gradient_checkpointing: true, checkpoint_steps: 250}
       moeft: {epochs: 20, lr: 2.0e-6, batch_size: 4, aux_loss_coef: 0.01, renormalize: false,
-              gradient_checkpointing: true}
+              gradient_checkpointing: true, checkpoint_steps: 250}
       # RFT: 3 epochs, lr 2e-6, group size 8 (Sec. IV-A); beta, clip, temperature: GRPO/GSPO papers
       rft: {epochs: 3, lr: 2.0e-6, batch_size: 16, num_generations: 8, steps_per_generation: 4, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
             max_completion_length: 128, max_prompts: null, eval_samples: 4, dpo_beta: 0.1, dpo_batch_size: 4,
-            gradient_checkpointing: true}
+            gradient_checkpointing: true, checkpoint_steps: 100}
     metrics: {ssr_model: bert-base-uncased, ssr_layers: 9}   # SSR: "a pretrained BERT encoder" (bert_score's layer for it)
     eval: {bertscore_model: roberta-large, bertscore_layers: 17, rescale_with_baseline: true}  # bert_score's English default
 

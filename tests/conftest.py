@@ -41,6 +41,62 @@ def smoke_data(tmp_path_factory):
     return root / "data"
 
 
+def smoke_align(root: Path, pretrain_scenes: int = 96) -> dict:
+    """A smoke data set, tokenizer, SigLIP tower and a Step I model (2 steps) under ``root``,
+    for the in-process stage tests: ``{"root", "data", "pretrain", "align", "tower", "settings"}``."""
+    import dataclasses
+
+    from socialnav_moe import cli, config
+    from socialnav_moe.data import synth
+    from socialnav_moe.settings import profile_settings
+    from socialnav_moe.train.vision.tower import build_tower
+
+    def run_cli(*args) -> int:
+        return cli.main([str(a) for a in args])
+
+    settings = profile_settings(config.load(CONFIG), "smoke")
+    data, pre = root / "data", root / "pretrain"
+    synth.generate(dataclasses.replace(settings.data, pretrain_scenes=pretrain_scenes), data, pre, workers=1)
+    assert run_cli("tokenizer", "--config", CONFIG, "--profile", "smoke", "--data", data,
+                   "--corpus", pre, "--out", root / "tok") == 0
+    tower = build_tower("siglip", settings.model.vision, seed=3)
+    tower.save_pretrained(str(root / "pv" / "tower"))
+    assert run_cli("align", "--config", CONFIG, "--profile", "smoke", "--slm", "phi",
+                   "--vision", "siglip", "--tower", root / "pv", "--tokenizer", root / "tok",
+                   "--corpus", pre, "--out", root / "align", "--max-steps", 2) == 0
+    return {"root": root, "data": data, "pretrain": pre, "align": root / "align", "tower": tower,
+            "settings": settings}
+
+
+@pytest.fixture(scope="session")
+def stage_env(tmp_path_factory):
+    """:func:`smoke_align` once per session, for the stage tests that only read it."""
+    return smoke_align(tmp_path_factory.mktemp("stage-env"))
+
+
+class Stop(Exception):
+    """The interruption of a 'killed' training run (:func:`stop_after_step`)."""
+
+
+def stop_after_step(monkeypatch, module, step: int) -> None:
+    """Make the next trainer built through ``module.metric_logger`` raise :class:`Stop` after
+    optimiser step ``step``: its checkpoints so far stay on disk, as a job killed there would
+    leave them."""
+    base = module.metric_logger
+
+    def logger(*a, **kw):
+        cb = base(*a, **kw)
+
+        def on_step_end(args, state, control, **kwargs):
+            if state.global_step == step:
+                raise Stop(step)
+
+        cb.on_step_end = on_step_end
+        return cb
+
+    monkeypatch.setattr(module, "metric_logger", logger)
+
+
 SMOKE_TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
 # What a copy of the workflow needs: the rules, the config, the rules' conda environment file
 # (Snakemake records it with each job) and the profiles.

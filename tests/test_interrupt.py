@@ -1,7 +1,9 @@
 """A second smoke run from a clean tree whose SFT job is killed with SIGKILL midway (issue 16,
 items 1 and 2): Snakemake never takes the killed job's output as done, no orphan Python process
-survives it, and the rerun ends with the same dataset files, the same weights of every stage and
-the same metrics as the uninterrupted run (the smoke_table1 fixture's: same config and seeds)."""
+survives it, the rerun resumes the SFT from the checkpoint the killed job left (the smoke
+profile checkpoints SFT every 3 steps), and it ends with the same dataset files, the same weights
+of every stage and the same metrics as the uninterrupted run (the smoke_table1 fixture's: same
+config and seeds)."""
 
 from __future__ import annotations
 
@@ -59,11 +61,10 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_p
            "profile=smoke", "--", FINAL]
     job = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True, start_new_session=True)
-    log = tree / CHAIN / "sft.log"
+    resume = tree / CHAIN / "model.resume"
     deadline, killed = time.time() + 900, []
     while time.time() < deadline and job.poll() is None and not killed:
-        text = log.read_text(errors="replace") if log.is_file() else ""
-        if "step " in text:                          # training, not yet saved
+        if list(resume.glob("checkpoint-*/trainer_state.json")):  # a checkpoint, not yet saved
             killed = _sft_processes(tree)
             for pid in killed:
                 os.kill(pid, signal.SIGKILL)
@@ -75,9 +76,13 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_p
     assert _sft_processes(tree) == []                # no orphan left to write the model
     assert not (tree / CHAIN / "model").exists()     # nothing partial taken as done
     assert not [p for p in (tree / CHAIN).glob(".model*")], "a temporary model folder was left"
+    checkpoints = sorted(p.parent.name for p in resume.glob("checkpoint-*/trainer_state.json"))
+    assert checkpoints, "the killed job left no checkpoint"
 
     res = run_snakemake("--cores", "1", "--config", "profile=smoke", "--", FINAL, cwd=tree)
     assert res.returncode == 0, res.stderr[-3000:]
+    assert f"resuming from {CHAIN}/model.resume/checkpoint-" in (tree / CHAIN / "sft.log").read_text()
+    assert not resume.exists()
     # the same dataset files, byte for byte
     data, first_data = _files(tree, "data/**/*.*"), _files(done, "data/**/*.*")
     assert data.keys() == first_data.keys() and len(data) > 10

@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 
 from socialnav_moe.model.build import build, make_processor  # noqa: E402
 from socialnav_moe.model.io import CheckpointError, load, read_state_dict, save  # noqa: E402  # noqa: E402
-from socialnav_moe.model.moe import MoEBlock, upcycle  # noqa: E402
+from socialnav_moe.model.moe import MoEBlock, moe_blocks, upcycle  # noqa: E402
 from socialnav_moe.model.tokenizer import train_tokenizer  # noqa: E402
 
 SIZES = dict(hidden=32, layers=4, heads=4, intermediate=64, image_size=32, patch=8, vision_hidden=32,
@@ -138,6 +138,27 @@ def test_round_trip_dense_and_moe(tokenizer, tmp_path, slm, vision):
     assert torch.equal(_logits(moe_model, batch), _logits(model, batch))
 
 
+@pytest.mark.parametrize("policy", ["float32", "bfloat16", "mixed"])
+def test_save_and_load_keep_every_tensors_dtype(tokenizer, tmp_path, policy):
+    model = upcycle(build("phi", "siglip", SIZES, tokenizer, seed=1), experts=2, top_k=1)
+    if policy == "bfloat16":
+        model.to(torch.bfloat16)
+    elif policy == "mixed":  # a bf16 language model beside an fp32 tower, projector and routers
+        model.model.language_model.to(torch.bfloat16)
+        for block in moe_blocks(model):
+            block.router.float()
+    saved = {k: v.dtype for k, v in model.state_dict().items()}
+    save(model, make_processor(tokenizer, model.config), tmp_path / "m")
+    again, _ = load(tmp_path / "m")
+    assert {k: v.dtype for k, v in again.state_dict().items()} == saved
+    assert len(set(saved.values())) == (2 if policy == "mixed" else 1)
+    assert all(p.requires_grad for p in again.parameters())  # as a freshly built model's
+    tied = again.config.tie_word_embeddings
+    assert (again.lm_head.weight.data_ptr() == again.get_input_embeddings().weight.data_ptr()) == tied
+    state, want = again.state_dict(), model.state_dict()
+    assert all(torch.equal(state[k], want[k]) for k in want)
+
+
 def _rewrite(path, edit):
     from safetensors.torch import save_file
 
@@ -208,7 +229,8 @@ def test_build_pretrained_from_local_checkpoints(tmp_path):
     lm = PhiForCausalLM(PhiConfig(vocab_size=len(tok), hidden_size=32, intermediate_size=64,
                                   num_hidden_layers=2, num_attention_heads=4,
                                   max_position_embeddings=128))
-    lm.save_pretrained(tmp_path / "lm")
+    lm.to(torch.float16).save_pretrained(tmp_path / "lm")  # as Phi-2 ships: fp16
+    lm.float()
     tok.save_pretrained(tmp_path / "lm")
     vision = dict(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=4,
                   image_size=32, patch_size=8)
@@ -222,6 +244,7 @@ def test_build_pretrained_from_local_checkpoints(tmp_path):
     with torch.no_grad():
         lm_logits = lm(input_ids=ids).logits
     model, proc = build_pretrained(str(tmp_path / "lm"), str(tmp_path / "siglip"), seed=0)
+    assert {p.dtype for p in model.parameters()} == {torch.float32}  # fp32 master weights
     assert torch.allclose(_logits(model, {"input_ids": ids})[..., :len(tok)], lm_logits, atol=1e-5)
     assert proc.tokenizer.convert_ids_to_tokens(model.config.image_token_id) == "<image>"
     assert model.get_input_embeddings().weight.shape[0] == len(proc.tokenizer) == len(tok) + 2

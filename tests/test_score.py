@@ -72,6 +72,20 @@ def test_project_baseline_is_the_mean_bertscore_of_unrelated_pairs():
     assert fast == pytest.approx({k: sum(v) / len(v) for k, v in raw.items()}, abs=1e-5)
 
 
+def test_project_baseline_does_not_depend_on_the_string_hash():
+    """Two processes with different ``PYTHONHASHSEED`` (so different ``set`` orders) get the
+    same baseline to the last digit (issue 16: it differed in the tenth digit)."""
+    import subprocess
+    import sys
+
+    code = ("from socialnav_moe.evaluate.score import project_baseline;"
+            "print(repr(project_baseline('minilm', 6, pairs=300)))")
+    outs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                           env={**os.environ, "PYTHONHASHSEED": seed, "OMP_NUM_THREADS": "1"}).stdout
+            for seed in ("1", "3")]
+    assert outs[0] == outs[1] and "'f'" in outs[0]
+
+
 def test_paper_profile_uses_bert_scores_roberta_large_baseline():
     import pandas as pd
 

@@ -13,8 +13,10 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("trl")
 
+from conftest import smoke_align  # noqa: E402
+
 from socialnav_moe import cli, config  # noqa: E402
-from socialnav_moe.data import snei, synth  # noqa: E402
+from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import action_prompt, load_split  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
@@ -42,19 +44,7 @@ def env(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     old = os.environ.get("MLFLOW_TRACKING_URI")
     os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{root / 'mlflow.db'}"
-    cfg = config.load(CONFIG)
-    settings = profile_settings(cfg, "smoke")
-    data, pre = root / "data", root / "pretrain"
-    synth.generate(dataclasses.replace(settings.data, pretrain_scenes=96), data, pre, workers=1)
-    assert run_cli("tokenizer", "--config", CONFIG, "--profile", "smoke", "--data", data,
-                   "--corpus", pre, "--out", root / "tok") == 0
-    tower = build_tower("siglip", settings.model.vision, seed=3)
-    tower.save_pretrained(str(root / "pv" / "tower"))
-    assert run_cli("align", "--config", CONFIG, "--profile", "smoke", "--slm", "phi",
-                   "--vision", "siglip", "--tower", root / "pv", "--tokenizer", root / "tok",
-                   "--corpus", pre, "--out", root / "align", "--max-steps", 2) == 0
-    yield {"root": root, "data": data, "pretrain": pre, "align": root / "align", "tower": tower,
-           "settings": settings}
+    yield smoke_align(root)
     if old is None:
         os.environ.pop("MLFLOW_TRACKING_URI", None)
     else:

@@ -228,6 +228,7 @@ $defs:
       train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+      checkpoint_steps: {type: [integer, "null"], minimum: 1}  # a resumable checkpoint every N steps
       gradient_accumulation_steps: {type: integer, minimum: 1}  # global batch: batch_size x this x GPUs
       dataloader_workers: {type: integer, minimum: 0}  # processes that open the images
       group_by_length: {type: boolean}       # batches of similar length (less padding)
@@ -239,9 +240,19 @@ $defs:
     properties:
       pretrain_lm: {$ref: "#/$defs/stage", unevaluatedProperties: false}  # smoke/tiny: text-only LM pretraining
       align: {$ref: "#/$defs/stage", unevaluatedProperties: false}
-      sft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      sft: {$ref: "#/$defs/stage", properties: {lora: {$ref: "#/$defs/lora"}}, unevaluatedProperties: false}
       moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
       rft: {$ref: "#/$defs/rft_stage"}
+
+  lora:                        # LoRA (peft) on the language model; null: train all its weights
+    type: [object, "null"]
+    additionalProperties: false
+    required: [r, alpha, targets]
+    properties:
+      r: {type: integer, minimum: 1}
+      alpha: {type: number, exclusiveMinimum: 0}
+      targets: {type: array, minItems: 1, items: {type: string, minLength: 1}}  # module-name suffixes
+      dropout: {type: number, minimum: 0, maximum: 1}
 
   rft_stage:                   # RFT (train/rft/stage.py): GRPO / GSPO (TRL GRPOTrainer) and DPO
     type: object
@@ -263,6 +274,8 @@ $defs:
       # weighted k3 (use_bias_correction_kl)
       kl_bias_correction: {type: boolean}
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
+      checkpoint_steps: {type: [integer, "null"], minimum: 1}  # a resumable checkpoint every N steps
+      lora: {$ref: "#/$defs/lora"}
       temperature: {type: number, exclusiveMinimum: 0}
       max_completion_length: {type: integer, minimum: 1}
       max_prompts: {type: [integer, "null"], minimum: 1}   # a fixed subset of the training prompts

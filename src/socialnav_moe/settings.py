@@ -122,6 +122,27 @@ class PretrainVisionSettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class LoraSettings:
+    """``lora`` of ``train.sft`` / ``train.rft``: LoRA adapters (``peft``) on the language model's
+    linear layers named in ``targets`` (module-name suffixes), merged into the weights when the
+    stage saves (:mod:`socialnav_moe.train.lora`)."""
+
+    r: int
+    alpha: float
+    targets: tuple[str, ...]
+    dropout: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "targets", tuple(self.targets))
+
+
+def _lora(settings) -> None:
+    """``settings.lora`` as :class:`LoraSettings` (the config gives a mapping)."""
+    if isinstance(settings.lora, Mapping):
+        object.__setattr__(settings, "lora", LoraSettings(**settings.lora))
+
+
+@dataclasses.dataclass(frozen=True)
 class StageSettings:
     """An SFT-style stage (``train.pretrain_lm``, ``train.align``, ``train.sft``, ``train.moeft``)."""
 
@@ -137,9 +158,14 @@ class StageSettings:
     train_tower: bool = False           # align: also train the vision tower (tiny towers)
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
+    checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)
+    lora: LoraSettings | None = None    # sft: LoRA on the language model instead of all its weights
     gradient_accumulation_steps: int = 1  # global batch = batch_size x this x GPUs
     dataloader_workers: int = 0         # processes that open the images (LLaVA-558K: from disk)
     group_by_length: bool = False       # batches of similar length (less padding)
+
+    def __post_init__(self):
+        _lora(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,6 +191,11 @@ class RFTSettings:
     dpo_beta: float = 0.1               # DPO's own default; the paper gives none
     dpo_batch_size: int = 4
     gradient_checkpointing: bool = False  # non-reentrant, as in the SFT-style stages
+    checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)
+    lora: LoraSettings | None = None    # LoRA on the language model instead of all its weights
+
+    def __post_init__(self):
+        _lora(self)
 
     def clip(self, method: str) -> tuple[float, float]:
         """``(epsilon_low, epsilon_high)`` of eq. 2 for ``grpo`` or ``gspo``."""

@@ -45,9 +45,12 @@ def bertscore_baseline(texts: list[str], model: str, num_layers: int, n: int = 2
                        seed: int = 0) -> dict[str, float]:
     """Mean raw P, R, F1 over unrelated pairs of ``texts`` (bert_score ships such baselines,
     computed on Common Crawl, for its hub models; a local model needs its own). Each distinct
-    text is embedded once (the pool is small, the pairs many), shortest first (little padding)."""
+    text is embedded once (the pool is small, the pairs many), shortest first (little padding),
+    texts of one length in alphabetical order: the batches, and so the float rounding of each
+    embedding, must not follow the iteration order of a ``set`` (Python's per-process string
+    hash), which made the baseline differ in its tenth digit between two identical runs."""
     a, b = unrelated_pairs(texts, n, seed)
-    pool = sorted(set(texts), key=len)
+    pool = sorted(set(texts), key=lambda t: (len(t), t))
     table = dict(zip(pool, get_scorer(model, num_layers).embed(pool)))
     s = score_pairs(lambda xs: [table[x] for x in xs], a, b)
     return {"p": float(np.mean(s.precision)), "r": float(np.mean(s.recall)), "f": float(np.mean(s.f1))}

@@ -238,8 +238,17 @@ def _assemble(lm, tower, config, seed: int):
     return model
 
 
-def build_pretrained(slm_name_or_path: str, vision_name_or_path: str, seed: int = 0, dtype=None):
+WEIGHTS_DTYPE = "float32"  # the precision policy: fp32 master weights, bf16 autocast on a GPU
+
+
+def build_pretrained(slm_name_or_path: str, vision_name_or_path: str, seed: int = 0,
+                     dtype: str = WEIGHTS_DTYPE):
     """Paper profile: LLaVA from a causal-LM checkpoint and a SigLIP/CLIP checkpoint -> ``(model, processor)``.
+
+    ``dtype``: the weights' dtype, fp32 by default whatever the checkpoint holds (Phi-2 ships
+    fp16, Qwen1.5 bf16): the trainers keep fp32 master weights and AdamW state and compute
+    under bf16 autocast on a GPU (``train/trainer.py: precision_kwargs``); ``model.io`` keeps
+    the dtype across save and load.
 
     The LM keeps its own tokenizer; ``<image>`` (and a pad token, and the chat template if it has
     none with ``{% generation %}``) are added and the embeddings resized. The projector is new

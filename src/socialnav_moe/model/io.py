@@ -4,12 +4,12 @@
 ``save_original_format=False`` so the tensor names are the module names) plus the processor or
 tokenizer, into a temporary sibling renamed into place (:func:`socialnav_moe.io.atomic_path`).
 
-``load`` does not trust ``from_pretrained`` (it silently re-initialises modules it does not know,
-such as our MoE blocks): it rebuilds ``LlavaForConditionalGeneration`` from ``config.json``
-without weight init, re-creates the MoE blocks from ``config.socialnav_moe``, reads every
-safetensors file, and raises :class:`CheckpointError` naming any missing, unexpected or
-wrongly-shaped tensor. The only keys allowed to be absent are tied duplicates (a parameter that
-shares its storage with a loaded one, e.g. a tied ``lm_head.weight``).
+``load`` keeps the dtype of every saved tensor. It does not trust ``from_pretrained`` (it
+silently re-initialises modules it does not know, such as our MoE blocks): it rebuilds
+``LlavaForConditionalGeneration`` from ``config.json`` without weight init, re-creates the MoE
+blocks from ``config.socialnav_moe``, reads every safetensors file, and raises
+:class:`CheckpointError` naming any missing, unexpected or wrongly-shaped tensor. The only keys
+allowed to be absent are tied duplicates (a parameter that shares its storage with a loaded one, e.g. a tied ``lm_head.weight``).
 """
 
 from __future__ import annotations
@@ -88,16 +88,6 @@ def check_keys(model, state: dict, where: str = "checkpoint") -> None:
         raise CheckpointError(f"{where}: " + "; ".join(problems))
 
 
-def _float_dtype(state: dict):
-    """The dtype of the saved floating tensors (the model is cast to it before loading)."""
-    import torch
-
-    for t in state.values():
-        if torch.is_floating_point(t):
-            return t.dtype
-    return torch.float32
-
-
 def model_from_config(path):
     """An un-initialised ``LlavaForConditionalGeneration`` with the structure ``config.json`` describes."""
     from transformers import AutoConfig, LlavaForConditionalGeneration
@@ -134,7 +124,9 @@ def load(path):
     """``(model, processor_or_tokenizer)`` from a directory written by :func:`save`, MoE layers included.
 
     Raises :class:`CheckpointError` on any missing/unexpected/mis-shaped tensor. The model is in
-    eval mode, in the dtype of the saved weights, on the CPU.
+    eval mode, on the CPU, and every tensor keeps the dtype it was saved in (``assign=True``: a
+    model saved with fp32 weights loads in fp32, a bf16 one in bf16, a mixed one mixed), so the
+    precision policy of the stage that wrote it carries over to the next.
     """
     path = Path(path)
     if not (path / "config.json").is_file():
@@ -142,8 +134,7 @@ def load(path):
     model = model_from_config(path)
     state = read_state_dict(path)
     check_keys(model, state, where=str(path))
-    model.to(_float_dtype(state))
-    model.load_state_dict(state, strict=False)
+    model.load_state_dict(state, strict=False, assign=True)
     if getattr(model.config, "tie_word_embeddings", False):
         model.tie_weights()
     if (path / "generation_config.json").is_file():

@@ -152,6 +152,7 @@ def main(args, cli_ctx) -> int:
                          "corpus": args.corpus}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params,
                                        recipe=config.backbone(args.slm, args.vision), out=args.out,
+                                       inputs=[p for p in params["inputs"].values() if p],
                                        max_steps=args.max_steps)
     first, last = (losses[0][1], losses[-1][1]) if losses else (float("nan"), float("nan"))
     print(f"align {args.slm}-{args.vision}: {len(rows)} captions, {len(losses)} steps, loss "

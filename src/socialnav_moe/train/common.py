@@ -25,6 +25,7 @@ from typing import Callable
 
 from socialnav_moe.proc import Stopwatch, Timer, quiet, set_threads
 from socialnav_moe.settings import Context, ProfileSettings, StageSettings
+from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rows import row_length, to_dataset
 from socialnav_moe.train.trainer import trainer_class, training_args
 
@@ -77,6 +78,12 @@ def metric_logger(ml=None, flush_every: int = 100, progress=sys.stderr):
             self.ml, self.losses, self.pending = ml, [], []
             self.t0 = time.perf_counter()
 
+        def on_train_begin(self, args, state, control, **kwargs):
+            # resumed: the losses before the checkpoint, from its trainer state
+            if state.global_step and not self.losses:
+                self.losses = [(int(h["step"]), float(h["loss"])) for h in state.log_history
+                               if "loss" in h and "step" in h]
+
         def on_log(self, args, state, control, logs=None, **kwargs):
             if not logs or "loss" not in logs:
                 return
@@ -114,39 +121,50 @@ def metric_logger(ml=None, flush_every: int = 100, progress=sys.stderr):
 
 def run_trainer(model, seed: int, prefix: str, build: Callable[[str], tuple], *,
                 before: Callable[[], object] | None = None,
-                after: Callable[[], object] | None = None):
+                after: Callable[[], object] | None = None, resume: Resume | None = None):
     """Seed, build a TRL trainer in a scratch folder and train it; ``model`` is left in eval mode.
 
     ``build(work_dir) -> (trainer, logger)``; the trainer's stdout printer is removed (the
     metrics go to MLflow); ``before()`` runs just before ``trainer.train()``, ``after()`` just
-    after it. The scratch folder is removed however training ends. Returns ``(trainer, logger,
-    stopwatch)``, the stopwatch holding the wall and CPU seconds of ``trainer.train()``.
+    after it. The scratch folder is removed however training ends. With ``resume``
+    (:class:`~socialnav_moe.train.checkpoints.Resume`) the work folder is its checkpoint folder
+    instead, kept when training fails, and training continues from its newest complete
+    checkpoint (one progress line says which). Returns ``(trainer, logger, stopwatch)``, the
+    stopwatch holding the wall and CPU seconds of ``trainer.train()``.
     """
     from transformers import PrinterCallback, set_seed
 
     set_seed(int(seed))
-    work = tempfile.mkdtemp(prefix=prefix)
+    work = str(resume.folder) if resume is not None else tempfile.mkdtemp(prefix=prefix)
     try:
         trainer, logger = build(work)
         trainer.remove_callback(PrinterCallback)  # the loss goes to MLflow, not stdout
+        checkpoint = resume.checkpoint() if resume is not None else None
+        if checkpoint is not None:
+            print(f"resuming from {checkpoint}", file=sys.stderr, flush=True)
         if before is not None:
             before()
         total = Stopwatch()
         with total:
-            trainer.train()
+            trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
         if after is not None:
             after()
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        if resume is None:
+            shutil.rmtree(work, ignore_errors=True)
     model.eval()
     return trainer, logger, total
 
 
 def train(model, processor, rows: list[dict], settings: StageSettings, seed: int, *, ml=None,
-          timer: Timer | None = None, max_steps: int | None = None) -> list[tuple[int, float]]:
-    """Train ``model`` in place on ``rows`` with the stage ``settings``; return ``(step, loss)``.
+          timer: Timer | None = None, max_steps: int | None = None,
+          resume: Resume | None = None) -> list[tuple[int, float]]:
+    """Train ``model`` in place on ``rows`` with the stage ``settings``; return ``(step, loss)``
+    (a resumed run's too: the steps before the checkpoint come from its trainer state).
 
     Parameters with ``requires_grad=False`` are left out of the optimiser (bitwise unchanged).
+    ``resume``: checkpoints every ``settings.checkpoint_steps`` steps in its folder, and
+    continue from the newest (:func:`run_trainer`).
     """
     quiet()
     timer = timer or Timer(since_process_start=False)
@@ -154,14 +172,15 @@ def train(model, processor, rows: list[dict], settings: StageSettings, seed: int
     timer.mark("data")
 
     def build(work: str):
-        args = training_args(settings, seed, work, max_steps)
+        args = training_args(settings, seed, work, max_steps,
+                             checkpoint_steps=settings.checkpoint_steps if resume else None)
         logger = metric_logger(ml)
         return trainer_class()(model=model, args=args, train_dataset=dataset,
                                processing_class=processor, callbacks=[logger],
                                lengths=([row_length(r) for r in rows]
                                         if settings.group_by_length else None)), logger
 
-    _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build,
+    _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build, resume=resume,
                                before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
     return logger.losses
 
@@ -198,17 +217,32 @@ class StageContext:
         return tracking.run(self.stage, self.profile, params=params, recipe=recipe, seed=self.seed)
 
     def train_and_save(self, model, processor, rows: list[dict], settings: StageSettings, params: dict, *,
-                       recipe: str | None, out, max_steps: int | None = None
+                       recipe: str | None, out, inputs: list, max_steps: int | None = None
                        ) -> tuple[list[tuple[int, float]], dict[str, float]]:
         """In the stage's MLflow run: :func:`train`, save the model to ``out`` and report the
-        timing; returns ``(losses, times)``."""
+        timing; returns ``(losses, times)``. With ``settings.lora`` the language model trains
+        through LoRA adapters, merged before the save (:mod:`socialnav_moe.train.lora`). With
+        ``settings.checkpoint_steps`` the stage
+        checkpoints into ``<out>.resume`` and resumes from it when ``params`` and the files of
+        ``inputs`` are those of the run that left it (:mod:`socialnav_moe.train.checkpoints`)."""
         from socialnav_moe.model.io import save
 
+        if settings.lora is not None:
+            from socialnav_moe.train import lora
+
+            params = {**params, "lora_layers": lora.attach(model, settings.lora, self.seed),
+                      **trainable_counts(model)}
+        resume = (Resume.prepare(out, {**params, "max_steps": max_steps}, inputs)
+                  if settings.checkpoint_steps else None)
         with self.run(params, recipe) as ml:
             self.timer.mark("start")
             losses = train(model, processor, rows, settings, self.seed, ml=ml, timer=self.timer,
-                           max_steps=max_steps)
+                           max_steps=max_steps, resume=resume)
+            if settings.lora is not None:
+                lora.merge(model)
             save(model, processor, out)
+            if resume is not None:
+                resume.done()
             self.timer.mark("save")
             times = self.timer.report(self.stage, ml)
         return losses, times

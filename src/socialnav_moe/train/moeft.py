@@ -59,7 +59,8 @@ def main(args, cli_ctx) -> int:
               "seed": seed, "records": len(records), "samples": len(rows), "threads": ctx.threads,
               **counts, "inputs": {"init": args.init, "data": args.data}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
-                                       out=args.out, max_steps=args.max_steps)
+                                       out=args.out, inputs=[args.init, args.data],
+                                       max_steps=args.max_steps)
     print(f"moeft e{args.experts}k{args.top_k}: {len(rows)} samples, {len(losses)} steps, loss "
           f"{losses[0][1]:.3f} -> {losses[-1][1]:.3f}, {counts['trainable']} trainable of "
           f"{counts['params_total']} ({counts['params_active']} active); {times['total']:.0f}s "

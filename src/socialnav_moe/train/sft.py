@@ -49,7 +49,8 @@ def main(args, cli_ctx) -> int:
               "records": len(records), "samples": len(rows), "threads": ctx.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
     losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
-                                       out=args.out, max_steps=args.max_steps)
+                                       out=args.out, inputs=[args.init, args.data],
+                                       max_steps=args.max_steps)
     print(f"sft: {len(rows)} samples ({args.turns}-turn, vision {'frozen' if frozen else 'trained'}), "
           f"{len(losses)} steps, loss {losses[0][1]:.3f} -> {losses[-1][1]:.3f}; "
           f"{times['total']:.0f}s -> {args.out}", file=sys.stderr)

@@ -12,8 +12,8 @@ trainer class and its CPU loss.
   ``data_seed`` from the stage's seed (the random sampler's order follows it), no bf16/fp16
   on CPU (bf16 autocast and TF32 on a GPU that supports them: ``precision_kwargs``), no
   gradient checkpointing unless the stage config asks (then non-reentrant, which keeps the
-  aux-loss gradient), ``gradient_accumulation_steps`` from the stage config, ``max_length=None``, no
-  checkpoints (``save_strategy="no"``), ``report_to=[]``, loss logged every step, cosine
+  aux-loss gradient), ``gradient_accumulation_steps`` from the stage config, ``max_length=None``,
+  checkpoints only when the stage asks (``checkpoint_steps``), ``report_to=[]``, loss logged every step, cosine
   schedule with linear warm-up (``warmup_ratio``, LLaVA's 0.03), AdamW.
 """
 
@@ -58,9 +58,13 @@ def checkpointing_kwargs(enabled: bool) -> dict:
             "activation_checkpointing_kwargs": {"use_reentrant": False} if enabled else None}
 
 
-def training_args(settings: StageSettings, seed: int, output_dir: str | Path, max_steps: int | None = None):
-    """``trl.SFTConfig`` of one stage (see the module docstring)."""
+def training_args(settings: StageSettings, seed: int, output_dir: str | Path, max_steps: int | None = None,
+                  checkpoint_steps: int | None = None):
+    """``trl.SFTConfig`` of one stage (see the module docstring); ``checkpoint_steps``: a
+    checkpoint every that many steps in ``output_dir`` (:mod:`socialnav_moe.train.checkpoints`)."""
     from trl import SFTConfig
+
+    from socialnav_moe.train.checkpoints import save_kwargs
 
     check_one_gpu_per_process()
     kw = dict(
@@ -73,7 +77,7 @@ def training_args(settings: StageSettings, seed: int, output_dir: str | Path, ma
         **precision_kwargs(), **checkpointing_kwargs(settings.gradient_checkpointing),
         max_length=None, assistant_only_loss=True, packing=False, padding_free=False,
         logging_strategy="steps", logging_steps=1, logging_first_step=True,
-        save_strategy="no", eval_strategy="no", report_to=[], disable_tqdm=True,
+        **save_kwargs(checkpoint_steps), eval_strategy="no", report_to=[], disable_tqdm=True,
         seed=seed, data_seed=seed, dataloader_num_workers=settings.dataloader_workers,
         dataloader_pin_memory=False, dataloader_drop_last=False, push_to_hub=False,
         remove_unused_columns=False,  # rows carry exactly what the collator reads (to_dataset)
@@ -99,8 +103,9 @@ def trainer_class():
         from trl import SFTTrainer
 
         from socialnav_moe.model.moe import collect_aux_loss
+        from socialnav_moe.train.checkpoints import StrictCheckpointMixin
 
-        class VLMTrainer(SFTTrainer):
+        class VLMTrainer(StrictCheckpointMixin, SFTTrainer):
             def __init__(self, *args, lengths: list[int] | None = None, **kwargs):
                 super().__init__(*args, **kwargs)
                 self.lengths = lengths
@@ -108,12 +113,9 @@ def trainer_class():
             def _get_train_sampler(self, train_dataset=None):
                 if self.lengths is None:
                     return super()._get_train_sampler(train_dataset)
-                import torch
-                from transformers.trainer_pt_utils import LengthGroupedSampler
-
-                return LengthGroupedSampler(
+                return epoch_length_sampler(
                     self.args.train_batch_size * self.args.gradient_accumulation_steps,
-                    lengths=self.lengths, generator=torch.Generator().manual_seed(self.args.data_seed))
+                    self.lengths, self.args.data_seed)
 
             def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
                 if model.device.type == "cpu":
@@ -131,6 +133,28 @@ def trainer_class():
 
         _TRAINER = VLMTrainer
     return _TRAINER
+
+
+def epoch_length_sampler(batch_size: int, lengths: list[int], seed: int):
+    """transformers' ``LengthGroupedSampler`` whose order is a function of ``(seed, epoch)``:
+    epoch ``e`` shuffles with ``seed + e`` (``set_epoch``, which the Trainer calls each epoch), so
+    a run resumed from a checkpoint in epoch ``e`` sees the same batches as one that never
+    stopped (a single generator would restart at epoch 0's order)."""
+    import torch
+    from transformers.trainer_pt_utils import LengthGroupedSampler
+
+    class EpochLengthGroupedSampler(LengthGroupedSampler):
+        epoch = 0
+
+        def set_epoch(self, epoch: int) -> None:
+            self.epoch = int(epoch)
+
+        def __iter__(self):
+            self.generator = torch.Generator().manual_seed(int(seed) + self.epoch)
+            return super().__iter__()
+
+    return EpochLengthGroupedSampler(batch_size, lengths=lengths,
+                                     generator=torch.Generator().manual_seed(int(seed)))
 
 
 def plain_causal_lm_loss(trainer, model, inputs: dict, return_outputs: bool = False):

@@ -80,7 +80,11 @@ def to_dataset(rows: list[dict], columns: Sequence[str] = ("prompt", "reference"
 
 
 # ----------------------------------------------------------------------------- trainers
-def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int | None) -> dict:
+def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int | None,
+                   checkpoints: bool = False) -> dict:
+    """``checkpoints``: a resumable checkpoint every ``settings.checkpoint_steps`` steps in
+    ``output_dir`` (:mod:`socialnav_moe.train.checkpoints`)."""
+    from socialnav_moe.train.checkpoints import save_kwargs
     from socialnav_moe.train.trainer import (
         check_one_gpu_per_process,
         checkpointing_kwargs,
@@ -92,7 +96,8 @@ def _common_kwargs(settings: RFTSettings, seed: int, output_dir, max_steps: int 
               learning_rate=settings.lr, gradient_accumulation_steps=1,
               weight_decay=settings.weight_decay, lr_scheduler_type="constant",
               optim="adamw_torch", max_grad_norm=1.0, logging_strategy="steps", logging_steps=1,
-              logging_first_step=True, save_strategy="no", eval_strategy="no", report_to=[],
+              logging_first_step=True, eval_strategy="no",
+              **save_kwargs(settings.checkpoint_steps if checkpoints else None), report_to=[],
               disable_tqdm=True, seed=seed, data_seed=seed, dataloader_num_workers=0,
               dataloader_pin_memory=False, push_to_hub=False, remove_unused_columns=False,
               **precision_kwargs(), **checkpointing_kwargs(settings.gradient_checkpointing))
@@ -113,5 +118,14 @@ def _logger(base):
                                  **{k: v for k, v in logs.items() if isinstance(v, (int, float))}})
         return on_log(args, state, control, logs=logs, **kwargs)
 
+    def on_train_begin(args, state, control, **kwargs):
+        if state.global_step and not base.history:  # resumed: the logs before the checkpoint
+            base.history = [{"step": int(h["step"]), **{k: v for k, v in h.items()
+                                                        if isinstance(v, (int, float)) and k != "step"}}
+                            for h in state.log_history if "step" in h]
+        return on_train_begin_base(args, state, control, **kwargs)
+
+    on_train_begin_base = base.on_train_begin
     base.on_log = on_log_all
+    base.on_train_begin = on_train_begin
     return base

@@ -13,6 +13,7 @@ from typing import Callable
 
 from socialnav_moe.proc import Stopwatch
 from socialnav_moe.settings import RFTSettings
+from socialnav_moe.train.checkpoints import Resume, StrictCheckpointMixin
 from socialnav_moe.train.common import metric_logger, run_trainer
 from socialnav_moe.train.rft.base import _common_kwargs, _logger, to_dataset
 from socialnav_moe.train.rft.generate import generate
@@ -70,20 +71,24 @@ def build_dpo_pairs(model, processor, prompts: list[dict], references: list[str]
 
 
 def dpo_config(settings: RFTSettings, *, seed: int = 0, output_dir: str | Path = "dpo-trainer",
-               max_steps: int | None = None):
+               max_steps: int | None = None, checkpoints: bool = False):
     """``trl.DPOConfig``: sigmoid loss, ``beta = dpo_beta``, RFT's lr and epochs."""
     from trl import DPOConfig
 
-    return DPOConfig(**_common_kwargs(settings, seed, output_dir, max_steps),
+    return DPOConfig(**_common_kwargs(settings, seed, output_dir, max_steps, checkpoints),
                      per_device_train_batch_size=settings.dpo_batch_size,
                      beta=settings.dpo_beta, loss_type=["sigmoid"], max_length=None,
                      precompute_ref_log_probs=False, disable_dropout=True)
 
 
 def train_dpo(model, processor, pairs: list[dict], settings: RFTSettings, seed: int, *, ml=None,
-              max_steps: int | None = None) -> dict:
-    """DPO on ``pairs`` in place (reference: a frozen copy of the SFT policy)."""
+              max_steps: int | None = None, resume: Resume | None = None) -> dict:
+    """DPO on ``pairs`` in place (reference: a frozen copy of the SFT policy); ``resume`` as
+    :func:`socialnav_moe.train.rft.grpo.train_grpo`'s."""
     from trl import DPOTrainer
+
+    class RFTDPOTrainer(StrictCheckpointMixin, DPOTrainer):
+        pass
 
     if not pairs:
         return {"steps": 0, "log": [], "times": {"update": 0.0}, "cpu": {"update": 0.0}}
@@ -91,11 +96,12 @@ def train_dpo(model, processor, pairs: list[dict], settings: RFTSettings, seed: 
     dataset = to_dataset(pairs, columns=("prompt", "chosen", "rejected"))
 
     def build(work: str):
-        args = dpo_config(settings, seed=seed, output_dir=work, max_steps=max_steps)
+        args = dpo_config(settings, seed=seed, output_dir=work, max_steps=max_steps,
+                          checkpoints=resume is not None)
         logger = _logger(metric_logger(ml))
-        return DPOTrainer(model=model, ref_model=ref, args=args, train_dataset=dataset,
+        return RFTDPOTrainer(model=model, ref_model=ref, args=args, train_dataset=dataset,
                           processing_class=processor, callbacks=[logger]), logger
 
-    trainer, logger, total = run_trainer(model, seed, "socialnav-dpo-", build)
+    trainer, logger, total = run_trainer(model, seed, "socialnav-dpo-", build, resume=resume)
     return {"steps": int(trainer.state.global_step), "log": logger.history,
             "times": {"update": total.wall}, "cpu": {"update": total.cpu}}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from socialnav_moe.proc import Stopwatch
 from socialnav_moe.settings import RFTSettings
+from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.common import metric_logger, run_trainer
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import IMPORTANCE_LEVEL, _common_kwargs, _logger, to_dataset
@@ -27,7 +28,7 @@ def _split(parts: dict[str, Stopwatch], total: Stopwatch, rest: str) -> tuple[di
 
 
 def grpo_config(method: str, settings: RFTSettings, *, seed: int = 0, output_dir: str | Path = "rft-trainer",
-                max_steps: int | None = None):
+                max_steps: int | None = None, checkpoints: bool = False):
     """``trl.GRPOConfig`` of GRPO (token-level ratio) or GSPO (sequence-level ratio, eq. 3).
 
     ``settings`` is a ``train.rft`` block: ``batch_size`` completions per optimiser step (a
@@ -47,9 +48,13 @@ def grpo_config(method: str, settings: RFTSettings, *, seed: int = 0, output_dir
     g, bs = settings.num_generations, settings.batch_size
     if bs % g:
         raise ValueError(f"rft.batch_size {bs} must be a multiple of num_generations {g}")
+    if checkpoints and settings.checkpoint_steps % settings.steps_per_generation:
+        raise ValueError(f"rft.checkpoint_steps {settings.checkpoint_steps} must be a multiple of "
+                         f"steps_per_generation {settings.steps_per_generation}: a checkpoint "
+                         "inside a rollout batch would resume with a fresh one")
     eps, eps_high = settings.clip(method)
     return GRPOConfig(
-        **_common_kwargs(settings, seed, output_dir, max_steps),
+        **_common_kwargs(settings, seed, output_dir, max_steps, checkpoints),
         per_device_train_batch_size=bs, steps_per_generation=settings.steps_per_generation,
         num_generations=g, num_iterations=1, max_completion_length=settings.max_completion_length,
         temperature=settings.temperature, top_p=1.0, top_k=0,
@@ -73,7 +78,9 @@ def grpo_trainer_class():
         from trl import GRPOTrainer
         from trl.trainer.utils import add_fused_lm_head, disable_dropout_in_model
 
-        class RFTGRPOTrainer(GRPOTrainer):
+        from socialnav_moe.train.checkpoints import StrictCheckpointMixin
+
+        class RFTGRPOTrainer(StrictCheckpointMixin, GRPOTrainer):
             def __init__(self, *a, ref_model=None, args=None, **kw):
                 beta = float(args.beta)
                 args.beta = 0.0  # no reference model built by TRL ...
@@ -108,22 +115,25 @@ def grpo_trainer_class():
 
 
 def train_grpo(model, processor, rows: list[dict], method: str, reward: RewardAdapter, settings: RFTSettings,
-               seed: int, *, ml=None, max_steps: int | None = None) -> dict:
+               seed: int, *, ml=None, max_steps: int | None = None, resume: Resume | None = None) -> dict:
     """GRPO / GSPO on ``rows`` in place; returns ``{"steps", "log", "times", "cpu"}``: the wall
     and CPU seconds of generation (sampling the groups), reward, the other rollout forwards
-    (reference and old-policy log-probabilities) and the update (forward + backward + step)."""
+    (reference and old-policy log-probabilities) and the update (forward + backward + step).
+    ``resume``: checkpoints in its folder, and continue from the newest (``run_trainer``); a
+    resumed run's ``log`` starts with the trainer state's logs of the steps before it."""
     ref = copy.deepcopy(model)
     dataset = to_dataset(rows)
 
     def build(work: str):
-        args = grpo_config(method, settings, seed=seed, output_dir=work, max_steps=max_steps)
+        args = grpo_config(method, settings, seed=seed, output_dir=work, max_steps=max_steps,
+                           checkpoints=resume is not None)
         logger = _logger(metric_logger(ml))
         return grpo_trainer_class()(model=model, reward_funcs=[reward], args=args,
                                     train_dataset=dataset, processing_class=processor,
                                     callbacks=[logger], ref_model=ref), logger
 
     trainer, logger, total = run_trainer(model, seed, "socialnav-rft-", build,
-                                         before=reward.clock.reset)
+                                         before=reward.clock.reset, resume=resume)
     gen, rollout = trainer.clocks["generation"], trainer.clocks["rollout"]
     wall, cpu = _split({"generation": gen, "reward": reward.clock}, rollout, "rollout_forwards")
     up_wall, up_cpu = _split({"rollout": rollout}, total, "update")

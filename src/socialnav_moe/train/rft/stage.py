@@ -63,6 +63,7 @@ from pathlib import Path
 
 from socialnav_moe.data.records import load_split
 from socialnav_moe.proc import PhaseTimer, accelerator
+from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
 from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
@@ -104,6 +105,11 @@ def main(args, cli_ctx) -> int:
     frozen = common.parse_bool(getattr(args, "vision_frozen", True))
     if frozen:
         common.freeze(model.model.vision_tower)  # as in SFT: the tower stays as it was pretrained
+    lora_layers = 0
+    if settings.lora is not None:  # after the tower's freeze: LoRA freezes the LM's own weights
+        from socialnav_moe.train import lora
+
+        lora_layers = lora.attach(model, settings.lora, seed)
     counts = common.trainable_counts(model)
     timer.mark("start")
 
@@ -129,11 +135,14 @@ def main(args, cli_ctx) -> int:
     params = {"recipe": args.recipe, "method": method, "reward": reward_name, "stage": dataclasses.asdict(settings),
               "metrics": dataclasses.asdict(metrics), "turns": args.turns, "vision_frozen": frozen, "seed": seed,
               "records": len(records), "prompts": len(rows), "threads": ctx.threads, **counts,
+              "lora_layers": lora_layers,
               "inputs": {"init": args.init, "data": args.data}}
     result = {"method": method, "reward": reward_name, "rft": slug, "turns": args.turns, "seed": seed,
               "vision_frozen": frozen, "prompts": len(rows), "eval_prompts": len(eval_rows),
               "settings": dataclasses.asdict(settings), "metrics": dataclasses.asdict(metrics),
               "recipe": args.recipe}
+    resume = (Resume.prepare(Path(args.out) / "model", {**params, "max_steps": args.max_steps},
+                             [args.init, args.data]) if settings.checkpoint_steps else None)
     with ctx.run(params, args.recipe) as ml:
         timer.mark("start")
         before = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
@@ -145,13 +154,14 @@ def main(args, cli_ctx) -> int:
                 max_new_tokens=settings.max_completion_length, seed=seed)
             result["dpo_pairs"] = {k: stats[k] for k in ("built", "skipped", "samples")}
             ml.log_metrics({"dpo_pairs_built": stats["built"], "dpo_pairs_skipped": stats["skipped"]})
-            out = train_dpo(model, processor, pairs, settings, seed, ml=ml, max_steps=args.max_steps)
+            out = train_dpo(model, processor, pairs, settings, seed, ml=ml, max_steps=args.max_steps,
+                            resume=resume)
             clocks = stats["clocks"]
             out["times"] = {**{k: c.wall for k, c in clocks.items()}, **out["times"]}
             out["cpu"] = {**{k: c.cpu for k, c in clocks.items()}, **out["cpu"]}
         else:
             out = train_grpo(model, processor, rows, method, reward, settings, seed, ml=ml,
-                             max_steps=args.max_steps)
+                             max_steps=args.max_steps, resume=resume)
         # the time since "eval_before": the measured parts, the rest is the trainer's set-up
         timer.split(out["times"], out["cpu"], "trainer_setup")
         after = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
@@ -165,7 +175,11 @@ def main(args, cli_ctx) -> int:
                             f"reward_after_sampled_{key}": after["sampled"][key]} if "sampled" in before else {})})
         # OUT/model and then OUT/rft.json, each written atomically; OUT itself is not replaced,
         # since the MoE stage writes its folders (OUT/moe-e<E>k<K>/) beside them.
+        if settings.lora is not None:
+            lora.merge(model)
         save(model, processor, Path(args.out) / "model")
+        if resume is not None:
+            resume.done()
         timer.mark("save")
         result["seconds"] = timer.as_dict()
         result["cpu_seconds"] = timer.cpu_dict()
