@@ -48,6 +48,21 @@ def test_top_k_above_experts_is_rejected(cfg):
         C.validate(bad)
 
 
+@pytest.mark.parametrize("group, job, problem", [
+    ("evaluate", {"gpu": 2, "launcher": "workflow/accelerate/ddp.yaml"}, "only the training stages"),
+    ("sft", {"gpu": 4}, "needs a launcher"),
+])
+def test_several_gpus_only_for_training_stages_with_a_launcher(cfg, group, job, problem):
+    bad = copy.deepcopy(cfg)
+    bad["profiles"]["paper"]["resources"][group] = job
+    with pytest.raises(C.ConfigError, match=problem) as err:
+        C.validate(bad)
+    assert f"profiles.paper.resources.{group}" in str(err.value)
+    bad["profiles"]["paper"]["resources"]["sft"] = {"gpu": 8, "launcher": "workflow/accelerate/zero2.yaml"}
+    bad["profiles"]["paper"]["resources"].pop("evaluate")
+    C.validate(bad)
+
+
 def test_recipes_share_prefixes(cfg):
     recipes = C.all_recipes(cfg)
     assert len(recipes) == len(set(recipes)) == 22

@@ -169,6 +169,38 @@ def test_slurm_dry_run_asks_gpus_for_the_gpu_rules_only(tmp_path):
         assert res_["mem_mb"] == str(want.mem_mb) and res_["runtime"] == str(want.runtime), job
 
 
+def test_a_multi_gpu_stage_launches_one_process_per_gpu(tmp_path):
+    """sft asking for 4 GPUs with the ZeRO-2 launcher: its job runs ``accelerate launch`` with that
+    config and 4 processes; the other stages run plain ``python -m socialnav_moe``; the
+    command's prefix (variables, then ``exec``) runs in bash. Both accelerate config files load."""
+    import subprocess
+
+    import yaml
+    from accelerate.commands.config.config_args import load_config_from_file
+
+    _paper_tree(tmp_path)
+    cfg = yaml.safe_load((tmp_path / "config.yaml").read_text())
+    cfg["profiles"]["paper"]["resources"]["sft"].update(gpu=4, launcher="workflow/accelerate/zero2.yaml")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    res = snakemake("-n", "-p", "--config", "profile=paper", "--", "reports/all", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    jobs = [j for j in _jobs(res.stdout) if j["shell"]]
+    sft = [j for j in jobs if j["rule"] == "sft"]
+    launch = (" -m accelerate.commands.launch --config_file workflow/accelerate/zero2.yaml"
+              " --num_processes 4 --num_machines 1 -m socialnav_moe sft ")
+    assert sft and all(launch in j["shell"] for j in sft), sft[0]["shell"][:300]
+    others = [j for j in jobs if j["rule"] in ("align", "rft", "moeft", "evaluate_moe")]
+    assert others and all(" -m socialnav_moe " in j["shell"] and "accelerate" not in j["shell"]
+                          for j in others)
+    prefix = sft[0]["shell"].split(":", 1)[1].split(" exec ", 1)[0]
+    out = subprocess.run(["bash", "-c", f"{prefix} exec env"], capture_output=True, text=True)
+    assert out.returncode == 0 and "OMP_NUM_THREADS=" in out.stdout
+    for name, kind in (("ddp", "MULTI_GPU"), ("zero2", "DEEPSPEED")):
+        loaded = load_config_from_file(str(ROOT / "workflow" / "accelerate" / f"{name}.yaml"))
+        assert loaded.distributed_type.value == kind
+    assert loaded.deepspeed_config["zero_stage"] == 2
+
+
 def test_the_workflow_lints_clean():
     res = snakemake("--lint", "--config", "profile=paper")
     assert res.returncode == 0 and "Lints for" not in res.stdout + res.stderr, res.stdout[-3000:]

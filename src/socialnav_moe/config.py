@@ -33,6 +33,10 @@ def schema() -> dict:
     return yaml.safe_load(text)
 
 
+# The stages that may run as one process per GPU (``accelerate launch``): TRL trainers.
+MULTI_GPU_GROUPS = ("align", "sft", "rft", "moeft")
+
+
 def validate(cfg: dict, file: str | Path = "config.yaml") -> dict:
     """Validate ``cfg`` against the schema; raise one ConfigError naming the first bad key."""
     import jsonschema
@@ -48,6 +52,15 @@ def validate(cfg: dict, file: str | Path = "config.yaml") -> dict:
             if moe["top_k"] > moe["experts"]:
                 raise ConfigError(file, f"top_k {moe['top_k']} > experts {moe['experts']}",
                                   record=f"ablations.{table}.{i}.moe")
+    for name, profile in cfg["profiles"].items():
+        for group, job in (profile.get("resources") or {}).items():
+            where = f"profiles.{name}.resources.{group}"
+            if job.get("gpu", 0) > 1 and group not in MULTI_GPU_GROUPS:
+                raise ConfigError(file, f"gpu {job['gpu']}: only the training stages "
+                                  f"({', '.join(MULTI_GPU_GROUPS)}) run on several GPUs", record=where)
+            if job.get("gpu", 0) > 1 and not job.get("launcher"):
+                raise ConfigError(file, f"gpu {job['gpu']} needs a launcher (an accelerate config "
+                                  "file, e.g. workflow/accelerate/zero2.yaml)", record=where)
     return cfg
 
 

@@ -117,6 +117,9 @@ $defs:
             mem_mb: {type: integer, minimum: 1}
             runtime: {type: integer, minimum: 1}      # minutes
             cpus_per_gpu: {type: integer, minimum: 1}
+            # gpu > 1 (training stages): the accelerate config file of the launch, one process
+            # per GPU (workflow/accelerate/ddp.yaml or zero2.yaml)
+            launcher: {type: string, minLength: 1}
       data: {$ref: "#/$defs/data"}
       model: {$ref: "#/$defs/model"}
       pretrain_vision: {$ref: "#/$defs/pretrain_vision"}

@@ -21,11 +21,24 @@ import time
 
 
 def accelerator() -> str:
-    """``"cuda"`` where a CUDA GPU is visible, else ``"cpu"``: where a stage puts its models
-    (the policy before RFT's own evaluation and DPO's sampling, the scorers)."""
+    """``"cuda:<local rank>"`` where a CUDA GPU is visible, else ``"cpu"``: where a stage puts
+    its models (the policy before RFT's own evaluation and DPO's sampling, the scorers). Under a
+    distributed launcher each process takes the GPU of its ``LOCAL_RANK``."""
     import torch
 
-    return "cuda" if torch.cuda.is_available() else "cpu"
+    return f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu"
+
+
+def world_size() -> int:
+    """The number of processes of a distributed launch (``torchrun`` / ``accelerate launch``
+    set ``WORLD_SIZE``); 1 otherwise."""
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
+def is_main_process() -> bool:
+    """True in a single process and in rank 0 of a distributed launch: the one process that
+    saves models, writes result files and logs to MLflow."""
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def quiet() -> None:

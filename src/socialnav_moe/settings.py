@@ -267,6 +267,7 @@ class JobResources:
     mem_mb: int | None = None
     runtime: int | None = None
     cpus_per_gpu: int | None = None
+    launcher: str | None = None         # gpu > 1: the accelerate config file (one process per GPU)
 
     def resources(self) -> dict[str, int]:
         """The Snakemake ``resources`` of a job: those set, a GPU only where one is asked for."""

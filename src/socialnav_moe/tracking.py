@@ -122,11 +122,30 @@ def _flatten(d: Mapping, prefix: str = "") -> dict[str, object]:
     return out
 
 
+class NoRun:
+    """What :func:`run` yields in the ranks other than 0 of a distributed launch: the logging
+    calls of the ``mlflow`` module a stage makes, doing nothing (one run per job, from rank 0)."""
+
+    def active_run(self):
+        return None
+
+    def log_metrics(self, *a, **kw):
+        pass
+
+    log_metric = log_params = log_param = set_tags = set_tag = log_dict = log_text = log_metrics
+
+
 @contextlib.contextmanager
 def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | None = None,
         seed: int | None = None) -> Iterator[object]:
     """An MLflow run for one job; yields the ``mlflow`` module for ``log_metric`` etc. A job
-    that raises leaves its run FAILED (MLflow's ``start_run`` context), never RUNNING."""
+    that raises leaves its run FAILED (MLflow's ``start_run`` context), never RUNNING. In a
+    distributed launch only rank 0 opens the run; the other ranks get a :class:`NoRun`."""
+    from socialnav_moe.proc import is_main_process
+
+    if not is_main_process():
+        yield NoRun()
+        return
     mlflow = _connect()
     tags = {"rule": rule, "profile": profile, "git_commit": git_commit()}
     if recipe is not None:

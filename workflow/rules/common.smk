@@ -4,40 +4,55 @@
 import json
 from pathlib import Path
 
+from socialnav_moe.settings import JOB_GROUPS
+
 # The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
 STORE = "results/mlflow.db"
 
 
 def _python():
-    """The interpreter that runs each stage. With ``--software-deployment-method conda`` (the
-    SLURM profile) each rule's job runs in its environment (``envs/socialnav.yaml``): its
-    ``python``, with the checkout's ``src`` on the path (the package itself is not pip-installed
-    there). Otherwise the interpreter of the environment that runs Snakemake (make installs the
-    package there), spelled one way: `snakemake` (python3 shebang) and `python -m snakemake`
-    must give the same shell commands, or Snakemake sees changed code and reruns everything."""
+    """``(variables, interpreter)`` of each stage. With ``--software-deployment-method conda``
+    each rule's job runs in its environment (``envs/socialnav.yaml``): its ``python``, with the
+    checkout's ``src`` on the path (the package itself is not pip-installed there). Otherwise
+    the interpreter of the environment that runs Snakemake (make installs the package there),
+    spelled one way: `snakemake` (python3 shebang) and `python -m snakemake` must give the same
+    shell commands, or Snakemake sees changed code and reruns everything."""
     from snakemake.settings.types import DeploymentMethod
 
     if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method:
-        return f"PYTHONPATH={Path(workflow.basedir) / 'src'} python"
+        return f"PYTHONPATH={Path(workflow.basedir) / 'src'} ", "python"
     env_python = Path(sys.prefix) / "bin" / "python"
-    return str(env_python) if env_python.exists() else sys.executable
+    return "", str(env_python) if env_python.exists() else sys.executable
 
 
-PY = f"{_python()} -m socialnav_moe"
+ENV_VARS, PYTHON = _python()
 
 # The conda environment of every rule that runs a stage (used with --software-deployment-method
 # conda; a local run uses the environment Snakemake runs in). Relative to the rule files.
 ENV = "../../envs/socialnav.yaml"
 
 
-def cli(stage):
-    """The shell prefix of one stage: its subcommand with the workflow's config and profile.
+def launcher(group):
+    """How a job of ``group`` starts the package: ``python -m socialnav_moe``, or, for a
+    training stage asking for several GPUs, ``accelerate launch`` with the job's accelerate
+    config file and one process per GPU (``profiles.<p>.resources.<group>: {gpu, launcher}``)."""
+    job = settings(PROFILE).job(group) if group in JOB_GROUPS else None
+    if job is not None and job.gpu > 1:
+        return (f"{PYTHON} -m accelerate.commands.launch --config_file {job.launcher}"
+                f" --num_processes {job.gpu} --num_machines 1 -m socialnav_moe")
+    return f"{PYTHON} -m socialnav_moe"
 
-    ``exec``: the job's shell becomes the stage's Python process, so that a job killed from
-    outside (Snakemake's own cancel, a cluster's time limit, a user's ``kill``) cannot leave an
-    orphan Python process that writes its output after Snakemake has marked the job failed."""
-    return (f"OMP_NUM_THREADS={{threads}} exec {PY} {stage} --config {CONFIGFILE}"
-            " --profile {wildcards.profile}")
+
+def cli(stage, group=None):
+    """The shell prefix of one stage: its subcommand with the workflow's config and profile,
+    started by :func:`launcher` (``group``: the job group, default the stage's name).
+
+    ``exec``: the job's shell becomes the stage's process, so that a job killed from outside
+    (Snakemake's own cancel, a cluster's time limit, a user's ``kill``) cannot leave an orphan
+    Python process that writes its output after Snakemake has marked the job failed. Variables
+    come before ``exec`` (``exec VAR=x cmd`` would look for a program named ``VAR=x``)."""
+    return (f"{ENV_VARS}OMP_NUM_THREADS={{threads}} exec {launcher(group or stage)} {stage}"
+            f" --config {CONFIGFILE} --profile {{wildcards.profile}}")
 
 
 def settings(profile):

@@ -26,10 +26,14 @@ class CheckpointError(RuntimeError):
 
 
 def save(model, processor_or_tokenizer, path) -> Path:
-    """Write ``model`` (+ its processor/tokenizer, may be None) to the directory ``path`` atomically."""
+    """Write ``model`` (+ its processor/tokenizer, may be None) to the directory ``path``
+    atomically; in a distributed launch only rank 0 writes (every rank holds the same weights)."""
     from socialnav_moe.io import atomic_path
+    from socialnav_moe.proc import is_main_process
 
     path = Path(path)
+    if not is_main_process():
+        return path
     with atomic_path(path, is_dir=True) as tmp:
         model.save_pretrained(tmp, save_original_format=False)
         if processor_or_tokenizer is not None:

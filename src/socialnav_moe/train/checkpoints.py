@@ -79,9 +79,16 @@ class Resume:
 
     @classmethod
     def prepare(cls, out, params: dict, inputs: list) -> "Resume":
-        """The folder for ``out``, emptied unless it belongs to this very run (same fingerprint)."""
+        """The folder for ``out``, emptied unless it belongs to this very run (same fingerprint).
+        In a distributed launch rank 0 prepares it; the others only make sure it exists (the
+        trainer's start-up joins all ranks before any of them looks for a checkpoint)."""
+        from socialnav_moe.proc import is_main_process
+
         folder, key = resume_dir(out), fingerprint(params, inputs)
         stamp = folder / FINGERPRINT
+        if not is_main_process():
+            folder.mkdir(parents=True, exist_ok=True)
+            return cls(folder, key)
         if folder.exists():
             try:
                 same = json.loads(stamp.read_text(encoding="utf-8")).get("key") == key
@@ -101,8 +108,11 @@ class Resume:
         return max(done, key=lambda p: int(p.name.split("-")[-1])) if done else None
 
     def done(self) -> None:
-        """Remove the folder (the stage's output is saved)."""
-        shutil.rmtree(self.folder, ignore_errors=True)
+        """Remove the folder (the stage's output is saved; rank 0 of a distributed launch)."""
+        from socialnav_moe.proc import is_main_process
+
+        if is_main_process():
+            shutil.rmtree(self.folder, ignore_errors=True)
 
 
 class StrictCheckpointMixin:

@@ -71,6 +71,11 @@ def metric_logger(ml=None, flush_every: int = 100, progress=sys.stderr):
     """
     from transformers import TrainerCallback
 
+    from socialnav_moe.proc import is_main_process
+
+    if not is_main_process():  # one progress line per step, from rank 0
+        progress = None
+
     class MetricLogger(TrainerCallback):
         KEYS = LOGGED_KEYS
 
@@ -104,12 +109,12 @@ def metric_logger(ml=None, flush_every: int = 100, progress=sys.stderr):
             self.flush()
 
         def flush(self):
-            if self.ml is None or not self.pending:
+            run = self.ml.active_run() if self.ml is not None and self.pending else None
+            if run is None:  # no store, nothing pending, or a rank other than 0 (NoRun)
                 self.pending = []
                 return
             from mlflow.entities import Metric
 
-            run = self.ml.active_run()
             metrics = [Metric(k, v, ts, s) for k, v, ts, s in self.pending]
             client = self.ml.tracking.MlflowClient()
             for i in range(0, len(metrics), 1000):

@@ -118,7 +118,9 @@ def trainer_class():
                     self.lengths, self.args.data_seed)
 
             def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
-                if model.device.type == "cpu":
+                # our loss on one CPU process; TRL's through the (DDP / DeepSpeed) wrapper
+                # otherwise, whose forward the gradient synchronisation needs
+                if self.accelerator.num_processes == 1 and model.device.type == "cpu":
                     result = plain_causal_lm_loss(self, model, inputs, return_outputs)
                 else:
                     result = super().compute_loss(model, inputs, return_outputs=return_outputs,

@@ -62,7 +62,7 @@ import sys
 from pathlib import Path
 
 from socialnav_moe.data.records import load_split
-from socialnav_moe.proc import PhaseTimer, accelerator
+from socialnav_moe.proc import PhaseTimer, accelerator, is_main_process
 from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
@@ -186,8 +186,9 @@ def main(args, cli_ctx) -> int:
         if out["steps"]:
             result["seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["times"].items()}
             result["cpu_seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["cpu"].items()}
-        with atomic_path(Path(args.out) / "rft.json") as tmp:
-            Path(tmp).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        if is_main_process():
+            with atomic_path(Path(args.out) / "rft.json") as tmp:
+                Path(tmp).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         times = timer.report("rft", ml)
     b, a = before["greedy"][key], after["greedy"][key]
     print(f"rft {slug}: {len(rows)} prompts, {out['steps']} steps; {len(eval_rows)} held-out prompts,"
