@@ -101,3 +101,52 @@ def test_the_smoke_model_answers_as_its_evaluation_did(smoke_table1):
                 question=questions[action], earlier_questions=tuple(questions[:action]))
     assert [t["answer"] for t in d.turns] == [t["answer"] for t in row["turns"][:action + 1]]
     assert d.answer == row["prediction"]
+
+
+def test_http_endpoint_answers_as_the_api_and_refuses_bad_requests(model_dir, frame):
+    """``serve``: POST /act gives the decision ``Navigator.act`` gives; a bad request is one 400
+    line and the server goes on; /health says which model."""
+    import base64
+    import threading
+    import urllib.error
+    import urllib.request
+
+    from socialnav_moe.evaluate import serve
+
+    server = serve.make_server(str(model_dir), port=0)
+    server.RequestHandlerClass.log_message = lambda *a: None
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{server.server_address[1]}"
+
+    def post(payload, raw=None):
+        req = urllib.request.Request(f"{url}/act", data=raw or json.dumps(payload).encode(),
+                                     headers={"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=120) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read())
+
+    try:
+        image = base64.b64encode(frame.read_bytes()).decode()
+        history = [{"question": N.EARLIER_QUESTIONS[0], "answer": "A person ahead."}]
+        code, got = post({"image": image, "history": history})
+        want = N.Navigator.from_pretrained(model_dir).act(frame, history=history)
+        assert code == 200 and got["answer"] == want.answer
+        assert (got["direction"], got["speed"]) == (want.direction, want.speed)
+        assert [t["question"] for t in got["turns"]] == [N.EARLIER_QUESTIONS[0], N.ACTION_QUESTION]
+        for bad, problem in [({"image": "not base64!"}, "image: not base64"),
+                             ({"image": base64.b64encode(b"GIF89a junk").decode()}, "image: "),
+                             ({"image": image, "history": [{"question": 1}]}, "history:turn 1"),
+                             ({"picture": image}, "expected {")]:
+            code, reply = post(bad)
+            assert code == 400 and problem in reply["error"], reply
+        code, reply = post(None, raw=b"\xff\xfe not json")
+        assert code == 400 and "not JSON" in reply["error"]
+        with urllib.request.urlopen(f"{url}/health", timeout=10) as r:
+            assert json.loads(r.read()) == {"status": "ok", "model": str(model_dir)}
+        assert post({"image": image})[0] == 200          # still serving after the bad ones
+    finally:
+        server.shutdown()
+        server.server_close()

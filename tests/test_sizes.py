@@ -80,6 +80,29 @@ def test_final_recipe_is_the_papers_size_and_the_stages_train_what_they_should(c
                                                         ("stablelm", "siglip")}
 
 
+def test_gpu_hours_follow_the_paper_settings_and_the_stated_assumptions(capsys, tmp_path):
+    """The estimate of the final recipe's GPU time per stage, recomputed by hand from the paper's
+    settings: LLaVA-558K once, 530 SFT/MoEFT samples for 20 epochs, 3 RFT epochs of 8 samples
+    a prompt, and the assumptions printed beside it."""
+    out = tmp_path / "sizes.json"
+    assert cli.main(["sizes", "--config", CONFIG, "--profile", "paper", "--out", str(out)]) == 0
+    assert "GPU hours on one H100 SXM (estimate" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    a, final = report["assumed"], report["architectures"][0]
+    tower = siglip_formula()
+    lm = final["params_active"] - tower
+    assert final["tower_params"] == tower and final["image_tokens"] == 27 * 27
+    speed = a["peak_flops"] * a["mfu"]
+    align = 558_128 * (8 * lm * (729 + 64) + 2 * tower * 729) / speed       # checkpointed: 8
+    sft = 530 * 20 * (8 * lm * (729 + 512) + 2 * tower * 729) / speed
+    decode = 530 * 3 * 128 * (lm + tower) * 4 / a["bandwidth_bytes_s"]
+    rft = 530 * 3 * 8 * (8 * lm * (729 + 512) + 2 * tower * 729) / speed + decode
+    hours = final["gpu_hours_estimate"]
+    assert hours == pytest.approx({"align": align / 3600, "sft": sft / 3600, "moeft": sft / 3600,
+                                   "rft": rft / 3600}, abs=0.006)
+    assert 1 < hours["align"] < 24 and hours["sft"] < hours["align"]
+
+
 def test_a_local_checkpoint_folder_is_read_before_the_transcription(tmp_path):
     from transformers import PhiConfig
 

@@ -211,6 +211,15 @@ def _act(p):
     p.add_argument("--json", action="store_true", help="print the decision as JSON")
 
 
+@command("serve", "socialnav_moe.evaluate.serve:main",
+         "a trained model behind HTTP: POST /act {image: base64, history?, question?} -> the decision",
+         config=None)
+def _serve(p):
+    p.add_argument("--model", required=True, help="a model folder of any stage")
+    p.add_argument("--host", default="127.0.0.1", help="the address to bind (default: this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+
+
 @command("quick-eval", "socialnav_moe.evaluate.quick:main",
          "quick action accuracy of a model on a split (greedy action answers, parsed)", config="optional")
 def _quick_eval(p):

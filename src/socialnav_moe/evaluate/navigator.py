@@ -62,18 +62,23 @@ def as_rgb(image):
     return imaging.to_rgb(image)
 
 
+def check_history(turns, where: str | Path) -> list[dict]:
+    """``turns`` if it is a list of ``{"question": str, "answer": str}``, else an
+    :class:`InputError` naming ``where`` and the turn."""
+    if not isinstance(turns, list):
+        raise InputError(where, "a history must be a JSON array of {question, answer} turns")
+    for i, t in enumerate(turns, start=1):
+        if not (isinstance(t, dict) and isinstance(t.get("question"), str)
+                and isinstance(t.get("answer"), str)):
+            raise InputError(where, "expected {\"question\": str, \"answer\": str}", record=f"turn {i}")
+    return turns
+
+
 def read_history(path: str | Path) -> list[dict]:
     """A history file: a JSON array of ``{"question": str, "answer": str}``."""
     from socialnav_moe.io import read_json
 
-    turns = read_json(path)
-    if not isinstance(turns, list):
-        raise InputError(path, "a history must be a JSON array of {question, answer} turns")
-    for i, t in enumerate(turns, start=1):
-        if not (isinstance(t, dict) and isinstance(t.get("question"), str)
-                and isinstance(t.get("answer"), str)):
-            raise InputError(path, "expected {\"question\": str, \"answer\": str}", record=f"turn {i}")
-    return turns
+    return check_history(read_json(path), path)
 
 
 class Navigator:

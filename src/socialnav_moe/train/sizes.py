@@ -13,6 +13,15 @@ The memory per stage is an **estimate** of the model state alone, under today's 
 trainable parameter for its gradient and AdamW's two moments, and for RFT a frozen reference
 copy of the policy (4 bytes a parameter; GRPO/GSPO's KL and DPO need it). Activations, the KV
 cache of RFT's generation and the CUDA context come on top and are not counted.
+
+The GPU time per stage is an **estimate** too (:func:`gpu_hours`), from the paper's settings
+(Sec. IV-A: LLaVA-558K for one epoch, 265 training images twice (augmented) for 20 SFT and
+20 MoEFT epochs, 3 RFT epochs with groups of 8) and the assumptions of :data:`ASSUMED`: a
+training token costs 6 FLOPs per language-model and projector parameter it passes (8 with
+gradient checkpointing: one more forward) and 2 per tower parameter (a frozen tower only runs
+forward), at a share ``mfu`` of the card's bf16 peak; RFT also decodes its G samples per prompt,
+one step per token, each step reading every weight once (4 bytes a parameter) at the card's
+memory bandwidth.
 """
 
 from __future__ import annotations
@@ -29,6 +38,12 @@ from socialnav_moe.errors import InputError
 BYTES_WEIGHT, BYTES_GRAD, BYTES_ADAM = 4, 4, 8
 GB = 1e9
 PAPER_TOTAL_B = 5.74      # Table I: SocialNav-MoE (Phi-2, SigLIP, 4 experts, top-1)
+
+# What the time estimate assumes (none of it measured): one H100 SXM (bf16 dense peak, memory
+# bandwidth), the share of the peak a training step reaches, and the text tokens of a sample.
+ASSUMED = {"gpu": "H100 SXM", "peak_flops": 989e12, "bandwidth_bytes_s": 3.35e12, "mfu": 0.4,
+           "caption_tokens": 64, "dialogue_tokens": 512, "completion_tokens": 128,
+           "llava_558k_samples": 558_128, "snei_train_images": 265}
 
 
 @dataclass(frozen=True)
@@ -90,6 +105,37 @@ def memory_gb(total: int, trainable: int, reference: bool = False) -> float:
     return (state + (total * BYTES_WEIGHT if reference else 0)) / GB
 
 
+def image_tokens(vision_cfg) -> int:
+    """Patch tokens a LLaVA-style VLM feeds the language model per image (CLIP's CLS dropped)."""
+    return (vision_cfg.image_size // vision_cfg.patch_size) ** 2
+
+
+def gpu_hours(lm_params: int, tower_params: int, n_image: int, stages, a: dict = ASSUMED) -> dict:
+    """Estimated GPU hours per stage on one card of ``a`` (module docstring). ``stages``: the
+    paper profile's typed settings of align, sft, rft, moeft (epochs, gradient checkpointing,
+    group size); ``lm_params``: the active language-model and projector parameters."""
+    def train_flops(tokens: float, image: float, checkpointing: bool) -> float:
+        return (8 if checkpointing else 6) * lm_params * tokens + 2 * tower_params * image
+
+    speed = a["peak_flops"] * a["mfu"]
+    sft_samples = 2 * a["snei_train_images"]
+    out = {}
+    for name, samples, text in (("align", a["llava_558k_samples"], a["caption_tokens"]),
+                                ("sft", sft_samples, a["dialogue_tokens"]),
+                                ("moeft", sft_samples, a["dialogue_tokens"])):
+        st = stages[name]
+        n = samples * st.epochs
+        out[name] = train_flops(n * (n_image + text), n * n_image, st.gradient_checkpointing) / speed
+    rft = stages["rft"]
+    prompts = sft_samples * rft.epochs
+    completions = prompts * rft.num_generations
+    update = train_flops(completions * (n_image + a["dialogue_tokens"]), completions * n_image,
+                         rft.gradient_checkpointing) / speed
+    step = (lm_params + tower_params) * BYTES_WEIGHT / a["bandwidth_bytes_s"]
+    out["rft"] = update + prompts * a["completion_tokens"] * step   # G samples decoded together
+    return {k: round(v / 3600, 2) for k, v in out.items()}
+
+
 def architectures(cfg: dict) -> list[Arch]:
     """Every distinct architecture of the config's recipes, the final recipe's first."""
     recipes = [C.final_recipe(cfg), *C.all_recipes(cfg)]
@@ -119,9 +165,11 @@ def sizes(arch: Arch, checkpoints: dict) -> dict:
               "sft": memory_gb(total, trainable["sft"]),
               "rft": memory_gb(total, trainable["rft"], reference=True),
               "moeft": memory_gb(counts["total"], trainable["moeft"])}
+    tower = sum(p.numel() for p in dense.model.vision_tower.parameters())
     return {**arch.__dict__, "params_dense": total, "params_total": counts["total"],
             "params_active": counts["active"], "trainable": trainable,
-            "memory_gb_estimate": {k: round(v, 1) for k, v in memory.items()}}
+            "memory_gb_estimate": {k: round(v, 1) for k, v in memory.items()},
+            "image_tokens": image_tokens(vision), "tower_params": tower}
 
 
 def main(args, ctx) -> int:
@@ -141,9 +189,17 @@ def main(args, ctx) -> int:
     final = rows[0]
     print(f"final recipe: {final['params_total'] / 1e9:.2f} B parameters (the paper: "
           f"{PAPER_TOTAL_B} B; SigLIP's pooling head, which LLaVA drops, is most of the gap)")
+    st = ctx.settings
+    hours = gpu_hours(final["params_active"] - final["tower_params"], final["tower_params"],
+                      final["image_tokens"], {"align": st.align, "sft": st.sft, "rft": st.rft,
+                                              "moeft": st.moeft})
+    final["gpu_hours_estimate"] = hours
+    print(f"final recipe, GPU hours on one {ASSUMED['gpu']} (estimate: {ASSUMED['mfu']:.0%} of the "
+          f"bf16 peak, {final['image_tokens']} image tokens, {ASSUMED['dialogue_tokens']} text tokens a "
+          f"dialogue): " + ", ".join(f"{k} {v:.2f}" for k, v in hours.items()))
     if args.out:
         from socialnav_moe.io import write_json
         write_json(args.out, {"profile": ctx.profile, "paper_total_b": PAPER_TOTAL_B,
-                              "architectures": rows})
+                              "assumed": ASSUMED, "architectures": rows})
     return 0
 
