@@ -56,9 +56,10 @@ profiles:
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
-    # 2,400 steps: at 800 the tower's linear probe got 0.230 on the test actions, at 2,400 0.475
-    # (docs/experiments.md, section 7)
-    pretrain_vision: {steps: 2400, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    # 4,800 steps: the tower's linear probe on the test actions got 0.230 at 800 steps, 0.475 at
+    # 2,400 and 0.520 at 4,800; SFT then gets 0.41 action accuracy, not 0.36 (seed 0;
+    # docs/experiments.md, sections 7 and 8)
+    pretrain_vision: {steps: 4800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
       # the LMs' own pretraining (text only): the dialogues of 10,000 corpus scenes, once per SLM
       pretrain_lm: {epochs: 1, lr: 3.0e-3, batch_size: 32, max_samples: 10000}
@@ -68,8 +69,10 @@ profiles:
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
       # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
+      # temperature 1.5: 0.81 of the groups of 8 samples differ in their hard reward, 0.41 at 1.0
+      # (docs/experiments.md, section 8)
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
-            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.0,
+            epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.5,
             max_completion_length: 16, max_prompts: null, eval_prompts: 100, eval_samples: 4,
             dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch; answers <= 13 tokens
     # The SSR reward scores at MiniLM's layer 4, the evaluation's BERTScore at its last layer (6):
