@@ -29,12 +29,6 @@ def accelerator() -> str:
     return f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu"
 
 
-def world_size() -> int:
-    """The number of processes of a distributed launch (``torchrun`` / ``accelerate launch``
-    set ``WORLD_SIZE``); 1 otherwise."""
-    return int(os.environ.get("WORLD_SIZE", "1"))
-
-
 def is_main_process() -> bool:
     """True in a single process and in rank 0 of a distributed launch: the one process that
     saves models, writes result files and logs to MLflow."""

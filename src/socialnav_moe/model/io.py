@@ -9,7 +9,8 @@ silently re-initialises modules it does not know, such as our MoE blocks): it re
 ``LlavaForConditionalGeneration`` from ``config.json`` without weight init, re-creates the MoE
 blocks from ``config.socialnav_moe``, reads every safetensors file, and raises
 :class:`CheckpointError` naming any missing, unexpected or wrongly-shaped tensor. The only keys
-allowed to be absent are tied duplicates (a parameter that shares its storage with a loaded one, e.g. a tied ``lm_head.weight``).
+allowed to be absent are tied duplicates (a parameter that shares its storage with a loaded
+one, e.g. a tied ``lm_head.weight``).
 """
 
 from __future__ import annotations

@@ -51,8 +51,8 @@ def _file_stats(path: Path) -> list:
         return [[path.name, st.st_size, st.st_mtime_ns]]
     if not path.is_dir():
         return []
-    return [[str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns]
-            for p in sorted(path.rglob("*")) if p.is_file()]
+    stats = ((p, p.stat()) for p in sorted(path.rglob("*")) if p.is_file())
+    return [[str(p.relative_to(path)), st.st_size, st.st_mtime_ns] for p, st in stats]
 
 
 def fingerprint(params: dict, inputs: list) -> str:
