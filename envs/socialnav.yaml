@@ -30,5 +30,6 @@ dependencies:
       - jsonschema==4.26.0
       - openai==3.68.0
       - pytest==9.2.0
+      - pytest-xdist==3.8.0
       - hypothesis==6.173.3
       - ruff==0.17.7

@@ -123,14 +123,28 @@ def run_snakemake(*args, cwd, timeout=900):
 
 
 @pytest.fixture(scope="session")
-def smoke_table1(tmp_path_factory):
+def smoke_table1(tmp_path_factory, worker_id):
     """A tmp copy of the workflow with the smoke profile's Table I and dataset report built
-    (every stage of the final recipe): ``(tree, completed process)``. Built once per session;
-    the tests that use it leave its config and outputs as they found them."""
+    (every stage of the final recipe): ``(tree, completed process)``. Built once per session,
+    under a file lock when pytest-xdist runs several workers (the first worker that asks builds
+    it, the others wait and read it); the tests that use it leave its config and outputs as
+    they found them (a test that edits it works on a copy)."""
+    import pickle
+    import shutil
+
+    from filelock import FileLock
 
     root = Path(__file__).resolve().parents[1]
-    tree = tmp_path_factory.mktemp("smoke-table1")
-    copy_workflow(root, tree)
-    res = run_snakemake("--cores", "2", "--config", "profile=smoke", "--", *SMOKE_TARGETS, cwd=tree)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return tree, res
+    shared = tmp_path_factory.getbasetemp()
+    if worker_id != "master":
+        shared = shared.parent          # the base folder every worker's own folder lies in
+    tree, done = shared / "smoke-table1", shared / "smoke-table1.done"
+    with FileLock(str(shared / "smoke-table1.lock")):
+        if not done.exists():
+            shutil.rmtree(tree, ignore_errors=True)     # what a failed build left
+            tree.mkdir()
+            copy_workflow(root, tree)
+            res = run_snakemake("--cores", "2", "--config", "profile=smoke", "--", *SMOKE_TARGETS, cwd=tree)
+            assert res.returncode == 0, res.stderr[-3000:]
+            done.write_bytes(pickle.dumps(res))
+        return tree, pickle.loads(done.read_bytes())

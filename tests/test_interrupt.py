@@ -3,7 +3,8 @@ items 1 and 2): Snakemake never takes the killed job's output as done, no orphan
 survives it, the rerun resumes the SFT from the checkpoint the killed job left (the smoke
 profile checkpoints SFT every 3 steps), and it ends with the same dataset files, the same weights
 of every stage and the same metrics as the uninterrupted run (the smoke_table1 fixture's: same
-config and seeds)."""
+config and seeds). The killed run is built before the fixture is asked for, so that under
+pytest-xdist another worker builds the fixture meanwhile."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import pytest
 from conftest import copy_workflow, run_snakemake
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CHAIN = "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft"
 FINAL = f"{CHAIN}/gspo-ssr/moe-e4k1/metrics.json"
@@ -51,11 +54,10 @@ def _files(tree: Path, pattern: str) -> dict[str, Path]:
 
 
 @pytest.mark.slow
-def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_path):
-    done, _ = smoke_table1
+def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(request, tmp_path):
     tree = tmp_path / "tree"
     tree.mkdir()
-    copy_workflow(done, tree)
+    copy_workflow(ROOT, tree)
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     cmd = [sys.executable, "-m", "snakemake", "--nolock", "--cores", "1", "--config",
            "profile=smoke", "--", FINAL]
@@ -83,6 +85,7 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(smoke_table1, tmp_p
     assert res.returncode == 0, res.stderr[-3000:]
     assert f"resuming from {CHAIN}/model.resume/checkpoint-" in (tree / CHAIN / "sft.log").read_text()
     assert not resume.exists()
+    done, _ = request.getfixturevalue("smoke_table1")   # the uninterrupted run
     # the same dataset files, byte for byte
     data, first_data = _files(tree, "data/**/*.*"), _files(done, "data/**/*.*")
     assert data.keys() == first_data.keys() and len(data) > 10

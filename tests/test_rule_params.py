@@ -107,9 +107,15 @@ def set_path(cfg: dict, path: str, value) -> None:
 
 
 @pytest.fixture(scope="module")
-def built(smoke_table1):
-    """The session's tmp copy of the workflow with the smoke Table I and dataset report built."""
-    return smoke_table1[0]
+def built(smoke_table1, tmp_path_factory):
+    """A copy of the session's smoke tree (Table I and the dataset report built, Snakemake's
+    records and the files' times kept), whose config these tests edit: other tests read the
+    session's tree meanwhile."""
+    import shutil
+
+    tree = tmp_path_factory.mktemp("rule-params") / "tree"
+    shutil.copytree(smoke_table1[0], tree, symlinks=True)
+    return tree
 
 
 @pytest.fixture
