@@ -351,6 +351,24 @@ def test_llava_format_alignment_corpus(env, tmp_path):
     assert len(npy_rows) == 5 and npy_rows[0]["images"][0].size == (32, 32)
 
 
+def test_step_one_reads_the_corpus_caption_or_its_dialogues_first_pair(env):
+    """``caption_source``: the scene caption after an alignment instruction, or the first
+    question (``<image>`` removed) and answer of the scene's dialogue, image for image."""
+    recs = [json.loads(line) for line in (env["pretrain"] / "captions.jsonl").read_text().splitlines()[:4]]
+    caps = caption_rows(env["pretrain"], max_samples=4)
+    firsts = caption_rows(env["pretrain"], max_samples=4, source="first_turn")
+    images = np.load(env["pretrain"] / "images.npy")[:4]
+    for rec, cap, first, image in zip(recs, caps, firsts, images):
+        q, a = rec["conversations"][0]["value"], rec["conversations"][1]["value"]
+        assert cap["messages"][1]["content"] == rec["caption"]
+        assert first["messages"] == [{"role": "user", "content": q.replace("<image>", "").strip()},
+                                     {"role": "assistant", "content": a}]
+        assert "<image>" in q and a != rec["caption"]
+        assert (np.asarray(first["images"][0]) == image).all()
+    with pytest.raises(ValueError, match="caption source"):
+        caption_rows(env["pretrain"], source="dialogue")
+
+
 def test_llava_558k_shaped_corpus_is_read_from_its_file_path_and_opened_lazily(tmp_path):
     """The paper profile's corpus: the path of ``blip_laion_cc_sbu_558k.json`` (a ``_meta.json``
     beside it), images under ``images/<shard>/``; rows hold paths, the dataset opens an image when

@@ -229,6 +229,7 @@ $defs:
       renormalize: {type: boolean}
       train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
       train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
+      caption_source: {enum: [caption, first_turn]}  # align, corpus folder: the scene caption, or its dialogue's first pair
       corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       checkpoint_steps: {type: [integer, "null"], minimum: 1}  # a resumable checkpoint every N steps

@@ -156,6 +156,7 @@ class StageSettings:
     renormalize: bool = False           # moeft: renormalise the top-k weights (eq. 12 as written: no)
     train_lm: bool = False              # align: also train the language model (tiny LMs)
     train_tower: bool = False           # align: also train the vision tower (tiny towers)
+    caption_source: str = "caption"     # align, corpus folder: "caption" or "first_turn" (train/rows.py)
     corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
     checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)

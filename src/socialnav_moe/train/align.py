@@ -144,7 +144,7 @@ def main(args, cli_ctx) -> int:
     set_trainable(model, stage.train_lm, stage.train_tower)
     counts = common.trainable_counts(model)
     ctx.timer.mark("start")
-    rows = caption_rows(args.corpus, stage.max_samples)
+    rows = caption_rows(args.corpus, stage.max_samples, stage.caption_source)
     ctx.timer.mark("data")
     params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "vision": args.vision, "seed": seed,
               "samples": len(rows), "threads": ctx.threads, **counts,

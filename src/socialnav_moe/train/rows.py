@@ -44,12 +44,15 @@ def dialogue_rows(records: Iterable[dict], images_dir: str | Path, turns: str = 
     return rows
 
 
-def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
+def caption_rows(corpus: str | Path, max_samples: int | None = None, source: str = "caption") -> list[dict]:
     """Step I rows: the first ``max_samples`` corpus images, instruction + caption each.
 
     ``corpus`` is a pretraining corpus folder (``captions.jsonl`` + ``images.npy``, smoke/tiny)
     or a LLaVA-format alignment set (a ``.json``/``.jsonl`` of records whose first human turn
-    holds ``<image>`` and whose gpt answer is the caption, images under ``images/``).
+    holds ``<image>`` and whose gpt answer is the caption, images under ``images/``). In a corpus
+    folder, ``source`` picks the text: ``"caption"``, the scene's caption after one of the
+    alignment instructions; ``"first_turn"``, the first question and answer of the scene's
+    dialogue (its description, as a LLaVA-format record's first pair is read).
     """
     import numpy as np
     from PIL import Image
@@ -57,18 +60,24 @@ def caption_rows(corpus: str | Path, max_samples: int | None = None) -> list[dic
     from socialnav_moe.train.instructions import caption_instruction
     from socialnav_moe.train.tokenizer_stage import corpus_captions
 
+    if source not in ("caption", "first_turn"):
+        raise ValueError(f"caption source must be 'caption' or 'first_turn', got {source!r}")
     corpus = Path(corpus)
     if (corpus / "images.npy").is_file():
-        captions = corpus_captions(corpus)
+        if source == "caption":
+            pairs = [(caption_instruction(i), c) for i, c in enumerate(corpus_captions(corpus))]
+        else:
+            pairs = [(strip_image_token(c[0]["value"]), c[1]["value"])
+                     for c in corpus_conversations(corpus)]
         images = np.load(corpus / "images.npy", mmap_mode="r")
         if images.ndim != 4 or images.shape[-1] != 3 or images.dtype != np.uint8:
             raise InputError(corpus / "images.npy", f"expected uint8 N x H x W x 3, got "
                              f"{images.dtype} {tuple(images.shape)}")
-        if len(images) != len(captions):
-            raise InputError(corpus, f"{len(images)} images but {len(captions)} captions")
-        n = len(captions) if max_samples is None else min(int(max_samples), len(captions))
-        return [{"messages": [{"role": "user", "content": caption_instruction(i)},
-                              {"role": "assistant", "content": captions[i]}],
+        if len(images) != len(pairs):
+            raise InputError(corpus, f"{len(images)} images but {len(pairs)} captions")
+        n = len(pairs) if max_samples is None else min(int(max_samples), len(pairs))
+        return [{"messages": [{"role": "user", "content": pairs[i][0]},
+                              {"role": "assistant", "content": pairs[i][1]}],
                  "images": [Image.fromarray(np.asarray(images[i]))]} for i in range(n)]
     return _llava_caption_rows(corpus, max_samples)
 
@@ -118,15 +127,15 @@ def _llava_caption_rows(corpus: Path, max_samples: int | None) -> list[dict]:
     return rows
 
 
-def corpus_dialogue_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
-    """``pretrain-lm`` rows: the five-turn dialogues of the first ``max_samples`` corpus scenes
-    (``captions.jsonl`` ``conversations``), text only (``<image>`` removed, no image)."""
+def corpus_conversations(corpus: str | Path, max_samples: int | None = None) -> list[list[dict]]:
+    """The ``conversations`` of the first ``max_samples`` corpus scenes (``captions.jsonl``),
+    each checked to alternate human/gpt turns with string values."""
     from socialnav_moe.io import read_jsonl
 
     path = Path(corpus) / "captions.jsonl"
-    rows = []
+    out = []
     for i, line in enumerate(read_jsonl(path)):
-        if max_samples is not None and len(rows) >= int(max_samples):
+        if max_samples is not None and len(out) >= int(max_samples):
             break
         rid = line.get("id", f"record {i + 1}")
         conv = line.get("conversations")
@@ -137,10 +146,17 @@ def corpus_dialogue_rows(corpus: str | Path, max_samples: int | None = None) -> 
         if not conv or len(conv) % 2 or speakers != ["human", "gpt"] * (len(conv) // 2):
             raise InputError(path, "'conversations' must alternate human/gpt turns with string values",
                              record=rid)
-        rows.append({"messages": dialogue_messages({"conversations": line["conversations"]}, "multi")[0]})
-    if not rows:
+        out.append(conv)
+    if not out:
         raise InputError(path, "no dialogues")
-    return rows
+    return out
+
+
+def corpus_dialogue_rows(corpus: str | Path, max_samples: int | None = None) -> list[dict]:
+    """``pretrain-lm`` rows: the five-turn dialogues of the first ``max_samples`` corpus scenes
+    (``captions.jsonl`` ``conversations``), text only (``<image>`` removed, no image)."""
+    return [{"messages": dialogue_messages({"conversations": conv}, "multi")[0]}
+            for conv in corpus_conversations(corpus, max_samples)]
 
 
 def row_length(row: dict) -> int:
