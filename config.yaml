@@ -61,8 +61,10 @@ profiles:
     # docs/experiments.md, sections 7 and 8)
     pretrain_vision: {steps: 4800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
-      # the LMs' own pretraining (text only): the dialogues of 10,000 corpus scenes, once per SLM
-      pretrain_lm: {epochs: 1, lr: 3.0e-3, batch_size: 32, max_samples: 10000}
+      # the LMs' own pretraining (text only): the dialogues of all 20,000 corpus scenes, twice, once
+      # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
+      # 0.935 of the 200 test dialogues, against 0.54 after one epoch of 10,000 (docs/experiments.md, section 9)
+      pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)

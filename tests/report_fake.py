@@ -151,6 +151,9 @@ def build_tree(root: Path, seeds=SEEDS) -> tuple[Path, dict]:
     tower = root / config.results_root(PROFILE) / final.vision / "pretrain_vision"
     tower.mkdir(parents=True)
     (tower / "probe.json").write_text(json.dumps({"constant_answer_accuracy": 0.2, "probe_action_accuracy": 0.35}))
+    lm = root / config.results_root(PROFILE) / final.slm / "pretrain_lm_probe.json"   # probe-lm
+    lm.parent.mkdir(parents=True, exist_ok=True)
+    lm.write_text(json.dumps({"action_accuracy": 0.55, "direction_accuracy": 0.6, "n": len(TEST)}))
     write_test_set(root)
     write_dataset_report(root / "reports" / PROFILE)
     return cfg_path, cfg

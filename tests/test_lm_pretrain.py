@@ -96,3 +96,59 @@ def test_profiles_without_pretrain_lm_refuse_it(env, tmp_path, capsys):
                    env["root"] / "tok", "--corpus", env["pretrain"], "--out", tmp_path / "x") == 2
     assert "no train.pretrain_lm" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
+
+
+# ----------------------------------------------------------------------------- probe-lm
+class ScriptedLM:
+    """A stand-in causal LM whose greedy answer to each prompt is a given text (the probe's
+    scoring is checked against answers whose actions are known)."""
+
+    def __init__(self, tokenizer, answers):
+        self.tokenizer, self.answers, self.prompts = tokenizer, list(answers), []
+
+    def generate(self, input_ids, **kw):
+        self.prompts.append(input_ids)
+        answer = self.tokenizer(self.answers[len(self.prompts) - 1], add_special_tokens=False,
+                                return_tensors="pt")["input_ids"]
+        return torch.cat([input_ids, answer], dim=1)
+
+
+def test_the_lm_probe_asks_the_action_after_the_annotated_answers(env):
+    from socialnav_moe.data import snei
+    from socialnav_moe.evaluate.lm_probe import action_prompt
+
+    rec = snei.load_dataset(env["root"] / "data" / "test.jsonl", env["root"] / "data" / "images")[0]
+    msgs = action_prompt(rec)
+    k = rec["meta"]["turn_kinds"].index("action")
+    conv = rec["conversations"]
+    assert [m["content"] for m in msgs] == [t["value"].replace("<image>\n", "") for t in conv[:2 * k + 1]]
+    assert msgs[-1]["role"] == "user" and len(msgs) == 2 * k + 1
+    assert action_prompt({**rec, "meta": {**rec["meta"], "turn_kinds": ["perception"]}}) is None
+
+
+def test_the_lm_probe_scores_the_parsed_action(env):
+    """Answers that state each dialogue's annotated action score 1; one answer for all scores
+    the share of dialogues with that action; an answer without an action scores 0."""
+    from transformers import AutoTokenizer
+
+    from socialnav_moe.data import snei
+    from socialnav_moe.evaluate.lm_probe import probe
+
+    tok = AutoTokenizer.from_pretrained(str(env["root"] / "tok"))
+    recs = snei.load_dataset(env["root"] / "data" / "test.jsonl", env["root"] / "data" / "images")
+    actions = [(r["meta"]["action"]["direction"], r["meta"]["action"]["speed"]) for r in recs]
+    right = [f"The robot should {d} at a {s} speed." for d, s in actions]
+    assert probe(ScriptedLM(tok, right), tok, recs, log=None)["action_accuracy"] == 1.0
+    share = sum(a == actions[0] for a in actions) / len(actions)
+    got = probe(ScriptedLM(tok, [right[0]] * len(recs)), tok, recs, log=None)
+    assert got["action_accuracy"] == pytest.approx(share) and got["n"] == len(recs)
+    assert probe(ScriptedLM(tok, ["I am not sure."] * len(recs)), tok, recs, log=None)["action_accuracy"] == 0.0
+
+
+def test_probe_lm_cli_writes_its_json(env, tmp_path):
+    out = tmp_path / "probe.json"
+    assert run_cli("probe-lm", "--config", CONFIG, "--profile", "smoke", "--lm", env["lms"][0],
+                   "--tokenizer", env["root"] / "tok", "--data", env["root"] / "data", "--out", out) == 0
+    got = json.loads(out.read_text())
+    assert got["n"] == len((env["root"] / "data" / "test.jsonl").read_text().splitlines())
+    assert 0.0 <= got["action_accuracy"] <= got["direction_accuracy"] <= 1.0

@@ -57,6 +57,8 @@ def test_learning_and_rft_effect_tables_follow_the_inputs(built):
     learning = {r["Model"]: r for r in csv.DictReader(open(tables / "learning.csv"))}
     assert float(learning["Constant answer (training majority)"]["action_accuracy_mean"]) == 0.2
     assert float(learning["Linear probe on the pretrained siglip tower"]["probe_action_accuracy_mean"]) == 0.35
+    lm = learning["Pretrained phi language model alone (text)"]
+    assert float(lm["truth_history_action_accuracy_mean"]) == 0.55 and lm["action_accuracy_mean"] == ""
     final = learning["SocialNav-MoE (final recipe)"]
     jitter = [0.004 * (s - 1) for s in RF.SEEDS]                 # metrics_for: 0.8 + jitter
     assert float(final["truth_history_action_accuracy_mean"]) == pytest.approx(0.8 + sum(jitter) / 3, abs=1e-3)

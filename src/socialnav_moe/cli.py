@@ -153,6 +153,16 @@ def _pretrain_lm(p):
     _max_steps_arg(p)
 
 
+@command("probe-lm", "socialnav_moe.evaluate.lm_probe:main",
+         "smoke/tiny: a pretrained language model's action answers from the annotated earlier answers (text only)")
+def _probe_lm(p):
+    p.add_argument("--lm", required=True, help="pretrain-lm output folder")
+    p.add_argument("--tokenizer", required=True, help="tokenizer folder")
+    p.add_argument("--data", required=True, help="dataset folder (<split>.jsonl, images/)")
+    p.add_argument("--split", default="test")
+    _out(p, "JSON file to write")
+
+
 @command("align", "socialnav_moe.train.align:main",
          "Step I: image-text alignment by captioning (vision frozen, projector trained)")
 def _align(p):

@@ -37,5 +37,21 @@ for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
                " --out $(dirname {output.metrics}) 2> {log}"
 
 
+rule probe_lm:
+    input:
+        lm="results/{profile}/{slm}/pretrain_lm",
+        tokenizer="results/{profile}/tokenizer",
+        data="results/{profile}/data/original",
+        store=ancient(STORE),
+    output: "results/{profile}/{slm}/pretrain_lm_probe.json",
+    params: settings=stage_params("probe-lm"),
+    log: "results/{profile}/logs/probe_lm-{slm}.log",
+    threads: job_threads("evaluate")
+    resources: **job_resources("evaluate")
+    conda: ENV
+    shell: cli("probe-lm", "evaluate") + " --lm {input.lm} --tokenizer {input.tokenizer}"
+           " --data {input.data} --out {output} 2> {log}"
+
+
 rule metrics:
     input: metrics_targets(PROFILE),

@@ -3,7 +3,8 @@
 * ``learning``: the final recipe's action accuracy after each stage, with its *own* earlier
   answers (the paper's multi-turn inference) and with the *ground-truth* ones (teacher forcing:
   what the model does with a correct description), beside the linear probe on its pretrained
-  tower's features, the constant answer and the same models fed blank images; and how often its
+  tower's features and the pretrained language model alone (text, the annotated earlier answers:
+  ``probe-lm``), the constant answer and the same models fed blank images; and how often its
   own description states the scene's open moves exactly (does it read the picture?).
 * ``rft_effect``: per RFT recipe of the config, the mean reward on held-out prompts (the test
   split's action turns) before and after RFT, under the run's own reward (DPO: SSR) and under the
@@ -72,6 +73,10 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
                          [{"action_accuracy": probe["constant_answer_accuracy"]}]))
         rows.append(_row(LEARNING, f"Linear probe on the pretrained {study.final.vision} tower",
                          [{"probe_action_accuracy": probe["probe_action_accuracy"]}]))
+    lm = inputs.optional_json(inputs.lm_probe_file(study)) if study.pretrains_lm else None
+    if lm is not None:
+        rows.append(_row(LEARNING, f"Pretrained {study.final.slm} language model alone (text)",
+                         [{"truth_history_action_accuracy": lm["action_accuracy"]}]))
     blank = [k for k in stages if "blank" in k]
     for label in [k for k in stages if k not in blank]:
         rows.append(_row(LEARNING, label, stages[label]))
@@ -81,7 +86,8 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
     caption = (f"What the models learn (profile {study.profile}, final recipe {study.final.slug}): exact-action "
                "accuracy on the test split with the model's own earlier answers (the paper's multi-turn "
                "inference) and with the annotated ones; the linear probe predicts the action from the frozen "
-               "tower's pooled features (fitted on the training images); free space stated right: the share of "
+               "tower's pooled features (fitted on the training images); the language model alone answers from the "
+               "annotated earlier answers without the image (probe-lm); free space stated right: the share of "
                "the model's own scene descriptions that name exactly the scene's open moves; mean ± 95% t-interval over "
                f"{len(study.seeds)} seed(s).")
     return _table(LEARNING, rows, caption, len(study.seeds))

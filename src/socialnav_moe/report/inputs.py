@@ -49,6 +49,7 @@ class Study:
     final: Recipe
     tables: dict[str, list[Recipe]]
     table_seeds: dict[str, tuple[int, ...]] = dataclasses.field(default_factory=dict)
+    pretrains_lm: bool = False      # smoke/tiny: the language models are pretrained here (probe-lm)
 
     @classmethod
     def of(cls, cfg: dict, profile: str) -> "Study":
@@ -56,7 +57,7 @@ class Study:
 
         ps, tables = profile_settings(cfg, profile), config.table_recipes(cfg)
         return cls(cfg, profile, ps.seeds, config.final_recipe(cfg), tables,
-                   {t: ps.seeds_for(t) for t in tables})
+                   {t: ps.seeds_for(t) for t in tables}, ps.pretrain_lm is not None)
 
     def seeds_of(self, table: str) -> tuple[int, ...]:
         """The seeds of one table's recipes."""
@@ -120,7 +121,14 @@ def required_inputs(study: Study, out: str | Path, tables: Iterable[str] | None 
                   for s in study.recipe_seeds(r) for f in (METRICS, PREDICTIONS)]
         paths.append(test_file(study.profile))
         paths += [Path(out) / f for f in (*DATASET_FIGURES, DATASET_TABLE)]
+        if study.pretrains_lm:
+            paths.append(lm_probe_file(study))
     return list(dict.fromkeys(paths))
+
+
+def lm_probe_file(study: Study) -> Path:
+    """``probe-lm``'s JSON for the final recipe's pretrained language model (smoke/tiny)."""
+    return config.results_root(study.profile) / study.final.slm / "pretrain_lm_probe.json"
 
 
 MISSING = "missing input of the report (run the stage that writes it first)"
