@@ -65,7 +65,11 @@ profiles:
       # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
       # 0.935 of the 200 test dialogues, against 0.54 after one epoch of 10,000 (docs/experiments.md, section 9)
       pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
-      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true}  # 1,250 steps: perception
+      # Step I: 1,250 steps on the corpus dialogues' first question and answer (the scene description),
+      # the tower trained too: seed-0 SFT then gets 0.445 action accuracy, not 0.315, and states the free
+      # space right in 0.40 of the scenes, not 0.275 (docs/experiments.md, section 9)
+      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
+              caption_source: first_turn}
       sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
