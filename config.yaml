@@ -70,7 +70,9 @@ profiles:
       # space right in 0.40 of the scenes, not 0.275 (docs/experiments.md, section 9)
       align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
               caption_source: first_turn}
-      sft: {epochs: 18, lr: 3.0e-3, batch_size: 16}     # 612 steps: the action turn needs them (issue 3)
+      # 9 epochs (306 steps): on the pretrained LM and the Step I above, seed-0 SFT gets 0.50 action
+      # accuracy, 0.445 after 18 epochs (612 steps) and 0.465 after 5 (docs/experiments.md, section 9)
+      sft: {epochs: 9, lr: 3.0e-3, batch_size: 16}
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
