@@ -114,16 +114,23 @@ class ScriptedLM:
 
 
 def test_the_lm_probe_asks_the_action_after_the_annotated_answers(env):
-    from socialnav_moe.data import snei
-    from socialnav_moe.evaluate.lm_probe import action_prompt
+    """Each prompt is the chat template over the dialogue up to the action question, the
+    annotated answers before it, with the generation prompt."""
+    from transformers import AutoTokenizer
 
-    rec = snei.load_dataset(env["root"] / "data" / "test.jsonl", env["root"] / "data" / "images")[0]
-    msgs = action_prompt(rec)
-    k = rec["meta"]["turn_kinds"].index("action")
-    conv = rec["conversations"]
-    assert [m["content"] for m in msgs] == [t["value"].replace("<image>\n", "") for t in conv[:2 * k + 1]]
-    assert msgs[-1]["role"] == "user" and len(msgs) == 2 * k + 1
-    assert action_prompt({**rec, "meta": {**rec["meta"], "turn_kinds": ["perception"]}}) is None
+    from socialnav_moe.data import snei
+    from socialnav_moe.evaluate.lm_probe import probe
+
+    tok = AutoTokenizer.from_pretrained(str(env["root"] / "tok"))
+    recs = snei.load_dataset(env["root"] / "data" / "test.jsonl", env["root"] / "data" / "images")
+    lm = ScriptedLM(tok, ["The robot should stop."] * len(recs))
+    probe(lm, tok, recs, log=None)
+    for rec, ids in zip(recs, lm.prompts):
+        k = rec["meta"]["turn_kinds"].index("action")
+        msgs = [{"role": "user" if t["from"] == "human" else "assistant",
+                 "content": t["value"].replace("<image>\n", "")} for t in rec["conversations"][:2 * k + 1]]
+        want = tok.apply_chat_template(msgs, add_generation_prompt=True, return_tensors="pt", return_dict=True)
+        assert ids.tolist() == want["input_ids"].tolist()
 
 
 def test_the_lm_probe_scores_the_parsed_action(env):

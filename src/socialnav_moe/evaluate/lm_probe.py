@@ -18,24 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-from socialnav_moe.data.records import strip_image_token
-
-
-def action_prompt(record: dict) -> list[dict] | None:
-    """The chat messages up to the record's action question, the annotated answers before it
-    (``<image>`` removed); None when the record has no action turn."""
-    from socialnav_moe.data import snei
-
-    kinds = record.get("meta", {}).get("turn_kinds") or []
-    if "action" not in kinds:
-        return None
-    k = kinds.index("action")
-    pairs = [(strip_image_token(q), a) for q, a in snei.pairs(record)]
-    msgs = []
-    for q, a in pairs[:k]:
-        msgs += [{"role": "user", "content": q}, {"role": "assistant", "content": a}]
-    return msgs + [{"role": "user", "content": pairs[k][0]}]
-
 
 def greedy_answer(lm, tokenizer, messages: list[dict], max_new_tokens: int = 24) -> str:
     """The LM's greedy answer to the last user turn of ``messages``."""
@@ -50,16 +32,15 @@ def greedy_answer(lm, tokenizer, messages: list[dict], max_new_tokens: int = 24)
 
 
 def probe(lm, tokenizer, records: list[dict], *, log=sys.stderr) -> dict:
-    """Action accuracy of ``lm`` from the annotated earlier answers of ``records``."""
+    """Action accuracy of ``lm`` from the annotated earlier answers of ``records`` (the prompt
+    of :func:`socialnav_moe.data.records.action_prompt`, as the evaluation's ground-truth history)."""
+    from socialnav_moe.data.records import action_prompt
     from socialnav_moe.evaluate.actions import parse_action, score
 
     predicted, truth = [], []
     for i, rec in enumerate(records):
-        messages = action_prompt(rec)
-        if messages is None:
-            continue
-        predicted.append(parse_action(greedy_answer(lm, tokenizer, messages)))
-        action = rec["meta"].get("action") or {}
+        predicted.append(parse_action(greedy_answer(lm, tokenizer, action_prompt(rec))))
+        action = (rec.get("meta") or {}).get("action") or {}
         truth.append((action.get("direction"), action.get("speed")))
         if log is not None and ((i + 1) % 50 == 0 or i + 1 == len(records)):
             print(f"probe-lm: {i + 1}/{len(records)} dialogues", file=log, flush=True)
@@ -69,26 +50,22 @@ def probe(lm, tokenizer, records: list[dict], *, log=sys.stderr) -> dict:
 
 
 def main(args, ctx) -> int:
-    import torch
     from transformers import AutoTokenizer
 
     from socialnav_moe import io, tracking
-    from socialnav_moe.data import snei
+    from socialnav_moe.data.records import load_split
     from socialnav_moe.train.lm_pretrain import load_lm
 
-    data = Path(args.data)
-    records = snei.load_dataset(data / f"{args.split}.jsonl", data / "images")
+    records = load_split(args.data, args.split, ctx.cfg)
     tokenizer = AutoTokenizer.from_pretrained(str(args.tokenizer))
     lm = load_lm(args.lm).eval()
-    torch.manual_seed(0)
     t0 = time.perf_counter()
     result = {**probe(lm, tokenizer, records), "lm": str(args.lm), "split": args.split,
               "seconds": round(time.perf_counter() - t0, 2)}
     io.write_json(args.out, result)
     with tracking.run("probe_lm", ctx.profile, params={"lm": args.lm, "split": args.split},
                       recipe=Path(args.lm).parent.name) as ml:
-        ml.log_metrics({k: float(v) for k, v in result.items()
-                        if isinstance(v, (int, float)) and v is not None})
+        ml.log_metrics({k: float(v) for k, v in result.items() if isinstance(v, (int, float))})
     print(f"probe-lm {args.lm}: action accuracy {result['action_accuracy']:.3f} from the annotated "
           f"earlier answers of {result['n']} {args.split} dialogues; wrote {args.out}", file=sys.stderr)
     return 0
