@@ -63,7 +63,7 @@ profiles:
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
       # the LMs' own pretraining (text only): the dialogues of all 20,000 corpus scenes, twice, once
       # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
-      # 0.935 of the 200 test dialogues, against 0.54 after one epoch of 10,000 (docs/experiments.md, section 9)
+      # 0.935 of the 200 test dialogues (docs/experiments.md, section 9)
       pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
       # Step I: 1,250 steps on the corpus dialogues' first question and answer (the scene description),
       # the tower trained too: seed-0 SFT then gets 0.445 action accuracy, not 0.315, and states the free
