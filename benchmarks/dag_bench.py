@@ -9,7 +9,7 @@ own ``timing <stage>: ...`` line (written by every training and evaluation stage
 gives its start-up / data / steps split; Snakemake's per-job start and end lines give the wall
 time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
 wall time in all, per rule (jobs, summed job seconds, summed start-up seconds), the foundation
-stages (tokenizer, pretrain_vision, align) vs the per-seed stages, and the no-op rerun.
+stages (built once: data, tokenizer, towers, language models, Step I) vs the per-seed stages, and the no-op rerun.
 
 ``--summarize`` runs nothing: it reads the Snakemake output of a run that stopped and of the
 ``--keep`` runs that finished it (the first one clean), adds their jobs and their ``Elapsed time``
@@ -31,7 +31,9 @@ from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FOUNDATION = {"synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "align"}
+# Built once, whatever the seeds: the data, the towers, the language models and Step I
+FOUNDATION = {"synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "pretrain_lm",
+              "probe_lm", "align", "evaluate_align"}
 STAMP = re.compile(r"^\[(\w{3} \w{3} +\d+ [\d:]+ \d{4})\]$")
 TIMING = re.compile(r"^timing (\S+): (.*)$")
 

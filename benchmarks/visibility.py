@@ -1,7 +1,7 @@
 """Visibility probe (issue 14, item 1): can a small model read the planner's facts from pixels?
 
     python benchmarks/visibility.py [--profile tiny] [--scenes 4000] [--heldout 1000]
-                                    [--size PX] [--epochs 15] [--out FILE]
+                                    [--size PX] [--epochs 15] [--tower DIR] [--out FILE]
 
 Claim under test: "a small probe trained on corpus scenes recovers, on held-out scenes, every
 fact the planner reads with at least 0.9 accuracy each". This script measures it; it changes
@@ -24,6 +24,12 @@ cross-entropies): three 3x3 conv layers (16, 32, 64 channels, batch norm, ReLU, 
 the spatial map flattened (so position is kept: side, lane, distance) into a 256-unit layer,
 Adam, a fixed number of epochs, one CPU thread, seeded (numpy and torch): the same arguments give
 the same numbers.
+
+``--tower DIR`` asks the same of a trained model: the probe is then an MLP (256 units, a head
+per fact) on the token features the VLM's projector reads from that tower (``visibility_tower``:
+a ``pretrain-vision`` tower folder, or a VLM folder such as ``.../align/model``, whose tower Step I
+may have trained). A fact the tower's features carry but the model's own description gets wrong
+(``description_facts.py``) is lost between the projector and the words, not in the tower.
 
 Output (``--out``, default ``benchmarks/results/visibility.json``): per fact the held-out
 accuracy, the majority baseline (the train set's most frequent class, scored on held-out),
@@ -91,6 +97,10 @@ def _encode(scenes: list[Scene], size: int):
 PROBE = ("CNN on raw RGB: 3x [conv3x3 (16, 32, 64 ch) + batchnorm + ReLU + maxpool2], "
          "flatten (size/8)^2 x 64, linear 256 + ReLU, one linear head per fact; summed "
          "cross-entropy, Adam lr {lr}, batch {batch}, {epochs} epochs, 1 thread, seed {seed}")
+PROBE_TOWER = ("MLP on the token features the VLM's projector reads: {tower} ({vision}, "
+               "hidden_states[{layer}], {n} values, standardised on the train scenes), linear 256 "
+               "+ ReLU, one linear head per fact; summed cross-entropy, Adam lr {{lr}}, batch "
+               "{{batch}}, {{epochs}} epochs, 1 thread, seed {{seed}}")
 
 
 def _net(size: int, n_classes: list[int]):
@@ -115,27 +125,44 @@ def _net(size: int, n_classes: list[int]):
     return Probe()
 
 
-def _inputs(x: np.ndarray):
+def _mlp(n_in: int, n_classes: list[int]):
+    """The probe of ``--tower``: the flattened token features into 256 units, a head per fact."""
+    import torch.nn as nn
+
+    class Probe(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.trunk = nn.Sequential(nn.Linear(n_in, 256), nn.ReLU())
+            self.heads = nn.ModuleList(nn.Linear(256, k) for k in n_classes)
+
+        def forward(self, x):
+            h = self.trunk(x)
+            return [head(h) for head in self.heads]
+
+    return Probe()
+
+
+def pixel_inputs(x: np.ndarray):
+    """uint8 ``N x 3 x H x W`` -> float pixels in [-0.5, 0.5] (the CNN probe's input)."""
     import torch
 
     return torch.from_numpy(x).float().div_(255.0).sub_(0.5)
 
 
-def train_probe(x: np.ndarray, y: np.ndarray, size: int, epochs: int, batch: int, lr: float,
-                seed: int):
+def train_probe(net, xt, y: np.ndarray, epochs: int, batch: int, lr: float, seed: int):
+    """Fit ``net`` (a head per fact) on inputs ``xt`` and labels ``y`` (N x F): summed
+    cross-entropies, Adam with a one-cycle schedule, seeded batches."""
     import torch
 
-    torch.manual_seed(seed)
-    net = _net(size, [len(FACTS[f][0]) for f in FACTS])
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=lr, total_steps=max(1, epochs * -(-len(x) // batch)))
+        opt, max_lr=lr, total_steps=max(1, epochs * -(-len(xt) // batch)))
     gen = torch.Generator().manual_seed(seed)
-    xt, yt = _inputs(x), torch.from_numpy(y)
+    yt = torch.from_numpy(y)
     loss_fn = torch.nn.CrossEntropyLoss()
     for _ in range(epochs):
         net.train()
-        for idx in torch.randperm(len(x), generator=gen).split(batch):
+        for idx in torch.randperm(len(xt), generator=gen).split(batch):
             if len(idx) < 2:          # batch norm needs two samples
                 continue
             out = net(xt[idx])
@@ -147,16 +174,33 @@ def train_probe(x: np.ndarray, y: np.ndarray, size: int, epochs: int, batch: int
     return net
 
 
-def predict(net, x: np.ndarray, batch: int = 256) -> np.ndarray:
+def predict(net, xt, batch: int = 256) -> np.ndarray:
     import torch
 
     net.eval()
     preds = []
     with torch.no_grad():
-        for i in range(0, len(x), batch):
-            out = net(_inputs(x[i:i + batch]))
+        for i in range(0, len(xt), batch):
+            out = net(xt[i:i + batch])
             preds.append(torch.stack([o.argmax(1) for o in out], 1).numpy())
     return np.concatenate(preds) if preds else np.zeros((0, len(FACTS)), np.int64)
+
+
+def probe_inputs(x_tr: np.ndarray, x_he: np.ndarray, size: int, tower_dir: str | None, seed: int):
+    """(net, train inputs, held-out inputs, description) for the pixels or a tower's tokens."""
+    import torch
+
+    n_classes = [len(FACTS[f][0]) for f in FACTS]
+    if tower_dir is None:
+        torch.manual_seed(seed)
+        return _net(size, n_classes), pixel_inputs(x_tr), pixel_inputs(x_he), PROBE
+    from visibility_tower import features, load, standardise
+
+    tower, vision, layer = load(tower_dir)
+    f_tr, f_he = standardise(*(features(tower, vision, layer, x) for x in (x_tr, x_he)))
+    torch.manual_seed(seed)
+    desc = PROBE_TOWER.format(tower=tower_dir, vision=vision, layer=layer, n=f_tr.shape[1])
+    return _mlp(f_tr.shape[1], n_classes), f_tr, f_he, desc
 
 
 # ----------------------------------------------------------------------------- scoring
@@ -227,6 +271,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--seed", type=int, default=0, help="probe seed (scenes: the profile's)")
+    ap.add_argument("--tower", default=None, metavar="DIR",
+                    help="probe the token features a VLM's projector reads from this tower (a "
+                         "pretrain-vision tower folder or a VLM model folder), not the pixels")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
 
@@ -240,10 +287,11 @@ def main(argv: list[str] | None = None) -> dict:
     if size % 8:
         sys.exit(f"--size must be a multiple of 8, got {size}")
     (_, x_tr, y_tr), (held, x_he, y_he) = make_split(data_seed, args.scenes, args.heldout, size)
+    net, in_tr, in_he, probe = probe_inputs(x_tr, x_he, size, args.tower, args.seed)
     t_data = time.perf_counter() - t0
-    net = train_probe(x_tr, y_tr, size, args.epochs, args.batch_size, args.lr, args.seed)
+    net = train_probe(net, in_tr, y_tr, args.epochs, args.batch_size, args.lr, args.seed)
     t_train = time.perf_counter() - t0 - t_data
-    facts = score(y_tr, y_he, predict(net, x_he), predict(net, x_tr), held)
+    facts = score(y_tr, y_he, predict(net, in_he), predict(net, in_tr), held)
     seconds = time.perf_counter() - t0
     result = {
         "profile": args.profile, "image_size": size, "data_seed": data_seed,
@@ -252,8 +300,9 @@ def main(argv: list[str] | None = None) -> dict:
                    "heldout_source": "fine-tuning stream 0, indices 0..N-1 (tiny: 0-264 train, "
                                      "265-324 test, then further scenes)"},
         "target": TARGET,
-        "probe": PROBE.format(lr=args.lr, batch=args.batch_size, epochs=args.epochs,
+        "probe": probe.format(lr=args.lr, batch=args.batch_size, epochs=args.epochs,
                               seed=args.seed),
+        "tower": args.tower,
         "facts": facts,
         "all_target_met": all(f["target_met"] for f in facts.values()),
         "all_visible": all(f["visible"] for f in facts.values()),

@@ -94,3 +94,43 @@ def test_main_writes_json(vis, facts, tmp_path):
     again = vis.main(args)                                            # deterministic
     assert {k: f["accuracy"] for k, f in again["facts"].items()} == \
         {k: f["accuracy"] for k, f in data["facts"].items()}
+
+
+def test_tower_features_are_what_the_projector_reads(stage_env):
+    """``--tower`` on a VLM folder probes the tensor LLaVA's projector is fed: projecting the
+    features gives the model's own image features."""
+    import torch
+    from transformers import LlavaForConditionalGeneration
+
+    vt = _load("visibility_tower")
+    tower, vision, layer = vt.load(stage_env["align"])
+    assert (vision, layer) == ("siglip", -1)
+    (_, x, _), _ = _load("visibility").make_split(1009, 3, 0, 32)
+    feats = vt.features(tower, vision, layer, x)
+    model = LlavaForConditionalGeneration.from_pretrained(str(stage_env["align"])).eval()
+    from socialnav_moe.train.vision.tower import normalize_images
+    with torch.no_grad():
+        own = model.model.get_image_features(
+            pixel_values=normalize_images(x.transpose(0, 2, 3, 1), "siglip"),
+            vision_feature_layer=-1, vision_feature_select_strategy="full").pooler_output
+        projected = model.model.multi_modal_projector(feats.view(3, 16, -1))
+    torch.testing.assert_close(projected, torch.stack(list(own)))
+
+
+def test_tower_probe_writes_json(vis, facts, stage_env, tmp_path):
+    out = tmp_path / "tower.json"
+    tower_dir = stage_env["root"] / "pv" / "tower"
+    args = ["--profile", "smoke", "--scenes", "32", "--heldout", "16", "--epochs", "1",
+            "--batch-size", "16", "--tower", str(tower_dir), "--out", str(out)]
+    data = vis.main(args)
+    assert data["tower"] == str(tower_dir) and "hidden_states[-1]" in data["probe"]
+    assert "512 values" in data["probe"]                       # 16 tokens x hidden 32
+    assert set(data["facts"]) == set(facts.FACTS)
+    assert {k: f["accuracy"] for k, f in vis.main(args)["facts"].items()} == \
+        {k: f["accuracy"] for k, f in data["facts"].items()}
+
+
+def test_tower_probe_refuses_a_folder_without_a_tower(tmp_path):
+    (tmp_path / "config.json").write_text('{"model_type": "phi"}')
+    with pytest.raises(SystemExit, match="config.json model_type 'phi' is not a SigLIP/CLIP"):
+        _load("visibility_tower").load(tmp_path)

@@ -1,0 +1,64 @@
+"""The features ``visibility.py --tower`` probes: what a VLM's projector reads from its tower.
+
+:func:`load` takes a ``pretrain-vision`` tower folder (``.../pretrain_vision/tower``) or a saved
+VLM folder (``.../align/model``, ``.../sft/model``: its vision tower) and returns the tower with
+the feature layer the VLM reads (``config.vision_feature_layer``; -1 for a bare tower, as
+``model/build.py`` sets it). :func:`features` runs it on uint8 images: every token of that
+hidden state, flattened (``tokens x hidden``), the same tensor LLaVA's projector is fed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+VISION_OF = {"siglip_vision_model": "siglip", "clip_vision_model": "clip"}
+
+
+def _vision(model_type: str, path: Path) -> str:
+    if model_type not in VISION_OF:
+        raise SystemExit(f"{path}: config.json model_type {model_type!r} is not a SigLIP/CLIP "
+                         "tower (expected a pretrain-vision tower or a LLaVA model folder)")
+    return VISION_OF[model_type]
+
+
+def load(path: str | Path):
+    """(tower in eval mode, vision name, feature layer) of a tower folder or a VLM folder."""
+    path = Path(path)
+    cfg_file = path / "config.json"
+    if not cfg_file.is_file():
+        raise SystemExit(f"{path}: no config.json (not a saved tower or model folder)")
+    cfg = json.loads(cfg_file.read_text(encoding="utf-8"))
+    if cfg.get("model_type") == "llava":
+        from transformers import LlavaForConditionalGeneration
+
+        vision = _vision(cfg["vision_config"]["model_type"], cfg_file)
+        model = LlavaForConditionalGeneration.from_pretrained(str(path), use_safetensors=True)
+        return model.model.vision_tower.eval(), vision, int(cfg.get("vision_feature_layer", -1))
+    from socialnav_moe.train.vision.tower import load_tower
+
+    vision = _vision(cfg.get("model_type"), cfg_file)
+    return load_tower(path, vision), vision, -1
+
+
+def features(tower, vision: str, layer: int, images: np.ndarray, batch: int = 256):
+    """Flattened token features (float32 ``N x tokens*hidden``) of uint8 ``N x 3 x H x W``."""
+    import torch
+
+    from socialnav_moe.train.vision.tower import normalize_images
+
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(images), batch):
+            px = normalize_images(images[i:i + batch].transpose(0, 2, 3, 1), vision)
+            hidden = tower(pixel_values=px, output_hidden_states=True).hidden_states[layer]
+            out.append(hidden.flatten(1).to(torch.float32))
+    return torch.cat(out)
+
+
+def standardise(train, held):
+    """Both sets scaled by the train set's per-feature mean and standard deviation."""
+    mu, sd = train.mean(0), train.std(0) + 1e-5
+    return (train - mu) / sd, (held - mu) / sd

@@ -1,0 +1,60 @@
+"""benchmarks/description_facts.py: a model's own description scored fact by fact."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("description_facts",
+                                              ROOT / "benchmarks" / "description_facts.py")
+df = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(df)
+
+REF = ("The robot is on an outdoor walkway on a cloudy day. I see a pedestrian standing still "
+       "with their back to the robot on the right, about 3 meters away. I also see a trash bin "
+       "slightly to the right, about 5 meters away. The robot has room to move straight ahead, "
+       "make a slight left, make a slight right or turn left.")
+WRONG_SIDE = REF.replace("robot on the right, about 3", "robot on the left, about 3")
+PRED = "The person on the right, about 3 m away, will probably remain in place."
+
+
+def _record(perception: str, prediction: str = PRED) -> dict:
+    return {"turns": [
+        {"kind": "perception", "answer": perception, "reference": REF},
+        {"kind": "prediction", "answer": prediction, "reference": PRED},
+        {"kind": "action", "answer": "x", "reference": "y"}]}
+
+
+def test_the_annotated_description_agrees_on_every_fact():
+    scores = df.score([_record(REF)])
+    assert scores and all(v == {"accuracy": 1.0, "n": 1} for v in scores.values())
+    assert {"person_side", "person_distance", "obstacle_kind", "free_space"} <= set(scores)
+
+
+def test_a_person_on_the_wrong_side_costs_that_fact_only():
+    scores = df.score([_record(WRONG_SIDE), _record(REF)])
+    wrong = {f for f, v in scores.items() if v["accuracy"] < 1}
+    assert wrong == {"person_side", "all_stated"}
+    assert scores["person_side"] == {"accuracy": 0.5, "n": 2}
+
+
+def test_a_description_without_a_person_leaves_the_person_facts_out():
+    no_one = REF.replace("I see a pedestrian standing still with their back to the robot on "
+                         "the right, about 3 meters away. I also see", "I see")
+    scores = df.score([_record(no_one)])
+    assert not any(f.startswith("person_") for f in scores)
+    assert scores["people"]["accuracy"] == 0.0 and scores["obstacle_side"]["accuracy"] == 1.0
+
+
+def test_cli_writes_json_and_refuses_single_turn_predictions(tmp_path, capsys):
+    good, bad = tmp_path / "p.jsonl", tmp_path / "single.jsonl"
+    good.write_text(json.dumps(_record(WRONG_SIDE)) + "\n")
+    out = tmp_path / "out.json"
+    res = df.main([str(good), "--out", str(out)])
+    assert json.loads(out.read_text()) == res
+    assert res["pooled"]["person_side"] == {"accuracy": 0.0, "n": 1}
+    bad.write_text(json.dumps({"turns": [{"kind": "action", "answer": "a", "reference": "b"}]}) + "\n")
+    with pytest.raises(SystemExit, match=r"single.jsonl: line 1: no perception"):
+        df.main([str(bad), "--out", str(tmp_path / "x.json")])
