@@ -86,8 +86,9 @@ def elapsed_seconds(log: str) -> float:
 
 
 def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean: bool,
-            noop: dict) -> dict:
-    """The JSON of :func:`main` from the Snakemake output of one run or of its parts."""
+            noop: dict, commit: str | None = None) -> dict:
+    """The JSON of :func:`main` from the Snakemake output of one run or of its parts; ``commit``:
+    the code measured (default: HEAD now)."""
     jobs = [j for log in logs for j in parse_jobs(log)]
     per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
     for j in jobs:
@@ -100,7 +101,7 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
         "profile": profile, "cores": cores, "wall_seconds": round(sum(walls), 1),
         # clean: results/<profile>, the report's target and the MLflow store were removed first,
         # so every job of the DAG, the foundation included, ran in this measurement
-        "clean": clean, "git_commit": git_commit(), **noop,
+        "clean": clean, "git_commit": commit or git_commit(), **noop,
         "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
         "per_seed_and_report_job_seconds": round(rest, 1),
         "per_rule": {k: {**v, "job_seconds": round(v["job_seconds"], 1)}
@@ -156,6 +157,7 @@ def main() -> int:
         for path in (results, ROOT / "reports" / args.profile / "index.html", ROOT / "reports" / "all"):
             shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
+    commit = git_commit()   # before the run: the report it writes is tracked and would read -dirty
     cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
            f"profile={args.profile}"] + (["--prioritize", *args.prioritize] if args.prioritize
                                          else []) + ["--", "reports/all"]
@@ -173,7 +175,8 @@ def main() -> int:
     write(args.profile, summary(args.profile, args.cores, [res.stdout + res.stderr], [wall],
                                 not args.keep,
                                 {"noop_rerun_seconds": round(noop_wall, 1),
-                                 "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr}))
+                                 "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr},
+                                commit))
     return 0
 
 

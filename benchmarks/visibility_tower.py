@@ -32,10 +32,10 @@ def load(path: str | Path):
         raise SystemExit(f"{path}: no config.json (not a saved tower or model folder)")
     cfg = json.loads(cfg_file.read_text(encoding="utf-8"))
     if cfg.get("model_type") == "llava":
-        from transformers import LlavaForConditionalGeneration
+        from socialnav_moe.model.io import load as load_model  # strict: MoE layers, Phi's bias
 
         vision = _vision(cfg["vision_config"]["model_type"], cfg_file)
-        model = LlavaForConditionalGeneration.from_pretrained(str(path), use_safetensors=True)
+        model, _ = load_model(path)
         return model.model.vision_tower.eval(), vision, int(cfg.get("vision_feature_layer", -1))
     from socialnav_moe.train.vision.tower import load_tower
 

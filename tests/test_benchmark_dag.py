@@ -33,3 +33,13 @@ def test_parts_of_a_resumed_run_add_up(monkeypatch):
                                "sft": {"jobs": 1, "job_seconds": 400.0}}
     assert out["parts"] == [{"wall_seconds": 5751.5, "jobs": 1}, {"wall_seconds": 550.0, "jobs": 1}]
     assert out["noop_rerun_seconds"] == 2.0
+
+
+def test_the_commit_measured_is_the_one_before_the_run(monkeypatch):
+    """The run rewrites the tracked report, so HEAD read afterwards would say -dirty."""
+    D = _bench()
+    monkeypatch.setattr(D, "git_commit", lambda: "abc-dirty")
+    log = _log("sft", 3, "20:00:00", "20:06:40", "0:06:40")
+    assert D.summary("tiny", 2, [log], [400.0], True, {}, "abc")["git_commit"] == "abc"
+    assert D.summary("tiny", 2, [log], [400.0], True, {})["git_commit"] == "abc-dirty"
+    assert {"pretrain_lm", "probe_lm", "align"} <= D.FOUNDATION

@@ -107,7 +107,7 @@ def test_tower_features_are_what_the_projector_reads(stage_env):
     assert (vision, layer) == ("siglip", -1)
     (_, x, _), _ = _load("visibility").make_split(1009, 3, 0, 32)
     feats = vt.features(tower, vision, layer, x)
-    model = LlavaForConditionalGeneration.from_pretrained(str(stage_env["align"])).eval()
+    model = LlavaForConditionalGeneration.from_pretrained(str(stage_env["align"])).eval()  # its tower and projector
     from socialnav_moe.train.vision.tower import normalize_images
     with torch.no_grad():
         own = model.model.get_image_features(
