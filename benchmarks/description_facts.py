@@ -15,9 +15,14 @@ where the model states what the annotation states:
 * the first obstacle named (scenes where both name one): ``bearing``, ``side``, ``distance``,
   ``kind``.
 
+Where the nearest person's place is wrong, ``side_errors`` says how: ``mirrored`` (left for
+right or right for left), ``another_person`` (the place of a person the annotation names later:
+the wrong person named first), ``bearing`` (the band is off: ahead / slight / to the side).
+
 Set beside ``visibility.py --tower`` (what the tower's features carry), it tells whether a fact
 is lost in the tower or between the projector and the words. Writes
-``benchmarks/results/description_facts.json`` (per file, and pooled over the files).
+``benchmarks/results/description_facts.json``: ``facts`` and ``person_place_errors`` per file
+and pooled over the files.
 """
 
 from __future__ import annotations
@@ -67,15 +72,45 @@ def compare(own: dict, ref: dict) -> dict[str, bool]:
     return out
 
 
+def side_error(own: dict, ref: dict) -> str | None:
+    """How the first person's place (bearing, side) of ``own`` differs from ``ref``'s: None when
+    it agrees or either names no person, else ``another_person`` / ``mirrored`` / ``bearing``."""
+    def place(e):
+        return e["bearing"], e["side"]
+
+    po = [e for e in own["entities"] if e["kind"] != "obstacle"]
+    pr = [e for e in ref["entities"] if e["kind"] != "obstacle"]
+    if not po or not pr or place(po[0]) == place(pr[0]):
+        return None
+    if any(place(po[0]) == place(e) for e in pr[1:]):
+        return "another_person"
+    if None not in (po[0]["side"], pr[0]["side"]):
+        return "mirrored"
+    return "bearing"
+
+
 def score(records: list[dict]) -> dict:
     """Per fact: the share of records whose own answers agree with the references, and n."""
     hits, seen = Counter(), Counter()
-    for rec in records:
-        for fact, ok in compare(parse(_answers(rec, "answer")),
-                                parse(_answers(rec, "reference"))).items():
+    for own, ref in _parsed(records):
+        for fact, ok in compare(own, ref).items():
             seen[fact] += 1
             hits[fact] += ok
     return {f: {"accuracy": round(hits[f] / seen[f], 4), "n": seen[f]} for f in seen}
+
+
+def place_errors(records: list[dict]) -> dict[str, float]:
+    """:func:`side_error`'s kinds as shares of the scenes where both name a person."""
+    pairs = [(o, r) for o, r in _parsed(records) if any(e["kind"] != "obstacle" for e in o["entities"])
+             and any(e["kind"] != "obstacle" for e in r["entities"])]
+    errors = Counter(side_error(o, r) for o, r in pairs)
+    return {k: round(errors[k] / len(pairs), 4) if pairs else None
+            for k in ("mirrored", "another_person", "bearing")}
+
+
+def _parsed(records: list[dict]):
+    for rec in records:
+        yield parse(_answers(rec, "answer")), parse(_answers(rec, "reference"))
 
 
 def _read(path: Path) -> list[dict]:
@@ -100,8 +135,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
     files = {p: _read(Path(p)) for p in args.predictions}
-    result = {"files": {p: score(recs) for p, recs in files.items()},
-              "pooled": score([r for recs in files.values() for r in recs]),
+    pooled = [r for recs in files.values() for r in recs]
+    result = {"files": {p: {"facts": score(recs), "person_place_errors": place_errors(recs)}
+                        for p, recs in files.items()},
+              "pooled": {"facts": score(pooled), "person_place_errors": place_errors(pooled)},
               "command": "python benchmarks/description_facts.py " + " ".join(
                   argv if argv is not None else sys.argv[1:])}
     out = Path(args.out)
@@ -110,8 +147,10 @@ def main(argv: list[str] | None = None) -> dict:
     tmp.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     tmp.replace(out)
     print(f"{'fact':20s} {'own = annotated':>15s} {'n':>5s}   (pooled over {len(files)} file(s))")
-    for fact, v in result["pooled"].items():
+    for fact, v in result["pooled"]["facts"].items():
         print(f"{fact:20s} {v['accuracy']:15.3f} {v['n']:5d}")
+    print("nearest person's place wrong: " + ", ".join(
+        f"{k} {x:.3f}" for k, x in result["pooled"]["person_place_errors"].items() if x is not None))
     print(f"-> {out}")
     return result
 

@@ -38,6 +38,20 @@ def test_a_person_on_the_wrong_side_costs_that_fact_only():
     wrong = {f for f, v in scores.items() if v["accuracy"] < 1}
     assert wrong == {"person_side", "all_stated"}
     assert scores["person_side"] == {"accuracy": 0.5, "n": 2}
+    assert df.place_errors([_record(WRONG_SIDE), _record(REF)]) == \
+        {"mirrored": 0.5, "another_person": 0.0, "bearing": 0.0}
+
+
+def test_naming_the_farther_person_first_is_another_person():
+    near = "I see a pedestrian standing still facing the robot slightly to the left, about 2 meters away."
+    far = "I see a pedestrian walking away from the robot on the right, about 6 meters away."
+    parse = df.parse
+    ref = parse({"perception": f"{near} {far.replace('I see', 'I also see')}"})
+    own = parse({"perception": f"{far} {near.replace('I see', 'I also see')}"})
+    assert df.side_error(own, ref) == "another_person"
+    assert df.side_error(ref, ref) is None
+    ahead = parse({"perception": near.replace("slightly to the left", "directly ahead")})
+    assert df.side_error(ahead, ref) == "bearing"
 
 
 def test_a_description_without_a_person_leaves_the_person_facts_out():
@@ -54,7 +68,8 @@ def test_cli_writes_json_and_refuses_single_turn_predictions(tmp_path, capsys):
     out = tmp_path / "out.json"
     res = df.main([str(good), "--out", str(out)])
     assert json.loads(out.read_text()) == res
-    assert res["pooled"]["person_side"] == {"accuracy": 0.0, "n": 1}
+    assert res["pooled"]["facts"]["person_side"] == {"accuracy": 0.0, "n": 1}
+    assert res["files"][str(good)]["person_place_errors"]["mirrored"] == 1.0
     bad.write_text(json.dumps({"turns": [{"kind": "action", "answer": "a", "reference": "b"}]}) + "\n")
     with pytest.raises(SystemExit, match=r"single.jsonl: line 1: no perception"):
         df.main([str(bad), "--out", str(tmp_path / "x.json")])
