@@ -65,10 +65,11 @@ profiles:
       # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
       # 0.935 of the 200 test dialogues (docs/experiments.md, section 9)
       pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
-      # Step I: 1,250 steps on the corpus dialogues' first question and answer (the scene description),
-      # the tower trained too: seed-0 SFT then gets 0.445 action accuracy, not 0.315, and states the free
-      # space right in 0.40 of the scenes, not 0.275 (docs/experiments.md, section 9)
-      align: {epochs: 1, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
+      # Step I: the corpus dialogues' first question and answer (the scene description), the tower
+      # trained too (section 9), for 3 epochs (3,750 steps): the Step I model's own description then
+      # states the nearest person's side right in 0.937 of the test scenes, not 0.711, and SFT gets
+      # 0.555 action accuracy on each of 3 seeds, not 0.497 on their mean (docs/experiments.md, section 10)
+      align: {epochs: 3, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
               caption_source: first_turn}
       # 9 epochs (306 steps): on the pretrained LM and the Step I above, seed-0 SFT gets 0.50 action
       # accuracy, 0.445 after 18 epochs (612 steps) and 0.465 after 5 (docs/experiments.md, section 9)
