@@ -103,19 +103,14 @@ PROBE_TOWER = ("MLP on the token features the VLM's projector reads: {tower} ({v
                "{{batch}}, {{epochs}} epochs, 1 thread, seed {{seed}}")
 
 
-def _net(size: int, n_classes: list[int]):
+def _heads(trunk, n_classes: list[int]):
+    """A probe: ``trunk`` into 256 units, then one linear head per fact."""
     import torch.nn as nn
 
     class Probe(nn.Module):
         def __init__(self):
             super().__init__()
-            layers, c = [], 3
-            for out in (16, 32, 64):
-                layers += [nn.Conv2d(c, out, 3, padding=1), nn.BatchNorm2d(out), nn.ReLU(),
-                           nn.MaxPool2d(2)]
-                c = out
-            self.trunk = nn.Sequential(*layers, nn.Flatten(),
-                                       nn.Linear(64 * (size // 8) ** 2, 256), nn.ReLU())
+            self.trunk = trunk
             self.heads = nn.ModuleList(nn.Linear(256, k) for k in n_classes)
 
         def forward(self, x):
@@ -123,23 +118,25 @@ def _net(size: int, n_classes: list[int]):
             return [head(h) for head in self.heads]
 
     return Probe()
+
+
+def _net(size: int, n_classes: list[int]):
+    """The pixel probe: three conv blocks, the spatial map flattened into 256 units."""
+    import torch.nn as nn
+
+    layers, c = [], 3
+    for out in (16, 32, 64):
+        layers += [nn.Conv2d(c, out, 3, padding=1), nn.BatchNorm2d(out), nn.ReLU(), nn.MaxPool2d(2)]
+        c = out
+    return _heads(nn.Sequential(*layers, nn.Flatten(), nn.Linear(64 * (size // 8) ** 2, 256),
+                                nn.ReLU()), n_classes)
 
 
 def _mlp(n_in: int, n_classes: list[int]):
-    """The probe of ``--tower``: the flattened token features into 256 units, a head per fact."""
+    """The probe of ``--tower``: the flattened token features into 256 units."""
     import torch.nn as nn
 
-    class Probe(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.trunk = nn.Sequential(nn.Linear(n_in, 256), nn.ReLU())
-            self.heads = nn.ModuleList(nn.Linear(256, k) for k in n_classes)
-
-        def forward(self, x):
-            h = self.trunk(x)
-            return [head(h) for head in self.heads]
-
-    return Probe()
+    return _heads(nn.Sequential(nn.Linear(n_in, 256), nn.ReLU()), n_classes)
 
 
 def pixel_inputs(x: np.ndarray):
