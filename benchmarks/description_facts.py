@@ -28,7 +28,6 @@ and pooled over the files.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections import Counter
 from pathlib import Path
@@ -114,19 +113,18 @@ def _parsed(records: list[dict]):
 
 
 def _read(path: Path) -> list[dict]:
-    records = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise SystemExit(f"{path}: line {i}: not JSON ({e.msg})") from None
+    from socialnav_moe.errors import InputError
+    from socialnav_moe.io import read_jsonl_lines
+
+    try:
+        lines = read_jsonl_lines(path)
+    except InputError as e:
+        raise SystemExit(str(e)) from None
+    for i, rec in lines:
         if not any(t.get("kind") in STATED_KINDS for t in rec.get("turns", [])):
             raise SystemExit(f"{path}: line {i}: no perception/prediction/reasoning turn "
                              "(a multi-turn evaluation's predictions.jsonl is needed)")
-        records.append(rec)
-    return records
+    return [rec for _, rec in lines]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -141,11 +139,10 @@ def main(argv: list[str] | None = None) -> dict:
               "pooled": {"facts": score(pooled), "person_place_errors": place_errors(pooled)},
               "command": "python benchmarks/description_facts.py " + " ".join(
                   argv if argv is not None else sys.argv[1:])}
+    from socialnav_moe.io import write_json
+
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(out)
+    write_json(out, result)
     print(f"{'fact':20s} {'own = annotated':>15s} {'n':>5s}   (pooled over {len(files)} file(s))")
     for fact, v in result["pooled"]["facts"].items():
         print(f"{fact:20s} {v['accuracy']:15.3f} {v['n']:5d}")

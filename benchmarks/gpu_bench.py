@@ -38,8 +38,7 @@ CONTEXT_TOKENS, QUESTION_TOKENS, ANSWER_TOKENS = 300, 16, 16
 
 def smoke_chain(device_note: str) -> dict:
     """The smoke profile's Table I chain in a temporary copy of the workflow."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    from conftest import SMOKE_TARGETS, copy_workflow
+    from workflow_copy import SMOKE_TARGETS, copy_workflow
 
     with tempfile.TemporaryDirectory() as tmp:
         copy_workflow(ROOT, Path(tmp))

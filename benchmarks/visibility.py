@@ -191,10 +191,14 @@ def probe_inputs(x_tr: np.ndarray, x_he: np.ndarray, size: int, tower_dir: str |
     if tower_dir is None:
         torch.manual_seed(seed)
         return _net(size, n_classes), pixel_inputs(x_tr), pixel_inputs(x_he), PROBE
-    from visibility_tower import features, load, standardise
+    from visibility_tower import load, standardise
+
+    from socialnav_moe.train.vision.tower import tower_features
 
     tower, vision, layer = load(tower_dir)
-    f_tr, f_he = standardise(*(features(tower, vision, layer, x) for x in (x_tr, x_he)))
+    f_tr, f_he = standardise(*(tower_features(tower, x.transpose(0, 2, 3, 1), vision,
+                                              kind="tokens", layer=layer)
+                               for x in (x_tr, x_he)))
     torch.manual_seed(seed)
     desc = PROBE_TOWER.format(tower=tower_dir, vision=vision, layer=layer, n=f_tr.shape[1])
     return _mlp(f_tr.shape[1], n_classes), f_tr, f_he, desc

@@ -3,16 +3,15 @@
 :func:`load` takes a ``pretrain-vision`` tower folder (``.../pretrain_vision/tower``) or a saved
 VLM folder (``.../align/model``, ``.../sft/model``: its vision tower) and returns the tower with
 the feature layer the VLM reads (``config.vision_feature_layer``; -1 for a bare tower, as
-``model/build.py`` sets it). :func:`features` runs it on uint8 images: every token of that
-hidden state, flattened (``tokens x hidden``), the same tensor LLaVA's projector is fed.
+``model/build.py`` sets it). ``train/vision/tower.tower_features(..., kind="tokens",
+layer=layer)`` then gives every token of that hidden state, flattened (``tokens x hidden``),
+the same tensor LLaVA's projector is fed.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-
-import numpy as np
 
 VISION_OF = {"siglip_vision_model": "siglip", "clip_vision_model": "clip"}
 
@@ -41,21 +40,6 @@ def load(path: str | Path):
 
     vision = _vision(cfg.get("model_type"), cfg_file)
     return load_tower(path, vision), vision, -1
-
-
-def features(tower, vision: str, layer: int, images: np.ndarray, batch: int = 256):
-    """Flattened token features (float32 ``N x tokens*hidden``) of uint8 ``N x 3 x H x W``."""
-    import torch
-
-    from socialnav_moe.train.vision.tower import normalize_images
-
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(images), batch):
-            px = normalize_images(images[i:i + batch].transpose(0, 2, 3, 1), vision)
-            hidden = tower(pixel_values=px, output_hidden_states=True).hidden_states[layer]
-            out.append(hidden.flatten(1).to(torch.float32))
-    return torch.cat(out)
 
 
 def standardise(train, held):

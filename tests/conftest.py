@@ -7,9 +7,13 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
+import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from workflow_copy import SMOKE_TARGETS, copy_workflow  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
@@ -95,20 +99,6 @@ def stop_after_step(monkeypatch, module, step: int) -> None:
         return cb
 
     monkeypatch.setattr(module, "metric_logger", logger)
-
-
-SMOKE_TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
-# What a copy of the workflow needs: the rules, the config, the rules' conda environment file
-# (Snakemake records it with each job) and the profiles.
-WORKFLOW_FILES = ("Snakefile", "config.yaml", "workflow", "envs", "profiles")
-
-
-def copy_workflow(src: Path, dst: Path) -> None:
-    """The workflow's files of ``src`` into ``dst`` (no results)."""
-    import shutil
-
-    for name in WORKFLOW_FILES:
-        (shutil.copytree if (src / name).is_dir() else shutil.copy)(src / name, dst / name)
 
 
 def run_snakemake(*args, cwd, timeout=900):

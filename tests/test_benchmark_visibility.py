@@ -106,9 +106,9 @@ def test_tower_features_are_what_the_projector_reads(stage_env):
     tower, vision, layer = vt.load(stage_env["align"])
     assert (vision, layer) == ("siglip", -1)
     (_, x, _), _ = _load("visibility").make_split(1009, 3, 0, 32)
-    feats = vt.features(tower, vision, layer, x)
+    from socialnav_moe.train.vision.tower import normalize_images, tower_features
+    feats = tower_features(tower, x.transpose(0, 2, 3, 1), vision, kind="tokens", layer=layer)
     model = LlavaForConditionalGeneration.from_pretrained(str(stage_env["align"])).eval()  # its tower and projector
-    from socialnav_moe.train.vision.tower import normalize_images
     with torch.no_grad():
         own = model.model.get_image_features(
             pixel_values=normalize_images(x.transpose(0, 2, 3, 1), "siglip"),

@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import copy_workflow, run_snakemake
+from conftest import run_snakemake
+from workflow_copy import copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 

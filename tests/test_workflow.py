@@ -7,8 +7,9 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import SMOKE_TARGETS, copy_workflow, run_snakemake
+from conftest import run_snakemake
 from snei_files import FIXTURE, write_image
+from workflow_copy import SMOKE_TARGETS, copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 

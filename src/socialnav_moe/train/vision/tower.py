@@ -106,22 +106,27 @@ def pooled_embedding(tower: nn.Module, pixel_values: torch.Tensor) -> torch.Tens
 
 @torch.no_grad()
 def tower_features(tower: nn.Module, images: np.ndarray, vision: str, *,
-                   kind: str = "pooled", batch_size: int = 256) -> torch.Tensor:
-    """Frozen features of uint8 images: ``"pooled"`` (pooler_output), ``"mean"`` (mean of the
-    last hidden state over tokens) or ``"tokens"`` (every token of the last hidden state,
-    flattened: what LLaVA's projector sees)."""
+                   kind: str = "pooled", layer: int | None = None,
+                   batch_size: int = 256) -> torch.Tensor:
+    """Frozen features of uint8 ``N x H x W x 3`` images: ``"pooled"`` (pooler_output),
+    ``"mean"`` (mean of the last hidden state over tokens) or ``"tokens"`` (every token,
+    flattened). ``layer`` picks ``hidden_states[layer]`` instead of the last hidden state: a
+    LLaVA projector reads ``hidden_states[vision_feature_layer]``, which for SigLIP is before
+    its post-layernorm, so ``kind="tokens", layer=-1`` is exactly what the projector is fed."""
+    if kind not in ("pooled", "mean", "tokens"):
+        raise ValueError(f"unknown feature kind {kind!r}")
     was_training = tower.training
     tower.eval()
     out = []
     for i in range(0, len(images), batch_size):
-        o = tower(pixel_values=normalize_images(images[i:i + batch_size], vision))
+        o = tower(pixel_values=normalize_images(images[i:i + batch_size], vision),
+                  output_hidden_states=layer is not None)
+        hidden = o.last_hidden_state if layer is None else o.hidden_states[layer]
         if kind == "pooled":
             out.append(o.pooler_output)
         elif kind == "mean":
-            out.append(o.last_hidden_state.mean(dim=1))
-        elif kind == "tokens":
-            out.append(o.last_hidden_state.flatten(1))
+            out.append(hidden.mean(dim=1))
         else:
-            raise ValueError(f"unknown feature kind {kind!r}")
+            out.append(hidden.flatten(1))
     tower.train(was_training)
     return torch.cat(out).to(torch.float32)
