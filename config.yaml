@@ -66,14 +66,16 @@ profiles:
       # 0.935 of the 200 test dialogues (docs/experiments.md, section 9)
       pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
       # Step I: the corpus dialogues' first question and answer (the scene description), the tower
-      # trained too (section 9), for 3 epochs (3,750 steps): the Step I model's own description then
-      # states the nearest person's side right in 0.937 of the test scenes, not 0.711, and SFT gets
-      # 0.555 action accuracy on each of 3 seeds, not 0.497 on their mean (docs/experiments.md, section 10)
-      align: {epochs: 3, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
+      # trained too (section 9), for 5 epochs (6,250 steps): the Step I model's own description then
+      # states the nearest person's side right in 0.950 of the test scenes (0.711 after 1 epoch, 0.937
+      # after 3), and 5-epoch SFT on it gets 0.612 action accuracy on the mean of 3 seeds, 0.587 on
+      # the 3-epoch Step I (docs/experiments.md, sections 10 and 11)
+      align: {epochs: 5, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
               caption_source: first_turn}
-      # 9 epochs (306 steps): on the pretrained LM and the Step I above, seed-0 SFT gets 0.50 action
-      # accuracy, 0.445 after 18 epochs (612 steps) and 0.465 after 5 (docs/experiments.md, section 9)
-      sft: {epochs: 9, lr: 3.0e-3, batch_size: 16}
+      # 5 epochs (170 steps): on a 3-epoch Step I, SFT gets 0.587 action accuracy on the mean of 3
+      # seeds, 0.555 after 9 epochs and 0.56 after 3 (seed 0): SFT fits the 265 training dialogues
+      # and loses what Step I's description states (docs/experiments.md, section 11)
+      sft: {epochs: 5, lr: 3.0e-3, batch_size: 16}
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
