@@ -4,7 +4,8 @@
     python benchmarks/dag_bench.py --summarize FIRST.log [LATER.log ...]   # a run that was resumed
 
 Removes ``results/<profile>``, ``reports/<profile>/index.html``, ``reports/all`` and the MLflow
-store unless ``--keep``, runs the target, then reruns it (which must have nothing to do). Each job's
+store unless ``--keep``, runs the target (Snakemake's output streams into
+``benchmarks/results/dag_<profile>.log``), then reruns it (which must have nothing to do). Each job's
 own ``timing <stage>: ...`` line (written by every training and evaluation stage into its log)
 gives its start-up / data / steps split; Snakemake's per-job start and end lines give the wall
 time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
@@ -161,18 +162,22 @@ def main() -> int:
     cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
            f"profile={args.profile}"] + (["--prioritize", *args.prioritize] if args.prioritize
                                          else []) + ["--", "reports/all"]
+    # Snakemake's output goes to the log as it runs: a run that is stopped keeps its log, the
+    # first part of a later --summarize
+    log = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    with open(log, "w", encoding="utf-8") as fh:
+        res = subprocess.run(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - t0
-    (ROOT / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
-    (ROOT / "benchmarks" / "results" / f"dag_{args.profile}.log").write_text(res.stdout + res.stderr)
+    text = log.read_text(errors="replace")
     if res.returncode != 0:
-        print(res.stderr[-3000:], file=sys.stderr)
+        print(text[-3000:], file=sys.stderr)
         return res.returncode
     t1 = time.perf_counter()
     noop = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     noop_wall = time.perf_counter() - t1
-    write(args.profile, summary(args.profile, args.cores, [res.stdout + res.stderr], [wall],
+    write(args.profile, summary(args.profile, args.cores, [text], [wall],
                                 not args.keep,
                                 {"noop_rerun_seconds": round(noop_wall, 1),
                                  "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr},

@@ -43,3 +43,27 @@ def test_the_commit_measured_is_the_one_before_the_run(monkeypatch):
     assert D.summary("tiny", 2, [log], [400.0], True, {}, "abc")["git_commit"] == "abc"
     assert D.summary("tiny", 2, [log], [400.0], True, {})["git_commit"] == "abc-dirty"
     assert {"pretrain_lm", "probe_lm", "align"} <= D.FOUNDATION
+
+
+def test_a_stopped_run_keeps_its_log(monkeypatch, tmp_path, capsys):
+    """Snakemake's output streams into dag_<profile>.log, so a run that fails or is stopped
+    leaves the first part of a later ``--summarize``."""
+    import subprocess
+    import sys
+
+    D = _bench()
+    part = _log("sft", 3, "20:00:00", "20:06:40", "0:06:40")
+
+    def fake_run(cmd, cwd, stdout, stderr, text):
+        assert stderr is subprocess.STDOUT
+        stdout.write(part + "Error in rule rft\n")
+        return subprocess.CompletedProcess(cmd, 1)
+
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    monkeypatch.setattr(D, "git_commit", lambda: "abc")
+    monkeypatch.setattr(D.subprocess, "run", fake_run)
+    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--profile", "smoke"])
+    assert D.main() == 1
+    log = (tmp_path / "benchmarks" / "results" / "dag_smoke.log").read_text()
+    assert log.startswith(part) and "Error in rule rft" in capsys.readouterr().err
+    assert [j["seconds"] for j in D.parse_jobs(log)] == [400.0]
