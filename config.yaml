@@ -47,7 +47,10 @@ profiles:
     data:
       source: synthetic
       n_train: 265
-      n_test: 200      # the paper's 60 is too few to decide a claim (issue 14): 200 synthetic scenes
+      # the paper's 60 is too few to decide a claim (issue 14). A one-seed paired difference of action
+      # accuracy has a 95% half-width of about 1.96 sqrt(d / n_test), d the share of scenes on which
+      # the two models disagree: 0.045-0.085 with 200 scenes; with 500, under 0.05 for d below 0.32
+      n_test: 500
       image_size: 64
       pretrain_scenes: 20000
       seed: 2026
