@@ -303,6 +303,8 @@ def _baseline(p):
 def _report_data(p):
     p.add_argument("--original", required=True, help="original dataset folder")
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
+    p.add_argument("--checks", nargs="*", default=None, metavar="JSON",
+                   help="benchmarks/results/visibility.json, stated_facts.json: the data checks to show")
     _out(p, "report folder to write")
 
 

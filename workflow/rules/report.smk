@@ -10,6 +10,10 @@ DATASET_REPORT = [
     f"{REPORT}/tables/dataset_stats.md",
     f"{REPORT}/tables/dataset_stats.csv",
 ]
+# The data checks of the synthetic set (benchmarks/visibility.py, stated_facts.py; committed
+# results, shown in the dataset statistics where present and written for the profile).
+DATA_CHECKS = [f for f in ("benchmarks/results/visibility.json", "benchmarks/results/stated_facts.json")
+               if Path(f).is_file()]
 TABLES = list(C.table_recipes(config)) + ["claims"]
 # The tables that list the final recipe's earlier stages and its blank-image models beside their
 # recipes, and the claims, which read every table.
@@ -22,6 +26,7 @@ rule report_data:
     input:
         original="results/{profile}/data/original",
         augmented="results/{profile}/data/augmented",
+        checks=DATA_CHECKS,
         store=ancient(STORE),
     output: DATASET_REPORT,
     params: settings=stage_params("report-data"),
@@ -30,7 +35,7 @@ rule report_data:
     resources: **job_resources("report")
     conda: ENV
     shell: cli("report-data") + " --original {input.original} --augmented {input.augmented}"
-           " --out reports/{wildcards.profile} 2> {log}"
+           + (" --checks {input.checks}" if DATA_CHECKS else "") + " --out reports/{wildcards.profile} 2> {log}"
 
 
 rule report_table:

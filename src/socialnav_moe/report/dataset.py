@@ -1,5 +1,6 @@
 """The dataset report: example scenes with their dialogues (the paper's "SNEI dataset example"
-figure), one image under each augmentation, and a table of dataset statistics."""
+figure), one image under each augmentation, and a table of dataset statistics, followed by the
+data checks of :mod:`socialnav_moe.report.data_checks` where ``--checks`` names their files."""
 
 from __future__ import annotations
 
@@ -62,7 +63,8 @@ def _fmt(v) -> str:
     return f"{v:.2f}" if isinstance(v, float) else str(v)
 
 
-def write_stats(stats: dict[str, dict], md_path: Path, csv_path: Path) -> None:
+def write_stats(stats: dict[str, dict], md_path: Path, csv_path: Path, extra: list[str] = ()) -> None:
+    """The statistics as Markdown (then the ``extra`` lines) and as CSV."""
     names = list(stats)
     rows = stats_rows(stats)
     lines = ["# Dataset statistics", ""]
@@ -72,6 +74,7 @@ def write_stats(stats: dict[str, dict], md_path: Path, csv_path: Path) -> None:
         lines += ["| " + " | ".join([key, *map(_fmt, vals)]) + " |"
                   for s, key, vals in rows if s == section]
         lines.append("")
+    lines += extra
     with atomic_path(md_path) as tmp:
         tmp.write_text("\n".join(lines), encoding="utf-8")
     buf = io.StringIO()
@@ -131,11 +134,15 @@ def augmentations_figure(folder: Path, rec: dict, path: Path, seed: int) -> None
     plt.close(fig)
 
 
-def build(original: Path, augmented: Path, out: Path, seed: int) -> None:
+def build(original: Path, augmented: Path, out: Path, seed: int, checks: list[Path] = (),
+          profile: str = "") -> None:
+    from socialnav_moe.report.data_checks import section
+
     folders = {"original": original, "augmented": augmented}
     splits = {name: _load(folders[src], f) for name, src, f in SPLITS}
+    extra = section(list(checks), profile) if checks else []
     write_stats({k: split_stats(v) for k, v in splits.items()},
-                out / "tables" / "dataset_stats.md", out / "tables" / "dataset_stats.csv")
+                out / "tables" / "dataset_stats.md", out / "tables" / "dataset_stats.csv", extra)
     examples_figure(original, splits["test"], out / "figures" / "dataset_examples.png")
     augmentations_figure(original, splits["train"][0], out / "figures" / "augmentations.png", seed)
 
@@ -145,4 +152,5 @@ def main(args, ctx) -> None:
     matplotlib.use("Agg")
 
     seed = ctx.settings.augment.seed
-    build(Path(args.original), Path(args.augmented), Path(args.out), seed)
+    build(Path(args.original), Path(args.augmented), Path(args.out), seed,
+          [Path(p) for p in args.checks or []], ctx.profile)

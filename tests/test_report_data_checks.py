@@ -1,0 +1,65 @@
+import json
+
+import pytest
+
+from socialnav_moe.errors import InputError
+from socialnav_moe.report import data_checks as DC
+from socialnav_moe.report import dataset as D
+
+
+def _vis(profile="tiny"):
+    return {"profile": profile, "command": "python benchmarks/visibility.py --scenes 8",
+            "facts": {"p1_side": {"accuracy": 0.97, "majority": 0.47},
+                      "p2_facing": {"accuracy": 0.899, "majority": 0.5}}}
+
+
+def _stated(profile="tiny"):
+    return {"profile": profile, "sizes": {"test": 500, "train": 265},
+            "rules_stated_only": {"test": {"exact": 0.962}, "train": {"exact": 0.981}},
+            "determinacy": {"ceiling": 0.968},
+            "classifier": {"train_265": {"facts_tree": {"exact": 0.89}, "bow_logreg": {"exact": 0.752}}}}
+
+
+def _write(tmp_path, name, doc):
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_visibility_target_is_per_fact(tmp_path):
+    rows = DC.visibility_rows(_vis(), tmp_path / "visibility.json")
+    assert rows == [("p1_side", 0.97, 0.47, True), ("p2_facing", 0.899, 0.5, False)]
+
+
+def test_stated_target_only_on_the_test_rules(tmp_path):
+    rows = DC.stated_rows(_stated(), tmp_path / "stated_facts.json")
+    assert rows[0][1:] == (0.962, True) and "500 test scenes" in rows[0][0]
+    assert [r[2] for r in rows[1:]] == [None] * 4
+    low = _stated()
+    low["rules_stated_only"]["test"]["exact"] = 0.949
+    assert DC.stated_rows(low, tmp_path / "s.json")[0][2] is False
+
+
+def test_section_shows_own_profile_and_names_the_other(tmp_path):
+    vis = _write(tmp_path, "visibility.json", _vis())
+    other = _write(tmp_path, "stated_facts.json", _stated(profile="smoke"))
+    lines = DC.section([vis, other], "tiny")
+    text = "\n".join(lines)
+    assert "| p1_side | 0.970 | 0.470 | yes |" in text and "| p2_facing | 0.899 | 0.500 | **no** |" in text
+    assert "written for profile 'smoke', not 'tiny'" in text and "0.962" not in text
+
+
+def test_a_wrong_file_is_one_clear_error(tmp_path):
+    bad = _write(tmp_path, "visibility.json", {"profile": "tiny", "facts": {"p1_side": {"majority": 0.4}}})
+    with pytest.raises(InputError, match="no accuracy"):
+        DC.section([bad], "tiny")
+    with pytest.raises(InputError, match="neither"):
+        DC.section([_write(tmp_path, "x.json", {"a": 1})], "tiny")
+
+
+def test_stats_markdown_ends_with_the_checks(tmp_path):
+    stats = {"a": {"size": {"samples": 1}}}
+    D.write_stats(stats, tmp_path / "s.md", tmp_path / "s.csv", ["## data checks", "", "row"])
+    md = (tmp_path / "s.md").read_text()
+    assert md.index("# Dataset statistics") < md.index("## data checks") and md.endswith("row")
+    assert "data checks" not in (tmp_path / "s.csv").read_text()
