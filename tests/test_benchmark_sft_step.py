@@ -1,0 +1,60 @@
+"""benchmarks/sft_step_bench.py --breakdown: the SFT stage's step split by part."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("sft_step_bench", ROOT / "benchmarks" / "sft_step_bench.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+class Owner:
+    def f(self, x):
+        return x + 1
+
+
+def test_clock_times_each_call_and_restores_the_function():
+    clock = bench.Clock()
+    original = Owner.f
+    clock.wrap(Owner, "f", "f")
+    assert Owner().f(1) == 2 and Owner().f(2) == 3
+    assert clock.calls == {"f": 2} and clock.seconds["f"] >= 0
+    clock.restore()
+    assert Owner.f is original
+
+
+def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
+    import accelerate
+    import torch
+
+    backward = accelerate.Accelerator.backward
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "b.json"
+    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--breakdown", "2",
+                                     "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
+                                     "--out", str(out)])
+    bench.main()
+    res = json.loads(out.read_text())
+    parts = res["parts_seconds_per_step"]
+    assert set(parts) == {"collate", "loss_forward", "backward", "clip_grad_norm", "optimizer_step", "rest"}
+    assert abs(sum(parts.values()) - res["seconds_per_step"]) < 1e-3
+    assert res["calls"]["loss_forward"] == res["calls"]["optimizer_step"] == res["calls"]["backward"] == 2
+    assert res["calls"]["collate"] >= 2
+    # nothing stays wrapped or hooked after the run
+    assert accelerate.Accelerator.backward is backward
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=0.1)
+    opt.step()
+
+
+def test_the_step_paths_are_timed(stage_env, tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "s.json"
+    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--batch", "2", "--repeats", "1",
+                                     "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
+                                     "--out", str(out)])
+    bench.main()
+    res = json.loads(out.read_text())
+    assert res["batch"] == 2 and set(res["seconds_per_step"]) == {"plain", "trl_fused"}
+    assert all(v > 0 for v in res["seconds_per_step"].values())
