@@ -1,0 +1,91 @@
+"""Action accuracy on two slices of the test scenes: those the configuration was chosen on, and
+those it never saw.
+
+Until commit ``8717c39`` the tiny test split had 200 scenes, and every configuration choice of
+issue 14 (renderer, planner, dialogue wording, epochs, learning rates) was compared on them.
+With ``n_test: 500`` the first 200 scenes are the same (scene ``i`` depends on ``(seed, i)``
+only) and scenes 200-499 are new: a model's accuracy on them is the one no choice was fitted to.
+
+    python benchmarks/heldout_slices.py RUN/metrics.json [...] [--split 200]
+
+reads each evaluation's ``per_record`` (``id``, ``action``), prints the action accuracy on
+``test-0000`` to ``test-(split-1)`` and on the rest, their difference with a 95% Wald interval
+(independent scenes), and the mean over the files given (e.g. the seeds of one recipe); writes
+the JSON to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT / "src") not in sys.path:
+    sys.path.insert(0, str(ROOT / "src"))
+
+from socialnav_moe.errors import InputError  # noqa: E402
+from socialnav_moe.io import read_json, write_json  # noqa: E402
+
+
+def scene_index(rid: str) -> int:
+    """``test-0042`` -> 42."""
+    split, _, num = rid.partition("-")
+    if split != "test" or not num.isdigit():
+        raise ValueError(f"not a test-scene id: {rid!r}")
+    return int(num)
+
+
+def slices(ids: list[str], correct: list[float], split: int) -> dict:
+    """Accuracy on scenes ``< split`` (``chosen_on``) and ``>= split`` (``unseen``), and the
+    unseen-minus-chosen difference with its 95% Wald interval."""
+    parts: dict[str, list[float]] = {"chosen_on": [], "unseen": []}
+    for rid, c in zip(ids, correct):
+        parts["chosen_on" if scene_index(rid) < split else "unseen"].append(float(c))
+    out = {k: {"n": len(v), "accuracy": statistics.fmean(v) if v else None} for k, v in parts.items()}
+    if all(parts.values()):
+        p1, p2 = out["chosen_on"]["accuracy"], out["unseen"]["accuracy"]
+        half = 1.96 * math.sqrt(p1 * (1 - p1) / len(parts["chosen_on"]) + p2 * (1 - p2) / len(parts["unseen"]))
+        out["difference"] = {"value": p2 - p1, "ci95": [p2 - p1 - half, p2 - p1 + half]}
+    return out
+
+
+def read_run(path: Path) -> tuple[list[str], list[float]]:
+    doc = read_json(path)
+    pr = doc.get("per_record") if isinstance(doc, dict) else None
+    if not isinstance(pr, dict) or not isinstance(pr.get("id"), list) or not isinstance(pr.get("action"), list):
+        raise InputError(path, "no per_record {id, action} (not an evaluation's metrics.json)")
+    if len(pr["id"]) != len(pr["action"]):
+        raise InputError(path, "per_record id and action differ in length")
+    return pr["id"], pr["action"]
+
+
+def _f(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("metrics", nargs="+", type=Path)
+    ap.add_argument("--split", type=int, default=200, help="first test scene not used for choices")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/heldout_slices.json")
+    args = ap.parse_args(argv)
+    runs = {str(p): slices(*read_run(p), args.split) for p in args.metrics}
+    mean = {k: statistics.fmean(vals) if (vals := [r[k]["accuracy"] for r in runs.values()
+                                                   if r[k]["accuracy"] is not None]) else None
+            for k in ("chosen_on", "unseen")}
+    result = {"split": args.split, "runs": runs, "mean": mean}
+    for path, r in runs.items():
+        d = r.get("difference")
+        tail = (f"  unseen - chosen {d['value']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}]" if d else "")
+        print(f"{path}: chosen-on {_f(r['chosen_on']['accuracy'])} (n={r['chosen_on']['n']}), "
+              f"unseen {_f(r['unseen']['accuracy'])} (n={r['unseen']['n']}){tail}")
+    print(f"mean over {len(runs)}: chosen-on {_f(mean['chosen_on'])}, unseen {_f(mean['unseen'])}")
+    write_json(args.out, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
