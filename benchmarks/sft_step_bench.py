@@ -14,7 +14,8 @@ runs the SFT stage's own trainer (``train.common.train``, the profile's ``train.
 settings, every training dialogue) for 20 steps and splits its wall time into the collator
 (TRL's vision collator: the processor on the images and the chat template), the loss forward,
 the backward, gradient clipping, the optimiser step and the rest (sampler, scheduler,
-callbacks, logging): where a stage's step goes beyond the forward and backward timed above.
+callbacks, logging): where a stage's step goes beyond the forward and backward timed above,
+which it also times in the same process (``isolated_step_seconds``, the tower frozen as there).
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ class Clock:
             self._undo.pop()()
 
 
-def breakdown(model, processor, records, data: str, profile: str, cfg, steps: int) -> dict:
+def breakdown(model, processor, records, data: str, profile: str, cfg, steps: int, repeats: int) -> dict:
     """Wall seconds of ``steps`` steps of the SFT stage's trainer, by part (see the docstring)."""
     import accelerate
     from trl.trainer import sft_trainer
@@ -83,6 +84,7 @@ def breakdown(model, processor, records, data: str, profile: str, cfg, steps: in
 
     settings = profile_settings(cfg, profile).stage("sft")
     set_trainable(model, vision_frozen=True)  # the final recipe's SFT (the tower frozen)
+    isolated, tokens = step_paths(model, processor, records[: settings.batch_size], data, settings, repeats)
     rows = dialogue_rows(records, Path(data) / "images", "multi")
     clock = Clock()
     clock.wrap(sft_trainer.DataCollatorForVisionLanguageModeling, "__call__", "collate")
@@ -100,7 +102,33 @@ def breakdown(model, processor, records, data: str, profile: str, cfg, steps: in
     parts["rest"] = round(total / steps - sum(parts.values()), 4)
     return {"steps": steps, "batch": settings.batch_size, "samples": len(rows),
             "seconds_per_step": round(total / steps, 4), "parts_seconds_per_step": parts,
-            "calls": clock.calls}
+            "calls": clock.calls, "isolated_step_seconds": isolated, "isolated_step_tokens": tokens}
+
+
+def step_paths(model, processor, records, data: str, settings, repeats: int) -> tuple[dict, list[int]]:
+    """Median seconds of one forward + backward on one batch of ``records`` by each loss path,
+    and the batch's ``[dialogues, tokens]``."""
+    rows = dialogue_rows(records, Path(data) / "images", "multi")
+    dataset = to_dataset(rows)
+    with tempfile.TemporaryDirectory() as work:
+        trainer = trainer_class()(
+            model=model, args=training_args(settings, 0, work, max_steps=1),
+            train_dataset=dataset, processing_class=processor)
+        batch = trainer.data_collator([dataset[i] for i in range(len(rows))])
+        model.train()
+        paths = {"plain": lambda: plain_causal_lm_loss(trainer, model, dict(batch)),
+                 "trl_fused": lambda: super(type(trainer), trainer).compute_loss(model, dict(batch))}
+        seconds = {}
+        for name, step in paths.items():
+            times = []
+            for _ in range(repeats + 1):  # the first is a warm-up
+                model.zero_grad(set_to_none=True)
+                t0 = time.perf_counter()
+                step().backward()
+                times.append(time.perf_counter() - t0)
+            seconds[name] = round(statistics.median(times[1:]), 4)
+    model.zero_grad(set_to_none=True)
+    return seconds, list(batch["input_ids"].shape)
 
 
 def main() -> None:
@@ -127,30 +155,12 @@ def main() -> None:
     if args.breakdown:
         result = {"model": args.model, "threads": args.threads,
                   **breakdown(model, processor, load_split(args.data, "train", cfg), args.data,
-                              args.profile, cfg, args.breakdown)}
+                              args.profile, cfg, args.breakdown, args.repeats)}
         return _write(result, args.out)
-    records = load_split(args.data, "train", cfg)[: args.batch]
-    rows = dialogue_rows(records, Path(args.data) / "images", "multi")
-    dataset = to_dataset(rows)
     settings = profile_settings(cfg, args.profile).stage("sft")
-    with tempfile.TemporaryDirectory() as work:
-        trainer = trainer_class()(
-            model=model, args=training_args(settings, 0, work, max_steps=1),
-            train_dataset=dataset, processing_class=processor)
-        batch = trainer.data_collator([dataset[i] for i in range(len(rows))])
-        model.train()
-        paths = {"plain": lambda: plain_causal_lm_loss(trainer, model, dict(batch)),
-                 "trl_fused": lambda: super(type(trainer), trainer).compute_loss(model, dict(batch))}
-        seconds = {}
-        for name, step in paths.items():
-            times = []
-            for _ in range(args.repeats + 1):  # the first is a warm-up
-                model.zero_grad(set_to_none=True)
-                t0 = time.perf_counter()
-                step().backward()
-                times.append(time.perf_counter() - t0)
-            seconds[name] = round(statistics.median(times[1:]), 4)
-    result = {"model": args.model, "batch": len(rows), "tokens": list(batch["input_ids"].shape),
+    seconds, tokens = step_paths(model, processor, load_split(args.data, "train", cfg)[: args.batch],
+                                 args.data, settings, args.repeats)
+    result = {"model": args.model, "batch": tokens[0], "tokens": tokens,
               "threads": args.threads, "seconds_per_step": seconds}
     _write(result, args.out)
 

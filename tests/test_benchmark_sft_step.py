@@ -32,7 +32,7 @@ def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
     backward = accelerate.Accelerator.backward
     monkeypatch.chdir(ROOT)
     out = tmp_path / "b.json"
-    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--breakdown", "2",
+    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--breakdown", "2", "--repeats", "1",
                                      "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
                                      "--out", str(out)])
     bench.main()
@@ -41,7 +41,7 @@ def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
     assert set(parts) == {"collate", "loss_forward", "backward", "clip_grad_norm", "optimizer_step", "rest"}
     assert abs(sum(parts.values()) - res["seconds_per_step"]) < 1e-3
     assert res["calls"]["loss_forward"] == res["calls"]["optimizer_step"] == res["calls"]["backward"] == 2
-    assert res["calls"]["collate"] >= 2
+    assert res["calls"]["collate"] >= 2 and res["isolated_step_seconds"]["plain"] > 0
     # nothing stays wrapped or hooked after the run
     assert accelerate.Accelerator.backward is backward
     opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=0.1)
