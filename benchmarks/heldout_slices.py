@@ -40,10 +40,12 @@ def scene_index(rid: str) -> int:
 
 def slices(ids: list[str], correct: list[float], split: int) -> dict:
     """Accuracy on scenes ``< split`` (``chosen_on``) and ``>= split`` (``unseen``), and the
-    unseen-minus-chosen difference with its 95% Wald interval."""
+    unseen-minus-chosen difference with its 95% Wald interval. A scene whose hit is None (its
+    reference names no full action) is left out, as ``action_accuracy`` leaves it out."""
     parts: dict[str, list[float]] = {"chosen_on": [], "unseen": []}
     for rid, c in zip(ids, correct):
-        parts["chosen_on" if scene_index(rid) < split else "unseen"].append(float(c))
+        if c is not None:
+            parts["chosen_on" if scene_index(rid) < split else "unseen"].append(float(c))
     out = {k: {"n": len(v), "accuracy": statistics.fmean(v) if v else None} for k, v in parts.items()}
     if all(parts.values()):
         p1, p2 = out["chosen_on"]["accuracy"], out["unseen"]["accuracy"]

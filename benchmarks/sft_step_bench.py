@@ -75,14 +75,13 @@ class Clock:
             self._undo.pop()()
 
 
-def breakdown(model, processor, records, data: str, profile: str, cfg, steps: int, repeats: int) -> dict:
+def breakdown(model, processor, records, data: str, settings, steps: int, repeats: int) -> dict:
     """Wall seconds of ``steps`` steps of the SFT stage's trainer, by part (see the docstring)."""
     import accelerate
     from trl.trainer import sft_trainer
 
     from socialnav_moe.train import common
 
-    settings = profile_settings(cfg, profile).stage("sft")
     set_trainable(model, vision_frozen=True)  # the final recipe's SFT (the tower frozen)
     isolated, tokens = step_paths(model, processor, records[: settings.batch_size], data, settings, repeats)
     rows = dialogue_rows(records, Path(data) / "images", "multi")
@@ -152,12 +151,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = config.load("config.yaml")
     model, processor = load(args.model)
+    settings = profile_settings(cfg, args.profile).stage("sft")
     if args.breakdown:
         result = {"model": args.model, "threads": args.threads,
                   **breakdown(model, processor, load_split(args.data, "train", cfg), args.data,
-                              args.profile, cfg, args.breakdown, args.repeats)}
+                              settings, args.breakdown, args.repeats)}
         return _write(result, args.out)
-    settings = profile_settings(cfg, args.profile).stage("sft")
     seconds, tokens = step_paths(model, processor, load_split(args.data, "train", cfg)[: args.batch],
                                  args.data, settings, args.repeats)
     result = {"model": args.model, "batch": tokens[0], "tokens": tokens,

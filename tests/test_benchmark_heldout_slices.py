@@ -25,6 +25,11 @@ def test_slices_split_by_scene_index_not_by_position():
     assert d["value"] == pytest.approx(1 / 6) and d["ci95"] == pytest.approx([1 / 6 - half, 1 / 6 + half])
 
 
+def test_a_scene_without_a_full_reference_action_is_left_out():
+    got = ts.slices(["test-0000", "test-0001", "test-0300"], [1, None, 0], split=200)
+    assert got["chosen_on"] == {"n": 1, "accuracy": 1.0} and got["unseen"] == {"n": 1, "accuracy": 0.0}
+
+
 def test_an_all_chosen_run_has_no_difference():
     got = ts.slices(["test-0000", "test-0001"], [1, 1], split=200)
     assert got["unseen"] == {"n": 0, "accuracy": None} and "difference" not in got

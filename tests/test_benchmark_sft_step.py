@@ -10,6 +10,17 @@ bench = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(bench)
 
 
+def _run_bench(stage_env, tmp_path, monkeypatch, *args) -> dict:
+    """The bench's ``main`` on the smoke Step I model (one timed repeat); its JSON."""
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "bench.json"
+    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--repeats", "1", *args,
+                                     "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
+                                     "--out", str(out)])
+    bench.main()
+    return json.loads(out.read_text())
+
+
 class Owner:
     def f(self, x):
         return x + 1
@@ -30,13 +41,7 @@ def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
     import torch
 
     backward = accelerate.Accelerator.backward
-    monkeypatch.chdir(ROOT)
-    out = tmp_path / "b.json"
-    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--breakdown", "2", "--repeats", "1",
-                                     "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
-                                     "--out", str(out)])
-    bench.main()
-    res = json.loads(out.read_text())
+    res = _run_bench(stage_env, tmp_path, monkeypatch, "--breakdown", "2")
     parts = res["parts_seconds_per_step"]
     assert set(parts) == {"collate", "loss_forward", "backward", "clip_grad_norm", "optimizer_step", "rest"}
     assert abs(sum(parts.values()) - res["seconds_per_step"]) < 1e-3
@@ -49,12 +54,6 @@ def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
 
 
 def test_the_step_paths_are_timed(stage_env, tmp_path, monkeypatch):
-    monkeypatch.chdir(ROOT)
-    out = tmp_path / "s.json"
-    monkeypatch.setattr("sys.argv", ["sft_step_bench.py", "--profile", "smoke", "--batch", "2", "--repeats", "1",
-                                     "--model", str(stage_env["align"]), "--data", str(stage_env["data"]),
-                                     "--out", str(out)])
-    bench.main()
-    res = json.loads(out.read_text())
+    res = _run_bench(stage_env, tmp_path, monkeypatch, "--batch", "2")
     assert res["batch"] == 2 and set(res["seconds_per_step"]) == {"plain", "trl_fused"}
     assert all(v > 0 for v in res["seconds_per_step"].values())

@@ -32,9 +32,11 @@ def _get(doc: dict, path: Path, *keys: str):
 
 def visibility_rows(doc: dict, path: Path) -> list[tuple[str, float, float, bool]]:
     """(fact, probe accuracy on held-out scenes, majority share, target met) per fact."""
-    facts = _get(doc, path, "facts")
-    return [(name, float(_get(f, path, "accuracy")), float(_get(f, path, "majority")),
-             float(_get(f, path, "accuracy")) >= VISIBILITY_TARGET) for name, f in facts.items()]
+    rows = []
+    for name, fact in _get(doc, path, "facts").items():
+        acc = float(_get(fact, path, "accuracy"))
+        rows.append((name, acc, float(_get(fact, path, "majority")), acc >= VISIBILITY_TARGET))
+    return rows
 
 
 def stated_rows(doc: dict, path: Path) -> list[tuple[str, float, bool | None]]:
