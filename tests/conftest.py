@@ -7,6 +7,8 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
+import contextlib  # noqa: E402
+import importlib.util  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -16,6 +18,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from workflow_copy import SMOKE_TARGETS, copy_workflow  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
+
+
+@contextlib.contextmanager
+def benchmark_module(name: str, helpers: tuple[str, ...] = ()):
+    """``benchmarks/<name>.py`` imported as module ``name`` (registered in ``sys.modules``, where
+    dataclasses look their module up); it and the ``helpers`` it imports are dropped afterwards."""
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+        yield mod
+    finally:
+        for n in (name, *helpers):
+            sys.modules.pop(n, None)
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -1,0 +1,141 @@
+"""Where is the own-history action lost: in what the model says it sees, or in what it decides
+from that? (issue 14, item 2)
+
+    python benchmarks/own_decision.py PREDICTIONS.jsonl [...] [--split 200] [--out FILE]
+
+Reads the ``predictions.jsonl`` of multi-turn evaluations. For every test scene it parses the
+model's *own* perception, prediction and reasoning answers (``stated_parse.parse``) and runs the
+planner's decision steps on them exactly as ``stated_facts.py``'s ``rules_stated_only`` does on
+the annotated answers (``stated_decide.decide(..., geometry=False)``): the action the model's
+own description implies. On the annotated answers that rule gives the label for 0.962 of the
+500 tiny test scenes (``benchmarks/results/stated_facts.json``), so it stands for a decider
+that reads the description well. Each scene then falls in one of five kinds:
+
+* ``correct``: the model's action (``prediction``, parsed as the evaluation parses it) is the
+  reference action;
+* ``follows_wrong_description``: wrong, and it is the action its own description implies, which
+  is wrong too: a perception (or prediction, or norm) error carried into the action;
+* ``ignores_right_description``: wrong, although its own description implies the reference
+  action: a decision error;
+* ``neither``: wrong, and its description implies a third action;
+* ``unscored``: the reference names no full action (left out, as ``action_accuracy`` does).
+
+``described_accuracy`` is the share of scored scenes whose own description implies the
+reference action: what the model would get with a perfect decider on its own words. Set beside
+the action accuracy, it says which half of the chain to work on. Each file is reported on all
+its scenes, per reference action, and with ``--split`` on scenes below and from that index
+(``heldout_slices.py``'s two slices).
+Writes ``benchmarks/results/own_decision.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+for p in (ROOT / "src", HERE):
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+from description_facts import _answers, _read  # noqa: E402
+from heldout_slices import scene_index  # noqa: E402
+from stated_decide import decide  # noqa: E402
+from stated_parse import parse  # noqa: E402
+
+from socialnav_moe.evaluate.actions import complete, parse_action  # noqa: E402
+from socialnav_moe.io import write_json  # noqa: E402
+
+OUT = ROOT / "benchmarks" / "results" / "own_decision.json"
+KINDS = ("correct", "follows_wrong_description", "ignores_right_description", "neither")
+
+
+def kind(own: tuple, implied: tuple, truth: tuple) -> str:
+    """Which of :data:`KINDS` a scene is (``unscored`` when ``truth`` is not a full action)."""
+    if not complete(truth):
+        return "unscored"
+    if complete(own) and tuple(own) == tuple(truth):
+        return "correct"
+    if tuple(implied) == tuple(truth):
+        return "ignores_right_description"
+    if complete(own) and tuple(own) == tuple(implied):
+        return "follows_wrong_description"
+    return "neither"
+
+
+def classify(record: dict) -> dict:
+    """The model's action, the action its own description implies, the reference and the kind."""
+    own = parse_action(record["prediction"])
+    truth = parse_action(record["reference"])
+    implied, _, _ = decide(parse(_answers(record, "answer")), geometry=False)
+    return {"id": record["id"], "own": list(own), "implied": list(implied), "truth": list(truth),
+            "kind": kind(own, implied, truth)}
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Shares of :data:`KINDS` over the scored scenes, the action and described accuracies."""
+    scored = [r for r in rows if r["kind"] != "unscored"]
+    n = len(scored)
+    counts = Counter(r["kind"] for r in scored)
+    out = {"n": n, "unscored": len(rows) - n}
+    if not n:
+        return {**out, "action_accuracy": None, "described_accuracy": None,
+                **dict.fromkeys(KINDS)}
+    return {**out, "action_accuracy": counts["correct"] / n,
+            "described_accuracy": sum(tuple(r["implied"]) == tuple(r["truth"]) for r in scored) / n,
+            **{k: counts[k] / n for k in KINDS}}
+
+
+def report(rows: list[dict], split: int | None) -> dict:
+    """:func:`summarise` on every scene, on the two slices (with ``split``) and per reference
+    action (``per_action``, the most frequent first)."""
+    out = {"all": summarise(rows)}
+    if split is not None:
+        out["chosen_on"] = summarise([r for r in rows if scene_index(r["id"]) < split])
+        out["unseen"] = summarise([r for r in rows if scene_index(r["id"]) >= split])
+    by_action: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["kind"] != "unscored":
+            by_action.setdefault(", ".join(r["truth"]), []).append(r)
+    ranked = sorted(by_action.items(), key=lambda kv: -len(kv[1]))    # stable: ties keep order
+    return {"slices": out, "per_action": {a: summarise(rs) for a, rs in ranked}}
+
+
+def _f(v: float | None) -> str:
+    return "  n/a" if v is None else f"{v:5.3f}"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
+    ap.add_argument("--split", type=int, default=None,
+                    help="also report scenes below and from this test index")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    files = {p: [classify(r) for r in _read(Path(p))] for p in args.predictions}
+    result = {"files": {p: report(rows, args.split) for p, rows in files.items()},
+              "command": "python benchmarks/own_decision.py " + " ".join(
+                  argv if argv is not None else sys.argv[1:])}
+    if len(files) > 1:
+        result["mean"] = {k: statistics.fmean(r["slices"]["all"][k] for r in result["files"].values())
+                          for k in ("action_accuracy", "described_accuracy", *KINDS)}
+    write_json(args.out, result)
+    head = f"{'':24s} {'n':>4s} {'action':>6s} {'descr.':>6s} " + " ".join(
+        f"{k[:12]:>12s}" for k in KINDS[1:])
+    for p, rep in result["files"].items():
+        print(p)
+        print(head)
+        for name, s in [*rep["slices"].items(), *rep["per_action"].items()]:
+            print(f"{name:24s} {s['n']:4d} {_f(s['action_accuracy']):>6s} "
+                  f"{_f(s['described_accuracy']):>6s} "
+                  + " ".join(f"{_f(s[k]):>12s}" for k in KINDS[1:]))
+    print(f"-> {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+"""benchmarks/own_decision.py: the own-history action split into perception and decision errors."""
+
+import json
+
+import pytest
+from conftest import benchmark_module
+
+HELPERS = ("description_facts", "heldout_slices", "stated_parse", "stated_decide")
+
+CLEAR = ("The robot is on a paved footpath in daylight. There are no people or obstacles nearby. "
+         "There is free space straight ahead.",
+         "Nothing in the scene is expected to move.",
+         "The path ahead is clear, so the robot can keep up its speed.")
+CROSSING = ("The robot is on an outdoor walkway at dusk. I see someone crossing from left to right "
+            "slightly to the left, about 2 meters away. The path ahead is open.",
+            "The person slightly to the left, about 2 m away, will cross the robot's path in "
+            "about 1 second.",
+            "A person is about to cross in front, so the robot should yield and let them pass.")
+FAST = "The robot should move forward at a fast speed."
+STOP = "The robot should stop."
+
+
+@pytest.fixture(scope="module")
+def od():
+    with benchmark_module("own_decision", HELPERS) as mod:
+        yield mod
+
+
+def _record(i: int, own: tuple[str, str, str], prediction: str, reference: str = FAST) -> dict:
+    turns = [{"kind": k, "answer": a, "reference": a}
+             for k, a in zip(("perception", "prediction", "reasoning"), own)]
+    turns.append({"kind": "action", "answer": prediction, "reference": reference})
+    return {"id": f"test-{i:04d}", "prediction": prediction, "reference": reference, "turns": turns}
+
+
+RECORDS = [_record(0, CLEAR, FAST),                        # correct
+           _record(1, CLEAR, STOP),                        # right description, wrong action
+           _record(2, CROSSING, STOP),                     # wrong description, followed
+           _record(3, CROSSING, "The robot should turn left at a moderate speed."),   # neither
+           _record(4, CLEAR, FAST, reference="The robot should go."),                  # unscored
+           _record(5, CLEAR, FAST)]                        # correct
+
+
+def test_kinds_by_hand(od):
+    fwd, stop, left = ("move forward", "fast"), ("stop", "slow"), ("turn left", "slow")
+    assert od.kind(fwd, stop, fwd) == "correct"
+    assert od.kind(stop, fwd, fwd) == "ignores_right_description"
+    assert od.kind(stop, stop, fwd) == "follows_wrong_description"
+    assert od.kind(left, stop, fwd) == "neither"
+    assert od.kind((None, None), stop, fwd) == "neither"
+    assert od.kind(fwd, fwd, ("move forward", None)) == "unscored"
+
+
+def test_each_scene_gets_its_kind_and_the_shares_add_up(od, tmp_path):
+    kinds = [od.classify(r)["kind"] for r in RECORDS]
+    assert kinds == ["correct", "ignores_right_description", "follows_wrong_description",
+                     "neither", "unscored", "correct"]
+    path = tmp_path / "predictions.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in RECORDS))
+    out = tmp_path / "own.json"
+    res = od.main([str(path), "--split", "3", "--out", str(out)])
+    assert json.loads(out.read_text()) == res
+    rep = res["files"][str(path)]
+    every = rep["slices"]["all"]
+    assert every["n"] == 5 and every["unscored"] == 1
+    assert every["action_accuracy"] == pytest.approx(2 / 5)
+    assert every["described_accuracy"] == pytest.approx(3 / 5)     # scenes 0, 1 and 5
+    assert every["follows_wrong_description"] == every["ignores_right_description"] == \
+        every["neither"] == pytest.approx(1 / 5)
+    assert sum(every[k] for k in od.KINDS) == pytest.approx(1.0)
+    assert rep["slices"]["chosen_on"]["n"] == 3 and rep["slices"]["unseen"]["n"] == 2
+    assert rep["slices"]["unseen"]["action_accuracy"] == pytest.approx(1 / 2)
+    assert list(rep["per_action"]) == ["move forward, fast"]
+
+
+def test_predictions_without_a_description_are_refused(od, tmp_path):
+    path = tmp_path / "single.jsonl"
+    rec = {"id": "test-0000", "prediction": FAST, "reference": FAST,
+           "turns": [{"kind": "action", "answer": FAST, "reference": FAST}]}
+    path.write_text(json.dumps(rec) + "\n")
+    with pytest.raises(SystemExit, match="line 1"):
+        od.main([str(path), "--out", str(tmp_path / "x.json")])
+    assert not (tmp_path / "x.json").exists()
