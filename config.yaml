@@ -18,6 +18,7 @@ profiles:
       source: synthetic
       n_train: 24
       n_test: 8
+      n_val: 4
       image_size: 32
       pretrain_scenes: 400
       seed: 1009
@@ -51,6 +52,10 @@ profiles:
       # accuracy has a 95% half-width of about 1.96 sqrt(d / n_test), d the share of scenes on which
       # the two models disagree: 0.045-0.085 with 200 scenes; with 500, under 0.05 for d below 0.32
       n_test: 500
+      # 200 validation scenes (val.jsonl, their own scene stream): make configuration choices on
+      # `evaluate --split val`, not on the test scenes (issue 14: every choice until 8717c39 was
+      # made on test scenes 0-199, which then score 0.06-0.13 above scenes 200-499)
+      n_val: 200
       image_size: 64
       pretrain_scenes: 20000
       seed: 2026

@@ -152,6 +152,7 @@ def test_augment_dataset(tmp_path, capsys):
     orig = read_jsonl(src / "train.jsonl")
     assert len(train) == 28 and summary["train"] == 28
     assert read_jsonl(out / "test.jsonl") == read_jsonl(src / "test.jsonl")  # never augmented
+    assert not (out / "val.jsonl").exists()                               # none in src
     for i, o in enumerate(orig):
         r, a = train[2 * i], train[2 * i + 1]
         assert r == o
@@ -171,6 +172,17 @@ def test_augment_dataset(tmp_path, capsys):
     used = [a["meta"]["augmentation"] for a in train[1::2]]
     assert {e: used.count(e) for e in augment.EFFECTS} == dict.fromkeys(augment.EFFECTS, 2)
     assert summary["effects"] == dict.fromkeys(augment.EFFECTS, 2)
+
+
+def test_a_validation_split_is_copied_unchanged(tmp_path, capsys):
+    src = make_dataset(tmp_path / "original", n_train=2, n_test=1)
+    val = read_jsonl(src / "test.jsonl")
+    val[0]["id"], val[0]["image"] = "val-000", "val-000.png"
+    (src / "images" / "val-000.png").write_bytes((src / "images" / "test-000.png").read_bytes())
+    snei.write_records(src / "val.jsonl", val)
+    out = tmp_path / "augmented"
+    augment.augment_dataset(src, out, seed=17, copies=1)
+    assert read_jsonl(out / "val.jsonl") == val and (out / "images" / "val-000.png").is_file()
 
 
 def test_augment_dataset_deterministic_and_copies(tmp_path, capsys):

@@ -93,6 +93,24 @@ def test_pretraining_scenes_never_repeat_a_finetuning_scene():
     assert finetune != first                                   # separate seed streams
 
 
+def test_validation_scenes_are_their_own_stream(generated, tmp_path):
+    with_val = dataclasses.replace(SETTINGS, n_val=4, pretrain_scenes=0)
+    synth.generate(with_val, tmp_path / "data")
+    data = tmp_path / "data"
+    for split in ("train", "test"):             # train and test do not change with n_val
+        assert (data / f"{split}.jsonl").read_bytes() == (generated[0] / f"{split}.jsonl").read_bytes()
+    val = read_jsonl(data / "val.jsonl")
+    assert [r["id"] for r in val] == [f"val-{i:04d}" for i in range(4)]
+    assert all((data / "images" / r["image"]).exists() for r in val)
+    # stream 2, index i: the same scenes whatever the size of train and test
+    first, _ = synth.draw_scene(SETTINGS.seed, synth.VAL, 0, frozenset())
+    assert Scene.from_dict(val[0]["meta"]["scene"]) == first
+    scenes = [json.dumps(r["meta"]["scene"], sort_keys=True)
+              for split in ("train", "test", "val") for r in read_jsonl(data / f"{split}.jsonl")]
+    assert len(set(scenes)) == len(scenes)
+    assert not (generated[0] / "val.jsonl").exists()          # n_val 0: no file
+
+
 def test_failure_leaves_nothing(tmp_path, monkeypatch):
     def broken(*args):
         raise RuntimeError("boom")
@@ -107,5 +125,6 @@ def test_cli_smoke_profile(tmp_path, capsys):
                      "--pretrain-out", str(tmp_path / "p")]) == 0
     assert len(read_jsonl(tmp_path / "d" / "train.jsonl")) == 24
     assert len(read_jsonl(tmp_path / "d" / "test.jsonl")) == 8
+    assert len(read_jsonl(tmp_path / "d" / "val.jsonl")) == 4
     assert np.load(tmp_path / "p" / "images.npy", mmap_mode="r").shape == (400, 32, 32, 3)
     assert "pretraining corpus 400/400" in capsys.readouterr().err

@@ -144,6 +144,7 @@ $defs:
           source: {const: synthetic}
           n_train: {type: integer, minimum: 1}
           n_test: {type: integer, minimum: 1}
+          n_val: {type: integer, minimum: 0}
           image_size: {type: integer, minimum: 16, maximum: 1024}
           pretrain_scenes: {type: integer, minimum: 0}
           seed: {type: integer, minimum: 0}

@@ -37,6 +37,7 @@ class SyntheticData:
     pretrain_scenes: int
     seed: int
     annotator: str = "sampled"  # drawn among the acceptable actions; "preferred": the planner's choice
+    n_val: int = 0              # validation scenes (val.jsonl): for choices, so test stays for the report
 
 
 @dataclasses.dataclass(frozen=True)

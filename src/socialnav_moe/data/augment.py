@@ -127,8 +127,8 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
 
     out/train.jsonl: each original record followed by its copies (id ``<id>-aug<k>``, image
     ``aug/<stem>-aug<k>.png``, ``meta.augmentation`` = effect, conversations unchanged);
-    out/test.jsonl: the test records unchanged; out/images/: all original images plus the
-    augmented ones. Effects are dealt in seeded, shuffled rounds of all seven, so each is used
+    out/test.jsonl (and out/val.jsonl where ``src`` has one): unchanged; out/images/: all original
+    images plus the augmented ones. Effects are dealt in seeded, shuffled rounds of all seven, so each is used
     about equally (the copies of one image get different effects). The folder appears whole or
     not at all. Returns a summary dict.
     """
@@ -137,7 +137,9 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
         raise ValueError(f"copies must be >= 1, got {copies}")
     src_images = src / "images"
     train = snei.load_dataset(src / "train.jsonl", src_images)
-    test = snei.load_dataset(src / "test.jsonl", src_images)
+    held_out = {split: snei.load_dataset(src / f"{split}.jsonl", src_images)
+                for split in ("test", "val") if split == "test" or (src / f"{split}.jsonl").exists()}
+    test = held_out["test"]
 
     rng = np.random.default_rng(seed)
     names = list(EFFECTS)
@@ -176,14 +178,15 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
 
     with io.atomic_path(out, is_dir=True) as tmp:
         images = tmp / "images"
-        snei.copy_images(train + test, src_images, images)
+        snei.copy_images(train + [r for recs in held_out.values() for r in recs], src_images, images)
         for (image, _k), (path, effect, child) in plan.items():
             arr = np.asarray(imaging.open_rgb(src_images / image))
             dst = images / path
             dst.parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(augment_image(arr, effect, child)).save(dst)
         io.write_jsonl(tmp / "train.jsonl", out_train)
-        io.write_jsonl(tmp / "test.jsonl", test)
+        for split, recs in held_out.items():
+            io.write_jsonl(tmp / f"{split}.jsonl", recs)
 
     used = Counter(effect for _, effect, _ in plan.values())
     summary = {"train": len(out_train), "original": len(train),

@@ -1,13 +1,16 @@
 """``python -m socialnav_moe synth``: the synthetic SNEI-like set and the pretraining corpus.
 
 Every scene has its own random stream, ``SeedSequence(seed, spawn_key=(stream, index))``: the
-fine-tuning set (train first, then test) is stream 0 and the pretraining corpus stream 1, so the
-two never share a seed, and the output does not depend on how the work is split over processes.
-A pretraining scene equal to a fine-tuning scene is redrawn (spawn key ``(1, index, attempt)``).
+fine-tuning set (train first, then test) is stream 0, the pretraining corpus stream 1 and the
+validation scenes stream 2, so none share a seed, and the output does not depend on how the work
+is split over processes (nor the validation scenes on ``n_train`` and ``n_test``). A scene equal
+to one drawn before it is redrawn (spawn key ``(stream, index, attempt)``).
 
 Outputs, each written whole or not at all:
 
-* ``OUT/{train,test}.jsonl`` + ``OUT/images/<id>.png``: LLaVA-layout records with ``meta``
+* ``OUT/{train,test}.jsonl`` (and ``OUT/val.jsonl`` with ``data.n_val`` > 0: the scenes to make
+  configuration choices on, so that the test scenes stay for the report) +
+  ``OUT/images/<id>.png``: LLaVA-layout records with ``meta``
   (turn kinds, annotated and acceptable actions, norms, the scene). ``data.annotator`` chooses
   the annotated action: ``preferred`` (the planner's choice, one consistent annotator) or
   ``sampled`` (varying among the acceptable actions; :func:`planner.annotate`).
@@ -34,7 +37,7 @@ from socialnav_moe.data.planner import analyse, annotate
 from socialnav_moe.data.scene_model import Scene
 from socialnav_moe.settings import Context, SyntheticData
 
-FINETUNE, PRETRAIN = 0, 1      # spawn-key streams
+FINETUNE, PRETRAIN, VAL = 0, 1, 2      # spawn-key streams
 CHUNK = 2500                   # pretraining scenes per worker task
 PROGRESS_EVERY = 5000
 
@@ -75,17 +78,20 @@ def finetune_record(scene: Scene, rng: np.random.Generator, rid: str,
                      "norms": analysis.norms, "scene": scene.to_dict()}}
 
 
-def split_ids(n_train: int, n_test: int) -> list[str]:
-    return [f"train-{i:04d}" for i in range(n_train)] + [f"test-{i:04d}" for i in range(n_test)]
+def split_ids(n_train: int, n_test: int, n_val: int = 0) -> list[tuple[str, int, int]]:
+    """``(record id, stream, index)`` of every fine-tuning scene: train, test, then validation."""
+    return ([(f"train-{i:04d}", FINETUNE, i) for i in range(n_train)]
+            + [(f"test-{i:04d}", FINETUNE, n_train + i) for i in range(n_test)]
+            + [(f"val-{i:04d}", VAL, i) for i in range(n_val)])
 
 
 def write_finetune(data: SyntheticData, out: Path) -> set[str]:
-    """Write the train/test set into ``out``; return the keys of its scenes."""
+    """Write the train/test (/val) set into ``out``; return the keys of its scenes."""
     taken: set[str] = set()
-    records = {"train": [], "test": []}
+    records: dict[str, list[dict]] = {"train": [], "test": []} | ({"val": []} if data.n_val else {})
     (out / "images").mkdir(parents=True)
-    for i, rid in enumerate(split_ids(data.n_train, data.n_test)):
-        scene, rng = draw_scene(data.seed, FINETUNE, i, taken)
+    for rid, stream, index in split_ids(data.n_train, data.n_test, data.n_val):
+        scene, rng = draw_scene(data.seed, stream, index, taken)
         taken.add(scene_key(scene))
         records[rid.split("-")[0]].append(finetune_record(scene, rng, rid, data.annotator))
         img = render.render(scene, data.image_size)
@@ -169,7 +175,8 @@ def main(args, ctx: Context) -> int:
                                  record=f"profiles.{ctx.profile}.data.source")
     pretrain = Path(args.pretrain_out) if args.pretrain_out else None
     generate(data, Path(args.out), pretrain)
-    print(f"synth: {data.n_train} train + {data.n_test} test scenes -> {args.out}"
+    val = f" + {data.n_val} validation" if data.n_val else ""
+    print(f"synth: {data.n_train} train + {data.n_test} test{val} scenes -> {args.out}"
           + (f"; {data.pretrain_scenes} pretraining scenes -> {pretrain}" if pretrain else ""),
           file=sys.stderr)
     return 0

@@ -140,6 +140,8 @@ def build(original: Path, augmented: Path, out: Path, seed: int, checks: list[Pa
 
     folders = {"original": original, "augmented": augmented}
     splits = {name: _load(folders[src], f) for name, src, f in SPLITS}
+    if (folders["original"] / "val.jsonl").exists():           # synthetic data.n_val > 0
+        splits["val"] = _load(folders["original"], "val.jsonl")
     extra = section(list(checks), profile) if checks else []
     write_stats({k: split_stats(v) for k, v in splits.items()},
                 out / "tables" / "dataset_stats.md", out / "tables" / "dataset_stats.csv", extra)
