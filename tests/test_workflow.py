@@ -81,8 +81,8 @@ def test_smoke_table1_end_to_end_with_one_mlflow_run_per_job(smoke_table1):
     tmp_path, res = smoke_table1
     targets = SMOKE_TARGETS
     stats = (tmp_path / "reports/smoke/tables/dataset_stats.csv").read_text().splitlines()
-    assert stats[0] == "section,key,train,train_augmented,test"
-    assert "size,samples,24,48,8" in stats
+    assert stats[0] == "section,key,train,train_augmented,test,val"
+    assert "size,samples,24,48,8,4" in stats
     run = tmp_path / "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft/gspo-ssr/moe-e4k1"
     metrics = json.loads((run / "metrics.json").read_text())
     assert {"bertscore_f1", "sms", "action_accuracy", "params_active", "fps"} <= set(metrics)
