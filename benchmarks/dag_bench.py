@@ -15,7 +15,9 @@ stages (built once: data, tokenizer, towers, language models, Step I) vs the per
 ``--summarize`` runs nothing: it reads the Snakemake output of a run that stopped and of the
 ``--keep`` runs that finished it (the first one clean), adds their jobs and their ``Elapsed time``
 and writes the same JSON with ``"clean": false`` and ``"parts"``: each part's wall time and jobs
-(the no-op rerun's figures are kept from the ``dag_<profile>.json`` of the last part).
+(the no-op rerun's figures are kept from the ``dag_<profile>.json`` of the last part). A part
+that was killed has no ``Elapsed time``: its wall time is the span of its job stamps, and it is
+marked ``"stopped": true``. ``--commit`` names the code the parts ran.
 """
 
 from __future__ import annotations
@@ -86,10 +88,23 @@ def elapsed_seconds(log: str) -> float:
     return int(d or 0) * 86400 + int(h) * 3600 + int(mi) * 60 + float(sec)
 
 
+def part_seconds(log: str) -> tuple[float, bool]:
+    """``(wall seconds, stopped)`` of one part: Snakemake's ``Elapsed time``; for a run that was
+    stopped (killed: no such line), the span of its logged job stamps, a lower bound (the jobs
+    still running when it stopped are lost, and so is their time after the last stamp)."""
+    if ELAPSED.search(log):
+        return elapsed_seconds(log), False
+    stamps = [datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp()
+              for m in map(STAMP.match, map(str.strip, log.splitlines())) if m]
+    if not stamps:
+        raise SystemExit("no 'Elapsed time' line and no job stamps in the log")
+    return max(stamps) - min(stamps), True
+
+
 def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean: bool,
-            noop: dict, commit: str | None = None) -> dict:
+            noop: dict, commit: str | None = None, stopped: list[bool] | None = None) -> dict:
     """The JSON of :func:`main` from the Snakemake output of one run or of its parts; ``commit``:
-    the code measured (default: HEAD now)."""
+    the code measured (default: HEAD now); ``stopped``: per part, whether it was killed."""
     jobs = [j for log in logs for j in parse_jobs(log)]
     per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
     for j in jobs:
@@ -114,8 +129,9 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
         "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
     }
     if len(logs) > 1:
-        out["parts"] = [{"wall_seconds": round(w, 1), "jobs": len(parse_jobs(log))}
-                        for log, w in zip(logs, walls)]
+        out["parts"] = [{"wall_seconds": round(w, 1), "jobs": len(parse_jobs(log)),
+                         **({"stopped": True} if halted else {})}
+                        for log, w, halted in zip(logs, walls, stopped or [False] * len(logs))]
     return out
 
 
@@ -143,6 +159,8 @@ def main() -> int:
                     help="targets (and their inputs) to build first (Snakemake's --prioritize)")
     ap.add_argument("--summarize", nargs="+", default=None, metavar="LOG",
                     help="run nothing: combine the Snakemake output of a stopped run and its --keep parts")
+    ap.add_argument("--commit", default=None,
+                    help="with --summarize: the commit the parts ran (default: HEAD here)")
     args = ap.parse_args()
     results = ROOT / "results" / args.profile
     if args.summarize:
@@ -150,8 +168,9 @@ def main() -> int:
         last = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
         noop = {k: v for k, v in (json.loads(last.read_text()) if last.is_file() else {}).items()
                 if k.startswith("noop_")}
-        write(args.profile, summary(args.profile, args.cores, logs, [elapsed_seconds(x) for x in logs],
-                                    False, noop))
+        walls, stopped = zip(*map(part_seconds, logs))
+        write(args.profile, summary(args.profile, args.cores, logs, list(walls), False, noop,
+                                    args.commit, list(stopped)))
         return 0
     if not args.keep:
         # reports/all too: Snakemake does not rebuild an existing target for missing inputs

@@ -35,6 +35,21 @@ def test_parts_of_a_resumed_run_add_up(monkeypatch):
     assert out["noop_rerun_seconds"] == 2.0
 
 
+def test_a_killed_part_counts_the_span_of_its_stamps(monkeypatch):
+    D = _bench()
+    killed = _log("sft", 3, "13:12:00", "13:14:00", "0:00:00").split("Elapsed")[0] + (
+        "[Wed Dec 16 15:52:30 2026]\nlocalrule align:\n    output: y\n    jobid: 9\n")
+    assert D.part_seconds(killed) == (2 * 3600 + 40 * 60 + 30.0, True)
+    assert D.part_seconds(_log("sft", 3, "20:00:00", "20:06:40", "0:09:10")) == (550.0, False)
+    monkeypatch.setattr(D, "git_commit", lambda: "head")
+    second = _log("report_table", 7, "16:03:00", "16:03:05", "1:24:00")
+    walls, stopped = zip(*map(D.part_seconds, [killed, second]))
+    out = D.summary("tiny", 2, [killed, second], list(walls), False, {}, "abc", list(stopped))
+    assert out["parts"] == [{"wall_seconds": 9630.0, "jobs": 1, "stopped": True},
+                            {"wall_seconds": 5040.0, "jobs": 1}]
+    assert out["jobs"] == 2 and out["git_commit"] == "abc"      # the unfinished align is no job
+
+
 def test_the_commit_measured_is_the_one_before_the_run(monkeypatch):
     """The run rewrites the tracked report, so HEAD read afterwards would say -dirty."""
     D = _bench()
