@@ -324,6 +324,26 @@ def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, smal
     assert len(hist) >= 1 and client.get_metric_history(runs.iloc[0]["run_id"], "kl")
 
 
+def test_the_training_reward_never_scores_a_held_out_text(env, sft_model, small_config, mlflow_store,
+                                                         monkeypatch):
+    """The before/after evaluation on the test prompts has its own SSR cache: a cached embedding
+    equals the scorer's up to float noise, and sharing it made training depend on the test split."""
+    from socialnav_moe.train.rft import stage
+
+    seen = {}
+
+    def fake_train(model, processor, rows, method, reward, settings, seed, **kw):
+        seen["cached"] = list(reward.kwargs["scorer"].cache)
+        return {"steps": 0, "times": {}, "cpu": {}, "log": []}
+
+    monkeypatch.setattr(stage, "train_grpo", fake_train)
+    out = env["root"] / "held-out"
+    assert run_rft(_cli_args(env, sft_model, out, config_file=small_config)) == 0
+    assert seen["cached"] == []
+    report = json.loads((out / "rft.json").read_text())
+    assert report["eval_prompts"] > 0 and "ssr" in report["reward_before"]["sampled"]
+
+
 def test_cli_dpo_reports_pairs(env, sft_model, small_config, mlflow_store):
     out = env["root"] / "dpo"
     assert run_rft(_cli_args(env, sft_model, out, method="dpo", reward=None, steps=1,

@@ -122,9 +122,13 @@ def main(args, cli_ctx) -> int:
     timer.mark("data")
 
     scorer_kw = {"ssr_model": metrics.ssr_model, "ssr_layers": metrics.ssr_layers}
+    # the held-out evaluation's rewards; training gets its own adapter, so that no held-out text
+    # enters its SSR cache (a cached embedding is the wrapped scorer's up to float noise, and
+    # that noise would make the training depend on the test split)
     rewards = {name: RewardAdapter(name, **scorer_kw) for name in ("hard", "char", "ssr")}
     rewards["ssr"].score(["warm up"], ["warm up"])  # load the SSR scorer outside the timed phases
-    reward = rewards[reward_name or "ssr"]
+    reward = RewardAdapter(reward_name or "ssr", **scorer_kw)
+    held_out = rewards[reward.name]
     if method == "dpo":  # import TRL's trainer here so that its import time counts as start-up
         from trl import DPOTrainer  # noqa: F401
     else:
@@ -145,12 +149,12 @@ def main(args, cli_ctx) -> int:
                              [args.init, args.data]) if settings.checkpoint_steps else None)
     with ctx.run(params, args.recipe) as ml:
         timer.mark("start")
-        before = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
+        before = mean_rewards(model, processor, eval_rows, held_out, rewards, settings, seed + 1)
         timer.mark("eval_before")
         if method == "dpo":
             pairs, stats = build_dpo_pairs(
                 model, processor, rows, [r["reference"] for r in rows], settings.num_generations,
-                rewards["ssr"].kwargs["scorer"], temperature=settings.temperature,
+                reward.kwargs["scorer"], temperature=settings.temperature,
                 max_new_tokens=settings.max_completion_length, seed=seed)
             result["dpo_pairs"] = {k: stats[k] for k in ("built", "skipped", "samples")}
             ml.log_metrics({"dpo_pairs_built": stats["built"], "dpo_pairs_skipped": stats["skipped"]})
@@ -164,7 +168,7 @@ def main(args, cli_ctx) -> int:
                              max_steps=args.max_steps, resume=resume)
         # the time since "eval_before": the measured parts, the rest is the trainer's set-up
         timer.split(out["times"], out["cpu"], "trainer_setup")
-        after = mean_rewards(model, processor, eval_rows, reward, rewards, settings, seed + 1)
+        after = mean_rewards(model, processor, eval_rows, held_out, rewards, settings, seed + 1)
         timer.mark("eval_after")
         result.update(steps=out["steps"], reward_before=before, reward_after=after, log=out["log"],
                       groups_with_reward_spread=reward_spread_share(out["log"]))
