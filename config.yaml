@@ -80,10 +80,11 @@ profiles:
       # the 3-epoch Step I (docs/experiments.md, sections 10 and 11)
       align: {epochs: 5, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
               caption_source: first_turn}
-      # 5 epochs (170 steps): on a 3-epoch Step I, SFT gets 0.587 action accuracy on the mean of 3
-      # seeds, 0.555 after 9 epochs and 0.56 after 3 (seed 0): SFT fits the 265 training dialogues
-      # and loses what Step I's description states (docs/experiments.md, section 11)
-      sft: {epochs: 5, lr: 3.0e-3, batch_size: 16}
+      # 7 epochs (238 steps), chosen on the validation split: on the 5-epoch Step I, SFT gets 0.600,
+      # 0.565 and 0.600 there (seeds 0-2), against 0.565, 0.520 and 0.555 after 5 epochs and 0.455
+      # after 3 (seed 0) (docs/experiments.md, section 13; 5 epochs were chosen on test scenes
+      # 0-199, on a 3-epoch Step I: section 11)
+      sft: {epochs: 7, lr: 3.0e-3, batch_size: 16}
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
       # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
