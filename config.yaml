@@ -82,8 +82,8 @@ profiles:
               caption_source: first_turn}
       # 7 epochs (238 steps), chosen on the validation split: on the 5-epoch Step I, SFT gets 0.600,
       # 0.565 and 0.600 there (seeds 0-2), against 0.565, 0.520 and 0.555 after 5 epochs and 0.455
-      # after 3 (seed 0) (docs/experiments.md, section 13; 5 epochs were chosen on test scenes
-      # 0-199, on a 3-epoch Step I: section 11)
+      # after 3 (seed 0); the final recipe on them 0.617 on the mean, against 0.557 (docs/experiments.md,
+      # section 13; 5 epochs were chosen on test scenes 0-199, on a 3-epoch Step I: section 11)
       sft: {epochs: 7, lr: 3.0e-3, batch_size: 16}
       # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
