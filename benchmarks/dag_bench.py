@@ -41,14 +41,19 @@ STAMP = re.compile(r"^\[(\w{3} \w{3} +\d+ [\d:]+ \d{4})\]$")
 TIMING = re.compile(r"^timing (\S+): (.*)$")
 
 
+def stamp_seconds(line: str) -> float | None:
+    """The time of one of Snakemake's ``[Wed Dec 16 20:00:00 2026]`` lines, else None."""
+    m = STAMP.match(line.strip())
+    return datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp() if m else None
+
+
 def parse_jobs(log: str) -> list[dict]:
     """(rule, jobid, start, end) of every finished job, from Snakemake's log text."""
     jobs, started, stamp = [], {}, None
     lines = log.splitlines()
     for i, line in enumerate(lines):
-        m = STAMP.match(line.strip())
-        if m:
-            stamp = datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp()
+        if (t := stamp_seconds(line)) is not None:
+            stamp = t
             continue
         s = line.strip()
         if s.startswith(("rule ", "localrule ")) and s.endswith(":"):
@@ -94,8 +99,7 @@ def part_seconds(log: str) -> tuple[float, bool]:
     still running when it stopped are lost, and so is their time after the last stamp)."""
     if ELAPSED.search(log):
         return elapsed_seconds(log), False
-    stamps = [datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp()
-              for m in map(STAMP.match, map(str.strip, log.splitlines())) if m]
+    stamps = [t for t in map(stamp_seconds, log.splitlines()) if t is not None]
     if not stamps:
         raise SystemExit("no 'Elapsed time' line and no job stamps in the log")
     return max(stamps) - min(stamps), True

@@ -2,12 +2,11 @@
 the planner mirror on a hand-written dialogue, and the JSON of a tiny run."""
 
 import importlib
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import benchmark_module
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config.yaml"
@@ -18,16 +17,8 @@ HELPERS = ("stated_parse", "stated_decide", "stated_twins")
 
 @pytest.fixture(scope="module")
 def sf():
-    spec = importlib.util.spec_from_file_location("stated_facts",
-                                                  ROOT / "benchmarks" / "stated_facts.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod          # dataclasses look their module up there
-    try:
-        spec.loader.exec_module(mod)      # puts benchmarks/ on sys.path, imports the helpers
+    with benchmark_module("stated_facts", HELPERS) as mod:   # it imports the helpers
         yield mod
-    finally:
-        for name in (spec.name, *HELPERS):
-            sys.modules.pop(name, None)
 
 
 @pytest.fixture(scope="module")

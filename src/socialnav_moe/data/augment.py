@@ -127,10 +127,10 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
 
     out/train.jsonl: each original record followed by its copies (id ``<id>-aug<k>``, image
     ``aug/<stem>-aug<k>.png``, ``meta.augmentation`` = effect, conversations unchanged);
-    out/test.jsonl (and out/val.jsonl where ``src`` has one): unchanged; out/images/: all original
-    images plus the augmented ones. Effects are dealt in seeded, shuffled rounds of all seven, so each is used
-    about equally (the copies of one image get different effects). The folder appears whole or
-    not at all. Returns a summary dict.
+    out/test.jsonl (and out/val.jsonl where ``src`` has one): unchanged; out/images/: all
+    original images plus the augmented ones. Effects are dealt in seeded, shuffled rounds of all
+    seven, so each is used about equally (the copies of one image get different effects). The
+    folder appears whole or not at all. Returns a summary dict.
     """
     src, out = Path(src), Path(out)
     if copies < 1:
@@ -138,7 +138,7 @@ def augment_dataset(src: Path, out: Path, seed: int, copies: int) -> dict:
     src_images = src / "images"
     train = snei.load_dataset(src / "train.jsonl", src_images)
     held_out = {split: snei.load_dataset(src / f"{split}.jsonl", src_images)
-                for split in ("test", "val") if split == "test" or (src / f"{split}.jsonl").exists()}
+                for split in ["test"] + (["val"] if (src / "val.jsonl").exists() else [])}
     test = held_out["test"]
 
     rng = np.random.default_rng(seed)

@@ -22,6 +22,7 @@ Outputs, each written whole or not at all:
 
 from __future__ import annotations
 
+import collections
 import itertools
 import multiprocessing
 import os
@@ -88,7 +89,7 @@ def split_ids(n_train: int, n_test: int, n_val: int = 0) -> list[tuple[str, int,
 def write_finetune(data: SyntheticData, out: Path) -> set[str]:
     """Write the train/test (/val) set into ``out``; return the keys of its scenes."""
     taken: set[str] = set()
-    records: dict[str, list[dict]] = {"train": [], "test": []} | ({"val": []} if data.n_val else {})
+    records: dict[str, list[dict]] = collections.defaultdict(list)   # split -> records, in order
     (out / "images").mkdir(parents=True)
     for rid, stream, index in split_ids(data.n_train, data.n_test, data.n_val):
         scene, rng = draw_scene(data.seed, stream, index, taken)
