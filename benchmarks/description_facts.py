@@ -42,7 +42,9 @@ PERSON_KEYS = ("bearing", "side", "distance", "walking", "facing", "crossing", "
 OBSTACLE_KEYS = ("bearing", "side", "distance", "what")
 
 
-def _answers(record: dict, key: str) -> dict[str, str]:
+def turn_answers(record: dict, key: str) -> dict[str, str]:
+    """Turn kind -> the record's ``key`` text ("answer": the model's, "reference": the annotation)
+    of its perception, prediction and reasoning turns."""
     return {t["kind"]: t[key] for t in record.get("turns", []) if t.get("kind") in STATED_KINDS}
 
 
@@ -109,10 +111,11 @@ def place_errors(records: list[dict]) -> dict[str, float]:
 
 def _parsed(records: list[dict]):
     for rec in records:
-        yield parse(_answers(rec, "answer")), parse(_answers(rec, "reference"))
+        yield parse(turn_answers(rec, "answer")), parse(turn_answers(rec, "reference"))
 
 
-def _read(path: Path) -> list[dict]:
+def read_predictions(path: Path) -> list[dict]:
+    """The records of a multi-turn evaluation's predictions.jsonl; a bad file exits with one line."""
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import read_jsonl_lines
 
@@ -132,7 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
-    files = {p: _read(Path(p)) for p in args.predictions}
+    files = {p: read_predictions(Path(p)) for p in args.predictions}
     pooled = [r for recs in files.values() for r in recs]
     result = {"files": {p: {"facts": score(recs), "person_place_errors": place_errors(recs)}
                         for p, recs in files.items()},

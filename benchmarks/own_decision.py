@@ -42,7 +42,7 @@ for p in (ROOT / "src", HERE):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from description_facts import _answers, _read  # noqa: E402
+from description_facts import read_predictions, turn_answers  # noqa: E402
 from heldout_slices import scene_index  # noqa: E402
 from stated_decide import decide  # noqa: E402
 from stated_parse import parse  # noqa: E402
@@ -71,7 +71,7 @@ def classify(record: dict) -> dict:
     """The model's action, the action its own description implies, the reference and the kind."""
     own = parse_action(record["prediction"])
     truth = parse_action(record["reference"])
-    implied, _, _ = decide(parse(_answers(record, "answer")), geometry=False)
+    implied, _, _ = decide(parse(turn_answers(record, "answer")), geometry=False)
     return {"id": record["id"], "own": list(own), "implied": list(implied), "truth": list(truth),
             "kind": kind(own, implied, truth)}
 
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
                     help="also report scenes below and from this test index")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
-    files = {p: [classify(r) for r in _read(Path(p))] for p in args.predictions}
+    files = {p: [classify(r) for r in read_predictions(Path(p))] for p in args.predictions}
     result = {"files": {p: report(rows, args.split) for p, rows in files.items()},
               "command": "python benchmarks/own_decision.py " + " ".join(
                   argv if argv is not None else sys.argv[1:])}

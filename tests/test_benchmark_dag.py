@@ -1,17 +1,14 @@
 """benchmarks/dag_bench.py: the jobs and the wall time read from Snakemake's output, one run or
 the parts of a resumed one."""
 
-import importlib.util
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
+from conftest import benchmark_module
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("dag_bench", ROOT / "benchmarks" / "dag_bench.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+@pytest.fixture(scope="module")
+def D():
+    with benchmark_module("dag_bench") as mod:
+        yield mod
 
 
 def _log(rule: str, jobid: int, start: str, end: str, elapsed: str) -> str:
@@ -20,8 +17,7 @@ def _log(rule: str, jobid: int, start: str, end: str, elapsed: str) -> str:
             f"Elapsed time: {elapsed}\n")
 
 
-def test_parts_of_a_resumed_run_add_up(monkeypatch):
-    D = _bench()
+def test_parts_of_a_resumed_run_add_up(D, monkeypatch):
     first = _log("sft", 3, "20:00:00", "20:06:40", "1:35:51.5")
     second = _log("report_table", 7, "22:30:00", "22:30:05", "0:09:10")
     assert [j["seconds"] for j in D.parse_jobs(first)] == [400.0]
@@ -35,8 +31,7 @@ def test_parts_of_a_resumed_run_add_up(monkeypatch):
     assert out["noop_rerun_seconds"] == 2.0
 
 
-def test_a_killed_part_counts_the_span_of_its_stamps(monkeypatch):
-    D = _bench()
+def test_a_killed_part_counts_the_span_of_its_stamps(D, monkeypatch):
     killed = _log("sft", 3, "13:12:00", "13:14:00", "0:00:00").split("Elapsed")[0] + (
         "[Wed Dec 16 15:52:30 2026]\nlocalrule align:\n    output: y\n    jobid: 9\n")
     assert D.part_seconds(killed) == (2 * 3600 + 40 * 60 + 30.0, True)
@@ -50,9 +45,8 @@ def test_a_killed_part_counts_the_span_of_its_stamps(monkeypatch):
     assert out["jobs"] == 2 and out["git_commit"] == "abc"      # the unfinished align is no job
 
 
-def test_the_commit_measured_is_the_one_before_the_run(monkeypatch):
+def test_the_commit_measured_is_the_one_before_the_run(D, monkeypatch):
     """The run rewrites the tracked report, so HEAD read afterwards would say -dirty."""
-    D = _bench()
     monkeypatch.setattr(D, "git_commit", lambda: "abc-dirty")
     log = _log("sft", 3, "20:00:00", "20:06:40", "0:06:40")
     assert D.summary("tiny", 2, [log], [400.0], True, {}, "abc")["git_commit"] == "abc"
@@ -60,13 +54,12 @@ def test_the_commit_measured_is_the_one_before_the_run(monkeypatch):
     assert {"pretrain_lm", "probe_lm", "align"} <= D.FOUNDATION
 
 
-def test_a_stopped_run_keeps_its_log(monkeypatch, tmp_path, capsys):
+def test_a_stopped_run_keeps_its_log(D, monkeypatch, tmp_path, capsys):
     """Snakemake's output streams into dag_<profile>.log, so a run that fails or is stopped
     leaves the first part of a later ``--summarize``."""
     import subprocess
     import sys
 
-    D = _bench()
     part = _log("sft", 3, "20:00:00", "20:06:40", "0:06:40")
 
     def fake_run(cmd, cwd, stdout, stderr, text):

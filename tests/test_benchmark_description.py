@@ -1,16 +1,16 @@
 """benchmarks/description_facts.py: a model's own description scored fact by fact."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import benchmark_module
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("description_facts",
-                                              ROOT / "benchmarks" / "description_facts.py")
-df = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(df)
+
+@pytest.fixture(scope="module")
+def df():
+    with benchmark_module("description_facts", ("stated_parse",)) as mod:
+        yield mod
+
 
 REF = ("The robot is on an outdoor walkway on a cloudy day. I see a pedestrian standing still "
        "with their back to the robot on the right, about 3 meters away. I also see a trash bin "
@@ -27,13 +27,13 @@ def _record(perception: str, prediction: str = PRED) -> dict:
         {"kind": "action", "answer": "x", "reference": "y"}]}
 
 
-def test_the_annotated_description_agrees_on_every_fact():
+def test_the_annotated_description_agrees_on_every_fact(df):
     scores = df.score([_record(REF)])
     assert scores and all(v == {"accuracy": 1.0, "n": 1} for v in scores.values())
     assert {"person_side", "person_distance", "obstacle_kind", "free_space"} <= set(scores)
 
 
-def test_a_person_on_the_wrong_side_costs_that_fact_only():
+def test_a_person_on_the_wrong_side_costs_that_fact_only(df):
     scores = df.score([_record(WRONG_SIDE), _record(REF)])
     wrong = {f for f, v in scores.items() if v["accuracy"] < 1}
     assert wrong == {"person_side", "all_stated"}
@@ -42,7 +42,7 @@ def test_a_person_on_the_wrong_side_costs_that_fact_only():
         {"mirrored": 0.5, "another_person": 0.0, "bearing": 0.0}
 
 
-def test_naming_the_farther_person_first_is_another_person():
+def test_naming_the_farther_person_first_is_another_person(df):
     near = "I see a pedestrian standing still facing the robot slightly to the left, about 2 meters away."
     far = "I see a pedestrian walking away from the robot on the right, about 6 meters away."
     parse = df.parse
@@ -54,7 +54,7 @@ def test_naming_the_farther_person_first_is_another_person():
     assert df.side_error(ahead, ref) == "bearing"
 
 
-def test_a_description_without_a_person_leaves_the_person_facts_out():
+def test_a_description_without_a_person_leaves_the_person_facts_out(df):
     no_one = REF.replace("I see a pedestrian standing still with their back to the robot on "
                          "the right, about 3 meters away. I also see", "I see")
     scores = df.score([_record(no_one)])
@@ -62,7 +62,7 @@ def test_a_description_without_a_person_leaves_the_person_facts_out():
     assert scores["people"]["accuracy"] == 0.0 and scores["obstacle_side"]["accuracy"] == 1.0
 
 
-def test_cli_writes_json_and_refuses_single_turn_predictions(tmp_path, capsys):
+def test_cli_writes_json_and_refuses_single_turn_predictions(df, tmp_path, capsys):
     good, bad = tmp_path / "p.jsonl", tmp_path / "single.jsonl"
     good.write_text(json.dumps(_record(WRONG_SIDE)) + "\n")
     out = tmp_path / "out.json"

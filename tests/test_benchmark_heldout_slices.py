@@ -1,21 +1,21 @@
 """benchmarks/heldout_slices.py: accuracy on the test scenes chosen on and on the unseen ones."""
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
+from conftest import benchmark_module
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("heldout_slices", ROOT / "benchmarks" / "heldout_slices.py")
-ts = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(ts)
-
-from socialnav_moe.errors import InputError  # noqa: E402
+from socialnav_moe.errors import InputError
 
 
-def test_slices_split_by_scene_index_not_by_position():
+@pytest.fixture(scope="module")
+def ts():
+    with benchmark_module("heldout_slices") as mod:
+        yield mod
+
+
+def test_slices_split_by_scene_index_not_by_position(ts):
     ids = ["test-0003", "test-0250", "test-0001", "test-0300", "test-0400"]
     got = ts.slices(ids, [1, 0, 0, 1, 1], split=200)
     assert got["chosen_on"] == {"n": 2, "accuracy": 0.5}
@@ -25,17 +25,17 @@ def test_slices_split_by_scene_index_not_by_position():
     assert d["value"] == pytest.approx(1 / 6) and d["ci95"] == pytest.approx([1 / 6 - half, 1 / 6 + half])
 
 
-def test_a_scene_without_a_full_reference_action_is_left_out():
+def test_a_scene_without_a_full_reference_action_is_left_out(ts):
     got = ts.slices(["test-0000", "test-0001", "test-0300"], [1, None, 0], split=200)
     assert got["chosen_on"] == {"n": 1, "accuracy": 1.0} and got["unseen"] == {"n": 1, "accuracy": 0.0}
 
 
-def test_an_all_chosen_run_has_no_difference():
+def test_an_all_chosen_run_has_no_difference(ts):
     got = ts.slices(["test-0000", "test-0001"], [1, 1], split=200)
     assert got["unseen"] == {"n": 0, "accuracy": None} and "difference" not in got
 
 
-def test_main_reads_metrics_and_means_over_runs(tmp_path):
+def test_main_reads_metrics_and_means_over_runs(ts, tmp_path):
     paths = []
     for s, acts in enumerate(([1, 1, 0, 0], [1, 0, 0, 0])):
         p = tmp_path / f"m{s}.json"
@@ -47,7 +47,7 @@ def test_main_reads_metrics_and_means_over_runs(tmp_path):
     assert json.loads((tmp_path / "o.json").read_text())["split"] == 2
 
 
-def test_a_file_without_per_record_is_one_clear_error(tmp_path):
+def test_a_file_without_per_record_is_one_clear_error(ts, tmp_path):
     p = tmp_path / "bad.json"
     p.write_text(json.dumps({"action_accuracy": 0.5}))
     with pytest.raises(InputError, match="per_record"):

@@ -1,16 +1,21 @@
 """benchmarks/sft_step_bench.py --breakdown: the SFT stage's step split by part."""
 
-import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+from conftest import benchmark_module
+
 ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("sft_step_bench", ROOT / "benchmarks" / "sft_step_bench.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
 
 
-def _run_bench(stage_env, tmp_path, monkeypatch, *args) -> dict:
+@pytest.fixture(scope="module")
+def bench():
+    with benchmark_module("sft_step_bench") as mod:
+        yield mod
+
+
+def _run_bench(bench, stage_env, tmp_path, monkeypatch, *args) -> dict:
     """The bench's ``main`` on the smoke Step I model (one timed repeat); its JSON."""
     monkeypatch.chdir(ROOT)
     out = tmp_path / "bench.json"
@@ -26,7 +31,7 @@ class Owner:
         return x + 1
 
 
-def test_clock_times_each_call_and_restores_the_function():
+def test_clock_times_each_call_and_restores_the_function(bench):
     clock = bench.Clock()
     original = Owner.f
     clock.wrap(Owner, "f", "f")
@@ -36,12 +41,12 @@ def test_clock_times_each_call_and_restores_the_function():
     assert Owner.f is original
 
 
-def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
+def test_breakdown_parts_add_up_to_the_step(bench, stage_env, tmp_path, monkeypatch):
     import accelerate
     import torch
 
     backward = accelerate.Accelerator.backward
-    res = _run_bench(stage_env, tmp_path, monkeypatch, "--breakdown", "2")
+    res = _run_bench(bench, stage_env, tmp_path, monkeypatch, "--breakdown", "2")
     parts = res["parts_seconds_per_step"]
     assert set(parts) == {"collate", "loss_forward", "backward", "clip_grad_norm", "optimizer_step", "rest"}
     assert abs(sum(parts.values()) - res["seconds_per_step"]) < 1e-3
@@ -53,7 +58,7 @@ def test_breakdown_parts_add_up_to_the_step(stage_env, tmp_path, monkeypatch):
     opt.step()
 
 
-def test_the_step_paths_are_timed(stage_env, tmp_path, monkeypatch):
-    res = _run_bench(stage_env, tmp_path, monkeypatch, "--batch", "2")
+def test_the_step_paths_are_timed(bench, stage_env, tmp_path, monkeypatch):
+    res = _run_bench(bench, stage_env, tmp_path, monkeypatch, "--batch", "2")
     assert res["batch"] == 2 and set(res["seconds_per_step"]) == {"plain", "trl_fused"}
     assert all(v > 0 for v in res["seconds_per_step"].values())

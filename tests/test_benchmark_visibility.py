@@ -1,33 +1,32 @@
 """benchmarks/visibility.py: the fact labels on hand-built scenes, and a tiny end-to-end run."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import benchmark_module
 
 from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")
 def vis():
-    """The probe script (``main``)."""
-    return _load("visibility")
+    """The probe script (``main``, ``make_split``)."""
+    with benchmark_module("visibility", ("visibility_facts", "visibility_tower")) as mod:
+        yield mod
 
 
 @pytest.fixture(scope="module")
 def facts():
     """The fact labels (``labels``, ``FACTS``, ``PERSON_FACTS``)."""
-    return _load("visibility_facts")
+    with benchmark_module("visibility_facts") as mod:
+        yield mod
+
+
+@pytest.fixture(scope="module")
+def vt():
+    """The tower loader (``load``)."""
+    with benchmark_module("visibility_tower") as mod:
+        yield mod
 
 
 def _scene(people=(), obstacles=(), half_width=2.5):
@@ -96,16 +95,15 @@ def test_main_writes_json(vis, facts, tmp_path):
         {k: f["accuracy"] for k, f in data["facts"].items()}
 
 
-def test_tower_features_are_what_the_projector_reads(stage_env):
+def test_tower_features_are_what_the_projector_reads(vis, vt, stage_env):
     """``--tower`` on a VLM folder probes the tensor LLaVA's projector is fed: projecting the
     features gives the model's own image features."""
     import torch
     from transformers import LlavaForConditionalGeneration
 
-    vt = _load("visibility_tower")
     tower, vision, layer = vt.load(stage_env["align"])
     assert (vision, layer) == ("siglip", -1)
-    (_, x, _), _ = _load("visibility").make_split(1009, 3, 0, 32)
+    (_, x, _), _ = vis.make_split(1009, 3, 0, 32)
     from socialnav_moe.train.vision.tower import normalize_images, tower_features
     feats = tower_features(tower, x.transpose(0, 2, 3, 1), vision, kind="tokens", layer=layer)
     model = LlavaForConditionalGeneration.from_pretrained(str(stage_env["align"])).eval()  # its tower and projector
@@ -130,7 +128,7 @@ def test_tower_probe_writes_json(vis, facts, stage_env, tmp_path):
         {k: f["accuracy"] for k, f in data["facts"].items()}
 
 
-def test_tower_probe_refuses_a_folder_without_a_tower(tmp_path):
+def test_tower_probe_refuses_a_folder_without_a_tower(vt, tmp_path):
     (tmp_path / "config.json").write_text('{"model_type": "phi"}')
     with pytest.raises(SystemExit, match="config.json model_type 'phi' is not a SigLIP/CLIP"):
-        _load("visibility_tower").load(tmp_path)
+        vt.load(tmp_path)
