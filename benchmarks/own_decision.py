@@ -24,7 +24,9 @@ that reads the description well. Each scene then falls in one of five kinds:
 reference action: what the model would get with a perfect decider on its own words. Set beside
 the action accuracy, it says which half of the chain to work on. Each file is reported on all
 its scenes, per reference action, and with ``--split`` on scenes below and from that index
-(``heldout_slices.py``'s two slices).
+(``heldout_slices.py``'s two slices). ``misdescribed`` names the facts behind the wrong
+implied actions: over the scenes whose own description implies a wrong action, the share whose
+description states each fact otherwise than the annotation (``description_facts.compare``).
 Writes ``benchmarks/results/own_decision.json``.
 """
 
@@ -42,7 +44,7 @@ for p in (ROOT / "src", HERE):
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from description_facts import read_predictions, turn_answers  # noqa: E402
+from description_facts import compare, read_predictions, turn_answers  # noqa: E402
 from heldout_slices import scene_index  # noqa: E402
 from stated_decide import decide  # noqa: E402
 from stated_parse import parse  # noqa: E402
@@ -68,12 +70,23 @@ def kind(own: tuple, implied: tuple, truth: tuple) -> str:
 
 
 def classify(record: dict) -> dict:
-    """The model's action, the action its own description implies, the reference and the kind."""
+    """The model's action, the action its own description implies, the reference, the kind, and
+    the facts its description states otherwise than the annotation (``description_facts.compare``)."""
     own = parse_action(record["prediction"])
     truth = parse_action(record["reference"])
-    implied, _, _ = decide(parse(turn_answers(record, "answer")), geometry=False)
+    said, annotated = parse(turn_answers(record, "answer")), parse(turn_answers(record, "reference"))
+    implied, _, _ = decide(said, geometry=False)
+    wrong = sorted(f for f, ok in compare(said, annotated).items() if not ok and f != "all_stated")
     return {"id": record["id"], "own": list(own), "implied": list(implied), "truth": list(truth),
-            "kind": kind(own, implied, truth)}
+            "kind": kind(own, implied, truth), "wrong_facts": wrong}
+
+
+def misdescribed(rows: list[dict]) -> dict:
+    """The scored scenes whose own description implies a wrong action: how many, and per fact
+    the share of them whose description states that fact wrong (the most frequent first)."""
+    bad = [r for r in rows if r["kind"] != "unscored" and tuple(r["implied"]) != tuple(r["truth"])]
+    counts = Counter(f for r in bad for f in r["wrong_facts"])
+    return {"n": len(bad), "facts": {f: c / len(bad) for f, c in counts.most_common()}}
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -102,7 +115,8 @@ def report(rows: list[dict], split: int | None) -> dict:
         if r["kind"] != "unscored":
             by_action.setdefault(", ".join(r["truth"]), []).append(r)
     ranked = sorted(by_action.items(), key=lambda kv: -len(kv[1]))    # stable: ties keep order
-    return {"slices": out, "per_action": {a: summarise(rs) for a, rs in ranked}}
+    return {"slices": out, "per_action": {a: summarise(rs) for a, rs in ranked},
+            "misdescribed": misdescribed(rows)}
 
 
 def _f(v: float | None) -> str:
@@ -133,6 +147,9 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{name:24s} {s['n']:4d} {_f(s['action_accuracy']):>6s} "
                   f"{_f(s['described_accuracy']):>6s} "
                   + " ".join(f"{_f(s[k]):>12s}" for k in KINDS[1:]))
+        mis = rep["misdescribed"]
+        print(f"own description implies a wrong action in {mis['n']} scenes; stated wrong there: "
+              + ", ".join(f"{f} {v:.2f}" for f, v in list(mis["facts"].items())[:5]))
     print(f"-> {args.out}")
     return result
 

@@ -14,6 +14,7 @@ from socialnav_moe.data.planner import _ahead
 from socialnav_moe.data.scene_model import (
     FACINGS,
     LOOKAHEAD_S,
+    MOVES,
     SAFETY_S,
     Pedestrian,
     Scene,
@@ -109,6 +110,14 @@ def narrow(scene: Scene) -> str:
     return "yes" if clearances(scene, [("turn left", "fast")], SAFETY_S).walls[0] < 0 else "no"
 
 
+def move_open(move: str):
+    """yes / no: ``move`` has room (planner.open_moves, the moves the planner chooses among and
+    the free-space sentence of the perception answer names: conversations._free_space_sentence)."""
+    def label(scene: Scene) -> str:
+        return "yes" if move in planner.open_moves(scene) else "no"
+    return label
+
+
 PERSON_FACTS = {
     "side": (("left", "centre", "right"), lambda p, s: person_side(p)),
     "lane": (("in", "edge", "out"), lambda p, s: person_lane(p)),
@@ -122,6 +131,7 @@ SCENE_FACTS = {
     "people_ahead": (("0", "1", "2", "3+"), people_ahead),
     "nearest_band": (("<1.8", "<2.5", f"<{planner.NEAR_FAST_M:g}", f"{planner.NEAR_FAST_M:g}+"), nearest_band),
     "narrow": (("yes", "no"), narrow),
+    **{f"open_{m.replace(' ', '_')}": (("yes", "no"), move_open(m)) for m in MOVES},
 }
 
 

@@ -81,3 +81,17 @@ def test_predictions_without_a_description_are_refused(od, tmp_path):
     with pytest.raises(SystemExit, match="line 1"):
         od.main([str(path), "--out", str(tmp_path / "x.json")])
     assert not (tmp_path / "x.json").exists()
+
+
+def test_the_facts_behind_a_wrong_implied_action_are_named(od):
+    """A crossing described where the annotation has an empty path: the implied stop is wrong,
+    and the people and the norms are the facts stated wrong; a right description names none."""
+    wrong = _record(0, CROSSING, STOP)
+    for turn, ref in zip(wrong["turns"], CLEAR):
+        turn["reference"] = ref
+    rows = [od.classify(wrong), od.classify(_record(1, CLEAR, FAST))]
+    assert rows[0]["implied"] == ["stop", "slow"] and rows[1]["wrong_facts"] == []
+    assert {"people", "norms"} <= set(rows[0]["wrong_facts"]) and "all_stated" not in rows[0]["wrong_facts"]
+    mis = od.misdescribed(rows)
+    assert mis["n"] == 1 and mis["facts"]["people"] == mis["facts"]["norms"] == 1.0
+    assert od.misdescribed([rows[1]]) == {"n": 0, "facts": {}}

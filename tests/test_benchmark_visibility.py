@@ -72,6 +72,19 @@ def test_slots_groups_obstacle_and_bands(facts):
     assert empty["nearest_band"] == "4.5+"
 
 
+def test_open_moves_are_the_planners(facts):
+    """A box 2 m straight ahead closes the forward move and both slight ones; a person standing
+    1.6 m ahead, 0.9 m to the left, closes the two moves to the left; an empty walkway leaves all five."""
+    def opened(scene):
+        return [m for m in ("move_forward", "slight_left", "slight_right", "turn_left", "turn_right")
+                if facts.labels(scene)[f"open_{m}"] == "yes"]
+
+    box = Obstacle("cardboard box", 0.0, 2.0, 0.7, 0.6, 0.55)
+    assert opened(_scene()) == ["move_forward", "slight_left", "slight_right", "turn_left", "turn_right"]
+    assert opened(_scene([], [box])) == ["turn_left", "turn_right"]
+    assert opened(_scene([Pedestrian(-0.9, 1.6, "toward")])) == ["move_forward", "slight_right", "turn_right"]
+
+
 def test_main_writes_json(vis, facts, tmp_path):
     out = tmp_path / "vis.json"
     args = ["--profile", "smoke", "--scenes", "48", "--heldout", "24", "--size", "32",
