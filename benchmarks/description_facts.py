@@ -10,6 +10,9 @@ where the model states what the annotation states:
 
 * scene: ``setting``, ``people`` and ``obstacles`` (how many are named), ``free_space`` (the
   open moves), ``norms`` (the reasoning answer's norms), ``all_stated`` (every fact at once);
+* each move (scenes whose annotation names the open moves one by one): ``room_move_forward``,
+  ``room_slight_left``, ... (the description says the move has room, or not, as the annotation
+  does);
 * the nearest person (the first one named; scenes where both name one): ``bearing``, ``side``,
   ``distance``, ``walking``, ``facing``, ``crossing``, ``forecast``;
 * the first obstacle named (scenes where both name one): ``bearing``, ``side``, ``distance``,
@@ -34,7 +37,7 @@ from pathlib import Path
 
 if str(Path(__file__).resolve().parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-from stated_parse import STATED_KINDS, parse, signature  # noqa: E402
+from stated_parse import MOVE_WORDS, STATED_KINDS, parse, signature  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "description_facts.json"
@@ -63,6 +66,9 @@ def compare(own: dict, ref: dict) -> dict[str, bool]:
            "free_space": own["free"] == ref["free"],
            "norms": own["norms"] == ref["norms"],
            "all_stated": signature(own) == signature(ref)}
+    if set(ref["free"]) == set(MOVE_WORDS):       # the annotation names its moves one by one
+        out.update({f"room_{m.replace(' ', '_')}": own["free"].get(m) == ref["free"][m]
+                    for m in MOVE_WORDS})
     if people(own) and people(ref):
         a, b = people(own)[0], people(ref)[0]
         out.update({f"person_{k}": a.get(k) == b.get(k) for k in PERSON_KEYS})

@@ -20,9 +20,9 @@ WRONG_SIDE = REF.replace("robot on the right, about 3", "robot on the left, abou
 PRED = "The person on the right, about 3 m away, will probably remain in place."
 
 
-def _record(perception: str, prediction: str = PRED) -> dict:
+def _record(perception: str, prediction: str = PRED, ref: str = REF) -> dict:
     return {"turns": [
-        {"kind": "perception", "answer": perception, "reference": REF},
+        {"kind": "perception", "answer": perception, "reference": ref},
         {"kind": "prediction", "answer": prediction, "reference": PRED},
         {"kind": "action", "answer": "x", "reference": "y"}]}
 
@@ -73,3 +73,16 @@ def test_cli_writes_json_and_refuses_single_turn_predictions(df, tmp_path, capsy
     bad.write_text(json.dumps({"turns": [{"kind": "action", "answer": "a", "reference": "b"}]}) + "\n")
     with pytest.raises(SystemExit, match=r"single.jsonl: line 1: no perception"):
         df.main([str(bad), "--out", str(tmp_path / "x.json")])
+
+
+def test_a_move_left_out_of_the_free_space_costs_that_move_only(df):
+    """The annotation names its open moves one by one: each is a fact of its own."""
+    fewer = REF.replace("make a slight right or turn left.", "or make a slight right.")
+    scores = df.score([_record(fewer), _record(REF)])
+    wrong = {f for f, v in scores.items() if v["accuracy"] < 1}
+    assert wrong == {"room_turn_left", "free_space", "all_stated"}
+    assert {f"room_{m}" for m in ("move_forward", "slight_left", "slight_right", "turn_left",
+                                  "turn_right")} <= set(scores)
+    open_ahead = REF.replace("The robot has room to move straight ahead, make a slight left, make a "
+                             "slight right or turn left.", "The path ahead is open.")
+    assert not any(f.startswith("room_") for f in df.score([_record(open_ahead, ref=open_ahead)]))
