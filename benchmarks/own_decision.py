@@ -24,7 +24,10 @@ that reads the description well. Each scene then falls in one of five kinds:
 reference action: what the model would get with a perfect decider on its own words. Set beside
 the action accuracy, it says which half of the chain to work on. Each file is reported on all
 its scenes, per reference action, and with ``--split`` on scenes below and from that index
-(``heldout_slices.py``'s two slices). ``misdescribed`` names the facts behind the wrong
+(``heldout_slices.py``'s two slices). ``described_if`` is the described accuracy with one part of
+the parsed description taken from the annotation (:data:`ANNOTATED_PARTS`: the free space, the
+norms, both, the people and obstacles): what stating that part right would be worth.
+``misdescribed`` names the facts behind the wrong
 implied actions: over the scenes whose own description implies a wrong action, the share whose
 description states each fact otherwise than the annotation (``description_facts.compare``).
 Writes ``benchmarks/results/own_decision.json``.
@@ -54,6 +57,10 @@ from socialnav_moe.io import write_json  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "own_decision.json"
 KINDS = ("correct", "follows_wrong_description", "ignores_right_description", "neither")
+# Parts of the parsed description (``stated_parse.parse``'s keys) that ``described_if`` takes from
+# the annotation instead, one set at a time
+ANNOTATED_PARTS = {"free_space": ("free",), "norms": ("norms",), "free_space+norms": ("free", "norms"),
+                   "people_and_obstacles": ("entities",)}
 
 
 def kind(own: tuple, implied: tuple, truth: tuple) -> str:
@@ -77,8 +84,10 @@ def classify(record: dict) -> dict:
     said, annotated = parse(turn_answers(record, "answer")), parse(turn_answers(record, "reference"))
     implied, _, _ = decide(said, geometry=False)
     wrong = sorted(f for f, ok in compare(said, annotated).items() if not ok and f != "all_stated")
+    implied_if = {name: list(decide({**said, **{k: annotated[k] for k in keys}}, geometry=False)[0])
+                  for name, keys in ANNOTATED_PARTS.items()}
     return {"id": record["id"], "own": list(own), "implied": list(implied), "truth": list(truth),
-            "kind": kind(own, implied, truth), "wrong_facts": wrong}
+            "kind": kind(own, implied, truth), "wrong_facts": wrong, "implied_if": implied_if}
 
 
 def misdescribed(rows: list[dict]) -> dict:
@@ -97,10 +106,12 @@ def summarise(rows: list[dict]) -> dict:
     out = {"n": n, "unscored": len(rows) - n}
     if not n:
         return {**out, "action_accuracy": None, "described_accuracy": None,
-                **dict.fromkeys(KINDS)}
+                **dict.fromkeys(KINDS), "described_if": dict.fromkeys(ANNOTATED_PARTS)}
     return {**out, "action_accuracy": counts["correct"] / n,
             "described_accuracy": sum(tuple(r["implied"]) == tuple(r["truth"]) for r in scored) / n,
-            **{k: counts[k] / n for k in KINDS}}
+            **{k: counts[k] / n for k in KINDS},
+            "described_if": {name: sum(tuple(r["implied_if"][name]) == tuple(r["truth"]) for r in scored) / n
+                             for name in ANNOTATED_PARTS}}
 
 
 def report(rows: list[dict], split: int | None) -> dict:
@@ -147,6 +158,9 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{name:24s} {s['n']:4d} {_f(s['action_accuracy']):>6s} "
                   f"{_f(s['described_accuracy']):>6s} "
                   + " ".join(f"{_f(s[k]):>12s}" for k in KINDS[1:]))
+        whole = rep["slices"]["all"]["described_if"]
+        print("described accuracy with the annotation's " + ", ".join(
+            f"{name} {_f(v)}" for name, v in whole.items()))
         mis = rep["misdescribed"]
         print(f"own description implies a wrong action in {mis['n']} scenes; stated wrong there: "
               + ", ".join(f"{f} {v:.2f}" for f, v in list(mis["facts"].items())[:5]))

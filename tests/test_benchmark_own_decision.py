@@ -95,3 +95,18 @@ def test_the_facts_behind_a_wrong_implied_action_are_named(od):
     mis = od.misdescribed(rows)
     assert mis["n"] == 1 and mis["facts"]["people"] == mis["facts"]["norms"] == 1.0
     assert od.misdescribed([rows[1]]) == {"n": 0, "facts": {}}
+
+
+def test_described_if_takes_one_part_from_the_annotation(od):
+    """A clear path described right, but with the crossing's norm: the norms taken from the
+    annotation put the implied action right; the free space (already right) does not."""
+    rec = _record(0, (CLEAR[0], CLEAR[1], CROSSING[2]), STOP)
+    rec["turns"][2]["reference"] = CLEAR[2]
+    row = od.classify(rec)
+    assert row["implied"] == ["stop", "slow"] and row["wrong_facts"] == ["norms"]
+    assert row["implied_if"]["norms"] == row["implied_if"]["free_space+norms"] == ["move forward", "fast"]
+    assert row["implied_if"]["free_space"] == row["implied_if"]["people_and_obstacles"] == ["stop", "slow"]
+    got = od.summarise([row, od.classify(_record(1, CLEAR, FAST))])
+    assert got["described_accuracy"] == 0.5
+    assert got["described_if"] == {"free_space": 0.5, "norms": 1.0, "free_space+norms": 1.0,
+                                   "people_and_obstacles": 0.5}
