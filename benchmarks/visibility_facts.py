@@ -6,6 +6,8 @@ person is class ``none``."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from socialnav_moe.data import planner
@@ -110,11 +112,17 @@ def narrow(scene: Scene) -> str:
     return "yes" if clearances(scene, [("turn left", "fast")], SAFETY_S).walls[0] < 0 else "no"
 
 
+@functools.lru_cache(maxsize=1)
+def _open_moves(scene: Scene) -> tuple[str, ...]:
+    """``planner.open_moves`` of the last scene asked: :func:`labels` asks it once per move."""
+    return tuple(planner.open_moves(scene))
+
+
 def move_open(move: str):
     """yes / no: ``move`` has room (planner.open_moves, the moves the planner chooses among and
     the free-space sentence of the perception answer names: conversations._free_space_sentence)."""
     def label(scene: Scene) -> str:
-        return "yes" if move in planner.open_moves(scene) else "no"
+        return "yes" if move in _open_moves(scene) else "no"
     return label
 
 
