@@ -1,6 +1,7 @@
 """Tokenizer, processor, VLM build (configs and local checkpoints), save/load round trips."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -281,3 +282,13 @@ def test_saved_directory_also_opens_with_from_pretrained(tokenizer, tmp_path):
     assert torch.equal(_logits(again, batch), _logits(model, batch))
     loaded, _ = load(tmp_path / "m")
     assert loaded.generation_config.pad_token_id == tokenizer.pad_token_id
+
+
+def test_phi_activation_is_phi_2s_tanh_gelu(tokenizer):
+    from transformers.activations import ACT2FN
+
+    act = build("phi", "siglip", SIZES, tokenizer).config.text_config.hidden_act
+    x = torch.linspace(-8, 8, 2001)
+    want = 0.5 * x * (1 + torch.tanh(math.sqrt(2 / math.pi) * (x + 0.044715 * x ** 3)))  # Phi-2's gelu_new
+    torch.testing.assert_close(ACT2FN[act](x), want, rtol=1e-6, atol=1e-6)
+    assert act != "gelu_new"  # the fused kernel, not the five-op one

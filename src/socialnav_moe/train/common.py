@@ -169,7 +169,8 @@ def train(model, processor, rows: list[dict], settings: StageSettings, seed: int
 
     Parameters with ``requires_grad=False`` are left out of the optimiser (bitwise unchanged).
     ``resume``: checkpoints every ``settings.checkpoint_steps`` steps in its folder, and
-    continue from the newest (:func:`run_trainer`).
+    continue from the newest (:func:`run_trainer`). Without a GPU the decoder attends through
+    :func:`socialnav_moe.model.attention.unpadded_sdpa` (the same numbers, less work).
     """
     quiet()
     timer = timer or Timer(since_process_start=False)
@@ -185,8 +186,13 @@ def train(model, processor, rows: list[dict], settings: StageSettings, seed: int
                                lengths=([row_length(r) for r in rows]
                                         if settings.group_by_length else None)), logger
 
-    _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build, resume=resume,
-                               before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
+    import torch
+
+    from socialnav_moe.model.attention import unpadded_attention
+
+    with unpadded_attention(model, enabled=not torch.cuda.is_available()):
+        _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build, resume=resume,
+                                   before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
     return logger.losses
 
 

@@ -1,0 +1,117 @@
+"""Unpadded causal attention for training on a CPU: the same numbers as SDPA, less work.
+
+A training batch is right-padded to its longest dialogue. PyTorch's SDPA then attends every
+sequence over the padded length, so a batch costs ``B * L_max^2`` in attention where its real
+tokens need ``sum_i L_i^2``: with random batches of the tiny profile's dialogues (about 32%
+padding) the attention kernel, a third of a language-model step on a CPU, does about twice the
+work it needs (``benchmarks/attention_bench.py``).
+
+:func:`unpadded_sdpa` is an attention function of transformers' ``AttentionInterface``
+(registered as :data:`NAME`). When a call's mask is exactly causal over right-padded sequences,
+with no cache (a training or scoring forward), it runs SDPA once per sequence on its real tokens
+with ``is_causal=True`` and no mask; every other call (left padding, a KV cache, a bidirectional
+mask, grouped KV heads, a sliding window, dropout) goes to transformers' own SDPA unchanged.
+Outputs at padded positions are zeros: no real token attends to them, and no loss reads them.
+
+:func:`unpadded_attention` switches a model's decoder to it for the length of a ``with`` block
+and back (the saved ``config.json`` keeps ``sdpa``). The SFT-style stages use it on a CPU
+(``train.common.train``); on a GPU they keep SDPA's fused kernels.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+NAME = "sdpa_unpadded"
+
+# The mask of the last call and its lengths: every layer of one forward gets the same mask.
+_last: list = [None, None]
+
+
+def right_padded_lengths(mask) -> list[int] | None:
+    """The real length of each sequence if ``mask`` (bool ``[B, 1, L, L]``, True = attend) is
+    exactly causal over right-padded sequences (rows of padded queries are not read), else None."""
+    import torch
+
+    if (mask is None or not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool
+            or mask.dim() != 4 or mask.shape[1] != 1 or mask.shape[2] != mask.shape[3]):
+        return None
+    if _last[0] is mask:
+        return _last[1]
+    size = mask.shape[-1]
+    lengths = mask[:, 0, -1, :].sum(-1)
+    position = torch.arange(size, device=mask.device)
+    real = position[None, :] < lengths[:, None]                     # [B, L]
+    causal = torch.ones(size, size, dtype=torch.bool, device=mask.device).tril()
+    want = causal[None] & real[:, None, :]                          # [B, L, L]
+    rows = real[:, :, None]
+    result = lengths.tolist() if torch.equal(mask[:, 0] & rows, want & rows) else None
+    _last[0], _last[1] = mask, result
+    return result
+
+
+def unpadded_sdpa(module, query, key, value, attention_mask, dropout: float = 0.0,
+                  scaling: float | None = None, is_causal: bool | None = None, **kwargs):
+    """SDPA per sequence on its real tokens (see the module docstring); ``[B, L, H, D]`` out,
+    as transformers' ``sdpa_attention_forward``, to which any other call goes."""
+    import torch
+    from transformers.integrations.sdpa_attention import sdpa_attention_forward
+
+    lengths = None
+    plain = (dropout == 0.0 and kwargs.get("sliding_window") is None and kwargs.get("softcap") is None
+             and not kwargs.get("output_attentions", False))
+    if (plain and query.shape[2] > 1 and query.shape[2] == key.shape[2]
+            and key.shape[1] == query.shape[1] and getattr(module, "is_causal", True)):
+        lengths = right_padded_lengths(attention_mask)
+    if lengths is None:
+        return sdpa_attention_forward(module, query, key, value, attention_mask, dropout=dropout,
+                                      scaling=scaling, is_causal=is_causal, **kwargs)
+    batch, heads, size, dim = query.shape
+    out = query.new_zeros(batch, size, heads, value.shape[-1])
+    for i, n in enumerate(lengths):
+        if n:
+            one = torch.nn.functional.scaled_dot_product_attention(
+                query[i:i + 1, :, :n], key[i:i + 1, :, :n], value[i:i + 1, :, :n],
+                is_causal=True, scale=scaling)
+            out[i, :n] = one[0].transpose(0, 1)
+    return out, None
+
+
+def register() -> str:
+    """Register :func:`unpadded_sdpa` (and SDPA's boolean mask for it) under :data:`NAME`."""
+    from transformers import AttentionInterface
+    from transformers.masking_utils import AttentionMaskInterface, sdpa_mask
+
+    AttentionInterface.register(NAME, unpadded_sdpa)
+    AttentionMaskInterface.register(NAME, sdpa_mask)
+    return NAME
+
+
+def _decoder_key(model) -> dict | str:
+    """What ``set_attn_implementation`` takes for the decoder only: the ``text_config`` of a
+    LLaVA model (its tower attends bidirectionally), the whole model of a causal LM."""
+    return {"text_config": NAME} if "text_config" in getattr(model.config, "sub_configs", {}) else NAME
+
+
+def _implementation(model) -> dict | str:
+    config = model.config
+    if "text_config" in getattr(config, "sub_configs", {}):
+        return {"text_config": config.text_config._attn_implementation}
+    return config._attn_implementation
+
+
+@contextmanager
+def unpadded_attention(model, enabled: bool = True):
+    """Within the block the decoder of ``model`` attends through :func:`unpadded_sdpa`; after it
+    (also on an error), its former implementation again."""
+    if not enabled:
+        yield model
+        return
+    register()
+    before = _implementation(model)
+    model.set_attn_implementation(_decoder_key(model))
+    try:
+        yield model
+    finally:
+        _last[0] = _last[1] = None
+        model.set_attn_implementation(before)
