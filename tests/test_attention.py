@@ -6,10 +6,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from test_model import TEXTS  # noqa: E402
+
 from socialnav_moe.model import attention  # noqa: E402
 from socialnav_moe.model.build import build, build_lm, make_processor  # noqa: E402
 from socialnav_moe.model.tokenizer import train_tokenizer  # noqa: E402
-from test_model import TEXTS  # noqa: E402
 
 SIZES = dict(hidden=32, layers=2, heads=4, intermediate=64, image_size=32, patch=8, vision_hidden=32,
              vision_layers=2, vision_heads=4, vision_intermediate=64, max_positions=256)

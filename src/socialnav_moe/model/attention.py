@@ -66,15 +66,16 @@ def unpadded_sdpa(module, query, key, value, attention_mask, dropout: float = 0.
     if lengths is None:
         return sdpa_attention_forward(module, query, key, value, attention_mask, dropout=dropout,
                                       scaling=scaling, is_causal=is_causal, **kwargs)
-    batch, heads, size, dim = query.shape
-    out = query.new_zeros(batch, size, heads, value.shape[-1])
+    size = query.shape[2]
+    rows = []
     for i, n in enumerate(lengths):
-        if n:
-            one = torch.nn.functional.scaled_dot_product_attention(
-                query[i:i + 1, :, :n], key[i:i + 1, :, :n], value[i:i + 1, :, :n],
-                is_causal=True, scale=scaling)
-            out[i, :n] = one[0].transpose(0, 1)
-    return out, None
+        one = (torch.nn.functional.scaled_dot_product_attention(
+            query[i:i + 1, :, :n], key[i:i + 1, :, :n], value[i:i + 1, :, :n], is_causal=True,
+            scale=scaling)[0] if n else query.new_zeros(query.shape[1], 0, value.shape[-1]))
+        # [H, n, D] -> [size, H, D], zeros after the real tokens (pad and stack: a cheap backward,
+        # where writing into one preallocated tensor copies the whole gradient once per sequence)
+        rows.append(torch.nn.functional.pad(one.transpose(0, 1), (0, 0, 0, 0, 0, size - n)))
+    return torch.stack(rows), None
 
 
 def register() -> str:
