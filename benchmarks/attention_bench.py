@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus", required=True)
     ap.add_argument("--tokenizer", required=True)
     ap.add_argument("--config", default="config.yaml")
+    ap.add_argument("--profile", default="tiny", help="whose model.text sizes")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--out", default=None)
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     from socialnav_moe.train.rows import corpus_dialogue_rows
 
     torch.set_num_threads(1)
-    sizes = profile_settings(yaml.safe_load(Path(args.config).read_text()), "tiny").model.sizes()
+    sizes = profile_settings(yaml.safe_load(Path(args.config).read_text()), args.profile).model.sizes()
     tokenizer = AutoTokenizer.from_pretrained(args.tokenizer)
     rows = corpus_dialogue_rows(args.corpus, 4000)
     models = {}
@@ -81,12 +82,12 @@ def main(argv=None) -> int:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
                 dt = time.perf_counter() - t0
-            if i >= 2:  # the first steps warm the allocator up
+            if i >= min(2, args.steps - 1):  # the first steps warm the allocator up
                 seconds[way].append(dt)
             losses[way] = float(loss.detach())
         loss_gap = max(loss_gap, max(losses.values()) - min(losses.values()))
     median = {w: round(statistics.median(s), 4) for w, s in seconds.items()}
-    result = {"batch": args.batch, "steps_timed": len(seconds[WAYS[0]]), "threads": 1,
+    result = {"profile": args.profile, "batch": args.batch, "steps_timed": len(seconds[WAYS[0]]), "threads": 1,
               "padding_share": round(statistics.mean(pad), 3), "seconds_per_step": median,
               "speedup_vs_sdpa_gelu_new": {w: round(median[WAYS[0]] / median[w], 3) for w in WAYS},
               "max_loss_difference": loss_gap}
