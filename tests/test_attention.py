@@ -47,43 +47,47 @@ def _loss_and_grads(model, batch, unpadded: bool, counter=None):
 
 def _count_fast_calls(monkeypatch):
     calls = {"fast": 0, "fallback": 0}
-    original = attention.right_padded_lengths
+    original = attention.causal_spans
 
     def counted(mask):
         result = original(mask)
         calls["fast" if result is not None else "fallback"] += 1
         return result
-    monkeypatch.setattr(attention, "right_padded_lengths", counted)
+    monkeypatch.setattr(attention, "causal_spans", counted)
     return calls
 
 
-def test_lengths_of_a_right_padded_causal_mask():
+def _manual_mask(spans, size):
+    """Causal attention within each sequence's run of real keys, by explicit loops."""
+    mask = torch.zeros(len(spans), 1, size, size, dtype=torch.bool)
+    for b, (start, end) in enumerate(spans):
+        for q in range(size):
+            for k in range(size):
+                mask[b, 0, q, k] = k <= q and start <= k < end
+    return mask
+
+
+def test_spans_of_right_left_and_both_padded_masks():
     from transformers.masking_utils import sdpa_mask
 
     lengths = torch.tensor([5, 3, 0, 5])
     mask = torch.arange(5)[None, :] < lengths[:, None]
-    four_d = sdpa_mask(batch_size=4, q_length=5, kv_length=5,
-                       attention_mask=mask, allow_is_causal_skip=False)
-    assert attention.right_padded_lengths(four_d) == [5, 3, 0, 5]
-    # an independent construction: causal and key-padding masks by explicit loops
-    manual = torch.zeros(4, 1, 5, 5, dtype=torch.bool)
-    for b, n in enumerate(lengths.tolist()):
-        for q in range(5):
-            for k in range(5):
-                manual[b, 0, q, k] = k <= q and k < n
-    assert attention.right_padded_lengths(manual) == [5, 3, 0, 5]
+    four_d = sdpa_mask(batch_size=4, q_length=5, kv_length=5, attention_mask=mask,
+                       allow_is_causal_skip=False)
+    assert attention.causal_spans(four_d) == [(0, 5), (0, 3), (0, 0), (0, 5)]
+    spans = [(0, 6), (2, 6), (1, 4), (3, 3)]  # full, left-padded, padded on both sides, empty
+    assert attention.causal_spans(_manual_mask(spans, 6)) == [(0, 6), (2, 6), (1, 4), (0, 0)]
 
 
-def test_other_masks_are_not_taken_for_right_padded_causal():
-    causal = torch.ones(4, 4, dtype=torch.bool).tril()
-    left = causal.clone()[None, None].repeat(2, 1, 1, 1)
-    left[1, 0, :, 0] = False  # a left-padded second sequence
-    assert attention.right_padded_lengths(left) is None
+def test_other_masks_are_not_taken_for_causal_spans():
+    holes = _manual_mask([(0, 4), (0, 4)], 4)
+    holes[1, 0, :, 1] = False  # a hole in the second sequence's real keys
+    assert attention.causal_spans(holes) is None
     full = torch.ones(2, 1, 4, 4, dtype=torch.bool)  # bidirectional
-    assert attention.right_padded_lengths(full) is None
-    assert attention.right_padded_lengths(None) is None
-    assert attention.right_padded_lengths(torch.zeros(2, 1, 4, 4)) is None  # a float mask
-    assert attention.right_padded_lengths(causal[None, None][:, :, :3]) is None  # not square
+    assert attention.causal_spans(full) is None
+    assert attention.causal_spans(None) is None
+    assert attention.causal_spans(torch.zeros(2, 1, 4, 4)) is None  # a float mask
+    assert attention.causal_spans(full[:, :, :3]) is None  # not square
 
 
 @pytest.mark.parametrize("slm", ["phi", "qwen", "stablelm"])
@@ -103,19 +107,23 @@ def test_language_model_same_loss_and_gradients(tokenizer, slm, monkeypatch):
     assert lm.config._attn_implementation == "sdpa"  # restored after the block
 
 
-def test_left_padding_and_generation_use_sdpa(tokenizer, monkeypatch):
-    lm = build_lm("phi", SIZES, tokenizer, seed=1).eval()
-    ids, mask = _padded([8, 5], 8, len(tokenizer), left=True)
+def test_left_padded_prompts_and_generation(tokenizer, monkeypatch):
+    lm = build_lm("phi", SIZES, tokenizer, seed=1).train()
+    ids, mask = _padded([11, 6, 9], 11, len(tokenizer), left=True)
+    batch = {"input_ids": ids, "attention_mask": mask}
+    logits0, loss0, grads0 = _loss_and_grads(lm, batch, unpadded=False)
+    calls = _count_fast_calls(monkeypatch)
+    logits1, loss1, grads1 = _loss_and_grads(lm, batch, unpadded=True)
+    assert calls["fast"] == SIZES["layers"]
+    torch.testing.assert_close(logits1, logits0, rtol=1e-5, atol=1e-5)
+    for name in grads0:
+        torch.testing.assert_close(grads1[name], grads0[name], rtol=1e-4, atol=1e-6, msg=name)
+    lm.eval()
     with torch.no_grad():
-        want = lm(input_ids=ids, attention_mask=mask).logits
-        calls = _count_fast_calls(monkeypatch)
+        want = lm.generate(input_ids=ids, attention_mask=mask, max_new_tokens=4, do_sample=False)
         with attention.unpadded_attention(lm):
-            got = lm(input_ids=ids, attention_mask=mask).logits
-            gen = lm.generate(input_ids=ids, attention_mask=mask, max_new_tokens=3, do_sample=False)
-        assert calls["fast"] == 0
-        ref = lm.generate(input_ids=ids, attention_mask=mask, max_new_tokens=3, do_sample=False)
-    torch.testing.assert_close(got, want)
-    assert torch.equal(gen, ref)
+            got = lm.generate(input_ids=ids, attention_mask=mask, max_new_tokens=4, do_sample=False)
+    assert torch.equal(got, want)  # the prefill unpadded, every cached step through SDPA
 
 
 def test_vlm_decoder_only_and_same_loss(tokenizer, monkeypatch):

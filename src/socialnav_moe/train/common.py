@@ -135,9 +135,14 @@ def run_trainer(model, seed: int, prefix: str, build: Callable[[str], tuple], *,
     (:class:`~socialnav_moe.train.checkpoints.Resume`) the work folder is its checkpoint folder
     instead, kept when training fails, and training continues from its newest complete
     checkpoint (one progress line says which). Returns ``(trainer, logger, stopwatch)``, the
-    stopwatch holding the wall and CPU seconds of ``trainer.train()``.
+    stopwatch holding the wall and CPU seconds of ``trainer.train()``. Without a GPU the decoder
+    attends through :func:`socialnav_moe.model.attention.unpadded_sdpa` meanwhile (the same
+    numbers, less work).
     """
+    import torch
     from transformers import PrinterCallback, set_seed
+
+    from socialnav_moe.model.attention import unpadded_attention
 
     set_seed(int(seed))
     work = str(resume.folder) if resume is not None else tempfile.mkdtemp(prefix=prefix)
@@ -150,7 +155,7 @@ def run_trainer(model, seed: int, prefix: str, build: Callable[[str], tuple], *,
         if before is not None:
             before()
         total = Stopwatch()
-        with total:
+        with unpadded_attention(model, enabled=not torch.cuda.is_available()), total:
             trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
         if after is not None:
             after()
@@ -169,8 +174,7 @@ def train(model, processor, rows: list[dict], settings: StageSettings, seed: int
 
     Parameters with ``requires_grad=False`` are left out of the optimiser (bitwise unchanged).
     ``resume``: checkpoints every ``settings.checkpoint_steps`` steps in its folder, and
-    continue from the newest (:func:`run_trainer`). Without a GPU the decoder attends through
-    :func:`socialnav_moe.model.attention.unpadded_sdpa` (the same numbers, less work).
+    continue from the newest (:func:`run_trainer`).
     """
     quiet()
     timer = timer or Timer(since_process_start=False)
@@ -186,13 +190,8 @@ def train(model, processor, rows: list[dict], settings: StageSettings, seed: int
                                lengths=([row_length(r) for r in rows]
                                         if settings.group_by_length else None)), logger
 
-    import torch
-
-    from socialnav_moe.model.attention import unpadded_attention
-
-    with unpadded_attention(model, enabled=not torch.cuda.is_available()):
-        _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build, resume=resume,
-                                   before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
+    _, logger, _ = run_trainer(model, seed, "socialnav-trainer-", build, resume=resume,
+                               before=lambda: timer.mark("start"), after=lambda: timer.mark("steps"))
     return logger.losses
 
 
