@@ -64,10 +64,11 @@ profiles:
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
-    # 4,800 steps: the tower's linear probe on the test actions got 0.230 at 800 steps, 0.475 at
-    # 2,400 and 0.520 at 4,800; SFT then gets 0.41 action accuracy, not 0.36 (seed 0;
-    # docs/experiments.md, sections 7 and 8)
-    pretrain_vision: {steps: 4800, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
+    # 9,600 steps, chosen on the validation split: SFT on a Step I built on it gets 0.620 and 0.615
+    # there (seeds 0 and 1), against 0.600 and 0.565 on the 4,800-step tower, and Step I's own
+    # description states the free space right in 0.706 of the test scenes, not 0.648
+    # (docs/experiments.md, section 16; sections 7 and 8 for the steps before 4,800)
+    pretrain_vision: {steps: 9600, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
     train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
       # the LMs' own pretraining (text only): the dialogues of all 20,000 corpus scenes, twice, once
       # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
