@@ -1,5 +1,5 @@
-"""Unpadded causal attention (model.attention): the same losses and gradients as SDPA on
-right-padded batches, SDPA itself on every other call, and the model's own setting restored."""
+"""Unpadded causal attention (model.attention): the same losses and gradients as SDPA on right-
+and left-padded batches, SDPA itself on every other call, and the model's own setting restored."""
 
 import numpy as np
 import pytest
@@ -33,7 +33,7 @@ def _padded(lengths, size, vocab, left=False, seed=0):
     return ids, mask
 
 
-def _loss_and_grads(model, batch, unpadded: bool, counter=None):
+def _loss_and_grads(model, batch, unpadded: bool):
     model.zero_grad(set_to_none=True)
     with attention.unpadded_attention(model, enabled=unpadded):
         out = model(**batch, use_cache=False)

@@ -2,9 +2,9 @@
 
 A training batch is padded to its longest dialogue. PyTorch's SDPA then attends every
 sequence over the padded length, so a batch costs ``B * L_max^2`` in attention where its real
-tokens need ``sum_i L_i^2``: with random batches of the tiny profile's dialogues (about 32%
-padding) the attention kernel, a third of a language-model step on a CPU, does about twice the
-work it needs (``benchmarks/attention_bench.py``).
+tokens need ``sum_i L_i^2``: random batches of the tiny profile's corpus dialogues are about 30%
+padding, and the attention kernel is about a third of a language-model step on a CPU
+(``benchmarks/attention_bench.py`` times the step both ways).
 
 :func:`unpadded_sdpa` is an attention function of transformers' ``AttentionInterface``
 (registered as :data:`NAME`). When a call's mask is exactly causal over one run of real tokens
@@ -95,17 +95,14 @@ def register() -> str:
     return NAME
 
 
-def _decoder_key(model) -> dict | str:
-    """What ``set_attn_implementation`` takes for the decoder only: the ``text_config`` of a
-    LLaVA model (its tower attends bidirectionally), the whole model of a causal LM."""
-    return {"text_config": NAME} if "text_config" in getattr(model.config, "sub_configs", {}) else NAME
-
-
-def _implementation(model) -> dict | str:
+def _decoder_setting(model, name: str | None = None) -> dict | str:
+    """The decoder's attention implementation as ``set_attn_implementation`` takes it: a
+    LLaVA model's ``text_config`` only (its tower attends bidirectionally), a causal LM's own.
+    ``name``: that implementation instead of the current one."""
     config = model.config
     if "text_config" in getattr(config, "sub_configs", {}):
-        return {"text_config": config.text_config._attn_implementation}
-    return config._attn_implementation
+        return {"text_config": name or config.text_config._attn_implementation}
+    return name or config._attn_implementation
 
 
 @contextmanager
@@ -117,8 +114,8 @@ def unpadded_attention(model, enabled: bool = True):
         return
     register()
     base = model.get_base_model() if hasattr(model, "get_base_model") else model  # a peft wrapper's
-    before = _implementation(base)
-    base.set_attn_implementation(_decoder_key(base))
+    before = _decoder_setting(base)
+    base.set_attn_implementation(_decoder_setting(base, NAME))
     try:
         yield model
     finally:

@@ -13,7 +13,7 @@ Choices:
   as LLaVA-1.5 does), so both towers give ``(image_size / patch)^2`` image tokens and the two
   vision ablations see the same number of visual tokens.
 * Phi's tanh GELU (``gelu_new`` in Phi-2's config) runs as torch's fused ``gelu_pytorch_tanh``:
-  the same function (tested), about 12% of a tiny Phi step saved on a CPU.
+  the same function (tested), a cheaper tiny-Phi step on a CPU (``benchmarks/attention_bench.py``).
 * SigLIP's attention-pooling head is dropped (``vision_use_head=False``): LLaVA never uses it.
 * Processor: ``transformers.LlavaProcessor`` with the PIL-backend SigLIP/CLIP image processor
   (no torchvision needed). It expands each ``<image>`` to the right number of image tokens,
@@ -58,7 +58,7 @@ def text_config(slm: str, sizes: dict, tokenizer):
         pad_token_id=tokenizer.pad_token_id, bos_token_id=tokenizer.bos_token_id,
         eos_token_id=tokenizer.eos_token_id,
     )
-    if slm == "phi":  # Phi's tanh GELU as one fused kernel: the same function, a third of the time
+    if slm == "phi":  # Phi's tanh GELU as one fused kernel: the same function
         common["hidden_act"] = PHI_ACT
     cls = {"phi": PhiConfig, "qwen": Qwen2Config, "stablelm": StableLmConfig}[slm]
     return cls(**common)
