@@ -13,11 +13,15 @@ wall time in all, per rule (jobs, summed job seconds, summed start-up seconds), 
 stages (built once: data, tokenizer, towers, language models, Step I) vs the per-seed stages, and the no-op rerun.
 
 ``--summarize`` runs nothing: it reads the Snakemake output of a run that stopped and of the
-``--keep`` runs that finished it (the first one clean), adds their jobs and their ``Elapsed time``
-and writes the same JSON with ``"clean": false`` and ``"parts"``: each part's wall time and jobs
-(the no-op rerun's figures are kept from the ``dag_<profile>.json`` of the last part). A part
-that was killed has no ``Elapsed time``: its wall time is the span of its job stamps, and it is
-marked ``"stopped": true``. ``--commit`` names the code the parts ran.
+``--keep`` runs that finished it, adds their jobs and their ``Elapsed time`` and writes the same
+JSON with ``"parts"``: each part's wall time and jobs (the no-op rerun's figures are kept from the
+``dag_<profile>.json`` of the last part). A part that was killed has no ``Elapsed time``: its wall
+time is the span of its job stamps, and it is marked ``"stopped": true``. ``--commit`` names the
+code the parts ran. ``"clean"`` is then not taken on trust: a forced dry run of ``reports/all``
+lists every job of the DAG, and the run is clean when the parts together finished each of them
+once, so that nothing was kept from before the first part (``"resumed": true`` says it had
+parts). A ``--keep`` run writes its output to ``dag_<profile>.part<N>.log`` (the first free
+N >= 2), so the log of the part before it stays.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Built once, whatever the seeds: the data, the towers, the language models and Step I
 FOUNDATION = {"synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "pretrain_lm",
               "probe_lm", "align", "evaluate_align"}
+JOB_STATS = re.compile(r"^Job stats:\n\s*job\s+count\n\s*-+\s+-+\n(.*?)^\s*total\s+\d+", re.M | re.S)
 STAMP = re.compile(r"^\[(\w{3} \w{3} +\d+ [\d:]+ \d{4})\]$")
 TIMING = re.compile(r"^timing (\S+): (.*)$")
 
@@ -67,6 +72,32 @@ def parse_jobs(log: str) -> list[dict]:
                 rule, t0 = started.pop(jobid)
                 jobs.append({"rule": rule, "jobid": jobid, "seconds": stamp - t0})
     return jobs
+
+
+def job_stats(text: str) -> dict[str, int]:
+    """Jobs per rule of the first ``Job stats`` table in Snakemake's output (a run's plan, or a
+    dry run's), empty when there is none."""
+    m = JOB_STATS.search(text)
+    if not m:
+        return {}
+    rows = (line.split() for line in m.group(1).splitlines() if line.strip())
+    return {rule: int(count) for rule, count in rows}
+
+
+def full_dag(profile: str) -> dict[str, int]:
+    """Jobs per rule of the whole DAG of ``reports/all``, from a forced dry run (``-n -F``)."""
+    cmd = [sys.executable, "-m", "snakemake", "-n", "-F", "--cores", "1", "--config",
+           f"profile={profile}", "--", "reports/all"]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    stats = job_stats(res.stdout + res.stderr)
+    if res.returncode != 0 or not stats:
+        raise SystemExit(f"the dry run of reports/all failed:\n{(res.stdout + res.stderr)[-2000:]}")
+    return stats
+
+
+def every_job_ran(jobs: list[dict], dag: dict[str, int]) -> bool:
+    """Whether ``jobs`` (:func:`parse_jobs` of every part) finished each job of ``dag`` once."""
+    return collections.Counter(j["rule"] for j in jobs) == collections.Counter(dag)
 
 
 def stage_timings(results: Path) -> dict[str, list[dict]]:
@@ -119,8 +150,9 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
     rest = sum(v["job_seconds"] for k, v in per_rule.items() if k not in FOUNDATION)
     out = {
         "profile": profile, "cores": cores, "wall_seconds": round(sum(walls), 1),
-        # clean: results/<profile>, the report's target and the MLflow store were removed first,
-        # so every job of the DAG, the foundation included, ran in this measurement
+        # clean: every job of the DAG, the foundation included, ran in this measurement
+        # (results/<profile>, the report's target and the MLflow store were removed first; for a
+        # resumed run: the parts together finished every job of the DAG's forced dry run)
         "clean": clean, "git_commit": commit or git_commit(), **noop,
         "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
         "per_seed_and_report_job_seconds": round(rest, 1),
@@ -133,10 +165,21 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
         "date": datetime.now().strftime("%Y-%m-%d %H:%M"),
     }
     if len(logs) > 1:
+        out["resumed"] = True
         out["parts"] = [{"wall_seconds": round(w, 1), "jobs": len(parse_jobs(log)),
                          **({"stopped": True} if halted else {})}
                         for log, w, halted in zip(logs, walls, stopped or [False] * len(logs))]
     return out
+
+
+def part_log(profile: str, keep: bool) -> Path:
+    """Where Snakemake's output goes: ``dag_<profile>.log``; for a ``--keep`` run whose profile
+    already has that log (the part before it), ``dag_<profile>.part<N>.log``, N >= 2 the first free."""
+    base = ROOT / "benchmarks" / "results" / f"dag_{profile}.log"
+    if not keep or not base.exists():
+        return base
+    return next(p for n in range(2, 1000)
+                if not (p := base.with_name(f"dag_{profile}.part{n}.log")).exists())
 
 
 def write(profile: str, result: dict) -> None:
@@ -173,7 +216,8 @@ def main() -> int:
         noop = {k: v for k, v in (json.loads(last.read_text()) if last.is_file() else {}).items()
                 if k.startswith("noop_")}
         walls, stopped = zip(*map(part_seconds, logs))
-        write(args.profile, summary(args.profile, args.cores, logs, list(walls), False, noop,
+        clean = every_job_ran([j for log in logs for j in parse_jobs(log)], full_dag(args.profile))
+        write(args.profile, summary(args.profile, args.cores, logs, list(walls), clean, noop,
                                     args.commit, list(stopped)))
         return 0
     if not args.keep:
@@ -187,7 +231,7 @@ def main() -> int:
                                          else []) + ["--", "reports/all"]
     # Snakemake's output goes to the log as it runs: a run that is stopped keeps its log, the
     # first part of a later --summarize
-    log = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.log"
+    log = part_log(args.profile, args.keep)
     log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(log, "w", encoding="utf-8") as fh:

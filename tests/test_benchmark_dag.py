@@ -75,3 +75,56 @@ def test_a_stopped_run_keeps_its_log(D, monkeypatch, tmp_path, capsys):
     log = (tmp_path / "benchmarks" / "results" / "dag_smoke.log").read_text()
     assert log.startswith(part) and "Error in rule rft" in capsys.readouterr().err
     assert [j["seconds"] for j in D.parse_jobs(log)] == [400.0]
+
+
+STATS = ("Job stats:\njob             count\n------------  -------\nsft                 1\n"
+         "report_table        1\ntotal               2\n\nSelect jobs to execute...\n")
+
+
+def test_job_stats_read_snakemakes_plan(D):
+    assert D.job_stats("Building DAG of jobs...\n" + STATS) == {"sft": 1, "report_table": 1}
+    assert D.job_stats("Nothing to be done.\n") == {}
+
+
+def test_a_resumed_run_is_clean_only_if_its_parts_ran_every_job(D):
+    """Clean is read from the jobs the parts finished against the whole DAG, not asserted."""
+    first = _log("sft", 3, "20:00:00", "20:06:40", "0:06:40")
+    second = _log("report_table", 7, "22:30:00", "22:30:05", "0:00:05")
+    jobs = D.parse_jobs(first) + D.parse_jobs(second)
+    dag = D.job_stats(STATS)
+    assert D.every_job_ran(jobs, dag)
+    assert not D.every_job_ran(D.parse_jobs(second), dag)            # sft was kept from before
+    assert not D.every_job_ran(jobs + D.parse_jobs(first), dag)      # sft ran twice
+    assert not D.every_job_ran(jobs, {**dag, "rft": 1})             # a job never ran
+
+
+def test_summarize_marks_a_resumed_run_clean_from_the_dry_run(D, monkeypatch, tmp_path, capsys):
+    import json
+    import sys
+
+    logs = [tmp_path / "a.log", tmp_path / "b.log"]
+    logs[0].write_text(STATS + _log("sft", 3, "20:00:00", "20:06:40", "0:00:00").split("Elapsed")[0])
+    logs[1].write_text(_log("report_table", 7, "22:30:00", "22:30:05", "0:00:05"))
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    for dag, clean in ((D.job_stats(STATS), True), ({"sft": 1, "report_table": 2}, False)):
+        monkeypatch.setattr(D, "full_dag", lambda profile, dag=dag: dag)
+        monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--summarize", *map(str, logs),
+                                          "--commit", "abc"])
+        (tmp_path / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
+        assert D.main() == 0
+        out = json.loads((tmp_path / "benchmarks" / "results" / "dag_tiny.json").read_text())
+        assert out["clean"] is clean and out["resumed"] is True and out["jobs"] == 2
+        assert out["parts"][0] == {"wall_seconds": 400.0, "jobs": 1, "stopped": True}
+    capsys.readouterr()
+
+
+def test_a_kept_part_does_not_overwrite_the_log_before_it(D, monkeypatch, tmp_path):
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    res = tmp_path / "benchmarks" / "results"
+    assert D.part_log("tiny", keep=True) == res / "dag_tiny.log"
+    res.mkdir(parents=True)
+    (res / "dag_tiny.log").write_text("part 1")
+    assert D.part_log("tiny", keep=False) == res / "dag_tiny.log"
+    assert D.part_log("tiny", keep=True) == res / "dag_tiny.part2.log"
+    (res / "dag_tiny.part2.log").write_text("part 2")
+    assert D.part_log("tiny", keep=True) == res / "dag_tiny.part3.log"
