@@ -21,7 +21,8 @@ code the parts ran. ``"clean"`` is then not taken on trust: a forced dry run of 
 lists every job of the DAG, and the run is clean when the parts together finished each of them
 once, so that nothing was kept from before the first part (``"resumed": true`` says it had
 parts). A ``--keep`` run writes its output to ``dag_<profile>.part<N>.log`` (the first free
-N >= 2), so the log of the part before it stays.
+N >= 2), so the log of the part before it stays; it first unlocks the working directory (a killed
+part leaves Snakemake's lock) and reruns the jobs that part left incomplete (``--rerun-incomplete``).
 """
 
 from __future__ import annotations
@@ -226,9 +227,12 @@ def main() -> int:
             shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
     commit = git_commit()   # before the run: the report it writes is tracked and would read -dirty
-    cmd = [sys.executable, "-m", "snakemake", "--cores", str(args.cores), "--config",
-           f"profile={args.profile}"] + (["--prioritize", *args.prioritize] if args.prioritize
-                                         else []) + ["--", "reports/all"]
+    snake = [sys.executable, "-m", "snakemake", "--config", f"profile={args.profile}"]
+    if args.keep:
+        # the part before was killed: its lock stays, and the jobs it had running are incomplete
+        subprocess.run([*snake, "--unlock"], cwd=ROOT, capture_output=True, text=True, check=True)
+    cmd = [*snake, "--cores", str(args.cores)] + (["--rerun-incomplete"] if args.keep else []) + (
+        ["--prioritize", *args.prioritize] if args.prioritize else []) + ["--", "reports/all"]
     # Snakemake's output goes to the log as it runs: a run that is stopped keeps its log, the
     # first part of a later --summarize
     log = part_log(args.profile, args.keep)

@@ -128,3 +128,32 @@ def test_a_kept_part_does_not_overwrite_the_log_before_it(D, monkeypatch, tmp_pa
     assert D.part_log("tiny", keep=True) == res / "dag_tiny.part2.log"
     (res / "dag_tiny.part2.log").write_text("part 2")
     assert D.part_log("tiny", keep=True) == res / "dag_tiny.part3.log"
+
+
+def test_a_kept_part_unlocks_and_reruns_what_the_part_before_left_incomplete(D, monkeypatch, tmp_path):
+    import subprocess
+    import sys
+
+    calls = []
+
+    def fake_run(cmd, cwd, **kw):
+        calls.append(cmd)
+        if "stdout" in kw and kw["stdout"] is not None:
+            kw["stdout"].write(_log("sft", 3, "20:00:00", "20:06:40", "0:06:40"))
+        return subprocess.CompletedProcess(cmd, 0, stdout="Nothing to be done.", stderr="")
+
+    res = tmp_path / "benchmarks" / "results"
+    res.mkdir(parents=True)
+    (res / "dag_tiny.log").write_text("part 1")
+    kept = tmp_path / "results" / "tiny" / "synth.done"
+    kept.parent.mkdir(parents=True)
+    kept.write_text("from part 1")
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    monkeypatch.setattr(D, "git_commit", lambda: "abc")
+    monkeypatch.setattr(D.subprocess, "run", fake_run)
+    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--keep"])
+    assert D.main() == 0
+    assert calls[0][-1] == "--unlock" and "--rerun-incomplete" in calls[1]
+    assert (res / "dag_tiny.log").read_text() == "part 1"
+    assert "Finished jobid: 3" in (res / "dag_tiny.part2.log").read_text()
+    assert kept.read_text() == "from part 1"                # --keep removes nothing
