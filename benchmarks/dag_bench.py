@@ -10,7 +10,9 @@ own ``timing <stage>: ...`` line (written by every training and evaluation stage
 gives its start-up / data / steps split; Snakemake's per-job start and end lines give the wall
 time of each job. Writes ``benchmarks/results/dag_<profile>.json`` and prints a summary:
 wall time in all, per rule (jobs, summed job seconds, summed start-up seconds), the foundation
-stages (built once: data, tokenizer, towers, language models, Step I) vs the per-seed stages, and the no-op rerun.
+stages (built once: data, tokenizer, towers, language models, Step I) vs the per-seed stages, the
+critical path (the chain of dependent jobs with the most seconds: the wall time with a core for
+every job that can run, read from each job's input and output files) and the no-op rerun.
 
 ``--summarize`` runs nothing: it reads the Snakemake output of a run that stopped and of the
 ``--keep`` runs that finished it, adds their jobs and their ``Elapsed time`` and writes the same
@@ -53,8 +55,15 @@ def stamp_seconds(line: str) -> float | None:
     return datetime.strptime(m.group(1), "%a %b %d %H:%M:%S %Y").timestamp() if m else None
 
 
+def _files(block: list[str], key: str) -> list[str]:
+    """The comma-separated paths of a job block's ``input:`` or ``output:`` line."""
+    line = next((l.strip() for l in block if l.strip().startswith(key + ":")), None)
+    return [f.strip() for f in line.split(":", 1)[1].split(",") if f.strip()] if line else []
+
+
 def parse_jobs(log: str) -> list[dict]:
-    """(rule, jobid, start, end) of every finished job, from Snakemake's log text."""
+    """Every finished job of Snakemake's log text: its rule, jobid, seconds (start to end
+    stamp) and the files of its block (``inputs``, ``outputs``)."""
     jobs, started, stamp = [], {}, None
     lines = log.splitlines()
     for i, line in enumerate(lines):
@@ -63,16 +72,38 @@ def parse_jobs(log: str) -> list[dict]:
             continue
         s = line.strip()
         if s.startswith(("rule ", "localrule ")) and s.endswith(":"):
-            rule = s.split()[1].rstrip(":")
-            jobid = next((l.split(":")[1].strip() for l in lines[i + 1:i + 12]
-                          if l.strip().startswith("jobid:")), None)
-            started[jobid] = (rule, stamp)
+            rule, block = s.split()[1].rstrip(":"), lines[i + 1:i + 12]
+            jobid = next((l.split(":")[1].strip() for l in block if l.strip().startswith("jobid:")), None)
+            started[jobid] = (rule, stamp, _files(block, "input"), _files(block, "output"))
         elif s.startswith("Finished jobid:"):
             jobid = s.split(":")[1].split()[0]
             if jobid in started:
-                rule, t0 = started.pop(jobid)
-                jobs.append({"rule": rule, "jobid": jobid, "seconds": stamp - t0})
+                rule, t0, inputs, outputs = started.pop(jobid)
+                jobs.append({"rule": rule, "jobid": jobid, "seconds": stamp - t0,
+                             "inputs": inputs, "outputs": outputs})
     return jobs
+
+
+def critical_path(jobs: list[dict]) -> tuple[float, list[dict]]:
+    """The chain of dependent jobs with the most seconds, and its seconds: what the DAG would
+    take with a core for every job that can run (each job as long as it took here). A job
+    depends on the one whose output is, or holds, one of its inputs."""
+    made = {out: k for k, j in enumerate(jobs) for out in j["outputs"]}
+
+    def after(j: dict) -> set[int]:
+        return {k for f in j["inputs"] for out, k in made.items() if f == out or f.startswith(out + "/")}
+
+    best: dict[int, tuple[float, list[int]]] = {}
+
+    def longest(k: int) -> tuple[float, list[int]]:
+        if k not in best:
+            before = max((longest(d) for d in after(jobs[k]) if d != k), default=(0.0, []))
+            best[k] = (before[0] + jobs[k]["seconds"], [*before[1], k])
+        return best[k]
+
+    total, chain = max((longest(k) for k in range(len(jobs))), default=(0.0, []))
+    return total, [{"rule": jobs[k]["rule"], "output": (jobs[k]["outputs"] or ["?"])[0],
+                    "seconds": round(jobs[k]["seconds"], 1)} for k in chain]
 
 
 def job_stats(text: str) -> dict[str, int]:
@@ -142,6 +173,7 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
     """The JSON of :func:`main` from the Snakemake output of one run or of its parts; ``commit``:
     the code measured (default: HEAD now); ``stopped``: per part, whether it was killed."""
     jobs = [j for log in logs for j in parse_jobs(log)]
+    path_seconds, path = critical_path(jobs)
     per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
     for j in jobs:
         per_rule[j["rule"]]["jobs"] += 1
@@ -157,6 +189,9 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
         "clean": clean, "git_commit": commit or git_commit(), **noop,
         "jobs": len(jobs), "foundation_job_seconds": round(found, 1),
         "per_seed_and_report_job_seconds": round(rest, 1),
+        # the longest chain of dependent jobs (their seconds here, beside other jobs): the wall
+        # time with as many cores as jobs that can run at once
+        "critical_path_seconds": round(path_seconds, 1), "critical_path": path,
         "per_rule": {k: {**v, "job_seconds": round(v["job_seconds"], 1)}
                      for k, v in sorted(per_rule.items())},
         "stage_timing_means": {s: {k: round(sum(r.get(k, 0) for r in rows) / len(rows), 1)

@@ -157,3 +157,28 @@ def test_a_kept_part_unlocks_and_reruns_what_the_part_before_left_incomplete(D, 
     assert (res / "dag_tiny.log").read_text() == "part 1"
     assert "Finished jobid: 3" in (res / "dag_tiny.part2.log").read_text()
     assert kept.read_text() == "from part 1"                # --keep removes nothing
+
+
+def _job(rule: str, jobid: int, start: str, end: str, inputs: str, outputs: str) -> str:
+    ins = f"    input: {inputs}\n" if inputs else ""
+    return (f"[Wed Dec 16 {start} 2026]\nrule {rule}:\n{ins}    output: {outputs}\n    jobid: {jobid}\n"
+            f"[Wed Dec 16 {end} 2026]\nFinished jobid: {jobid} (Rule: {rule})\n")
+
+
+def test_the_critical_path_is_the_longest_chain_of_dependent_jobs(D, monkeypatch):
+    """a -> b, a -> c, (b, c) -> d: the chain through c (the longer), whichever order they ran;
+    an input inside an output folder depends on its job."""
+    log = (_job("a", 1, "20:00:00", "20:00:10", "", "r/a")
+           + _job("c", 3, "20:00:10", "20:00:30", "r/a/model.safetensors", "r/c")
+           + _job("b", 2, "20:00:30", "20:00:35", "r/a", "r/b, r/b2")
+           + _job("d", 4, "20:00:35", "20:00:36", "r/b2, r/c/metrics.json", "r/d")
+           + _job("e", 5, "20:00:36", "20:00:40", "", "r/e"))
+    jobs = D.parse_jobs(log)
+    assert jobs[2]["inputs"] == ["r/a"] and jobs[2]["outputs"] == ["r/b", "r/b2"]
+    seconds, chain = D.critical_path(jobs)
+    assert seconds == 31.0 and [c["rule"] for c in chain] == ["a", "c", "d"]
+    assert chain[1] == {"rule": "c", "output": "r/c", "seconds": 20.0}
+    monkeypatch.setattr(D, "git_commit", lambda: "abc")
+    out = D.summary("tiny", 2, [log], [40.0], True, {})
+    assert out["critical_path_seconds"] == 31.0 and len(out["critical_path"]) == 3
+    assert D.critical_path([]) == (0.0, [])
