@@ -29,7 +29,7 @@ if str(ROOT / "src") not in sys.path:
     sys.path.insert(0, str(ROOT / "src"))
 
 from socialnav_moe import config  # noqa: E402
-from socialnav_moe.io import read_json, write_json  # noqa: E402
+from socialnav_moe.io import read_json, read_jsonl_lines, write_json  # noqa: E402
 
 READINGS = {"final_mean": 0.6, "final_each": 0.5,
             "blank_each": 0.25, "sft_above_step1": 0.1, "reward_spread": 0.5, "divergence": 0.01,
@@ -87,10 +87,7 @@ def learning(study, stages: dict[str, list[dict]], runs: list[dict]) -> list[dic
 
 def _train_prompts(profile: str, dataset: str) -> int | None:
     path = config.results_root(profile) / "data" / dataset / "train.jsonl"
-    if not path.is_file():
-        return None
-    with open(path, encoding="utf-8") as fh:
-        return sum(1 for line in fh if line.strip())
+    return len(read_jsonl_lines(path)) if path.is_file() else None
 
 
 def rft(study) -> list[dict]:
@@ -115,12 +112,10 @@ def rft(study) -> list[dict]:
     return [_row("3. RFT", "every prompt, >= 1 epoch; >= 0.5 of the groups with a reward spread", value, holds)]
 
 
-def moe(study) -> list[dict]:
-    """Item 3, MoE fine-tuning: Table IV's expert divergence and routing entropy."""
-    from socialnav_moe.report import inputs
-
+def moe(study, runs: dict) -> list[dict]:
+    """Item 3, MoE fine-tuning: Table IV's expert divergence and routing entropy (``runs``: the
+    per-seed metrics the report's tables read)."""
     recipes = [r for r in study.tables.get("table4_topk", []) if r.experts > 1]
-    runs = inputs.load_runs(study, recipes)
     div = {r: [m["expert_divergence"] for m in runs[r] if m.get("expert_divergence") is not None] for r in recipes}
     ent = [m["routing_entropy"] for r in recipes for m in runs[r] if m.get("routing_entropy") is not None]
     top1 = [statistics.fmean(v) for r, v in div.items() if v and r.top_k == 1]
@@ -134,13 +129,12 @@ def moe(study) -> list[dict]:
                  min(top1) >= READINGS["divergence"] and len(ent) > 0)]
 
 
-def claims(study) -> list[dict]:
-    """Item 4: the half-widths of the claims' paired action-accuracy intervals."""
+def claims(study, tables: dict, runs: dict) -> list[dict]:
+    """Item 4: the half-widths of the claims' paired action-accuracy intervals (``tables``,
+    ``runs``: the report's tables and their per-seed metrics)."""
     from socialnav_moe.report import claims as C
     from socialnav_moe.report import inputs
-    from socialnav_moe.report.build import build_tables
 
-    tables, runs = build_tables(study, inputs.selected_tables(study, None), [])
     results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
     halves = [(p.hi - p.lo) / 2 for r in results for o in r.outcomes
               if o.paired and (p := o.paired.get("action")) is not None and p.lo is not None]
@@ -180,13 +174,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     from socialnav_moe.report import inputs
+    from socialnav_moe.report.build import build_tables
     from socialnav_moe.report.inputs import Study
 
     cfg = config.load(args.config)
     study = Study.of(cfg, args.profile or cfg["profile"])
-    final = inputs.load_runs(study, [study.final])[study.final]
+    # every table's metrics, read once: the claims, Table IV and (where a table has it) the final recipe
+    tables, runs = build_tables(study, inputs.selected_tables(study, None), [])
+    final = runs.get(study.final) or inputs.load_runs(study, [study.final])[study.final]
     rows = [*data_checks(args.results), *learning(study, inputs.stage_metrics(study), final),
-            *rft(study), *moe(study), *claims(study),
+            *rft(study), *moe(study, runs), *claims(study, tables, runs),
             *time_row(args.results / f"dag_{study.profile}.json")]
     print(markdown(rows))
     out = args.out or args.results / f"targets_{study.profile}.json"
