@@ -68,16 +68,18 @@ def _actions(runs: list[dict]) -> list[float]:
 
 def learning(study, stages: dict[str, list[dict]], runs: list[dict]) -> list[dict]:
     """Item 2: the final recipe per seed, its models fed blank images, SFT only vs Step I only."""
+    from socialnav_moe.report import inputs
+
     rows = []
     final = _actions(runs)
     if final:
         rows.append(_row("2. final recipe", ">= 0.6 on the mean, >= 0.5 on every seed", _seeds(final),
                          statistics.fmean(final) >= READINGS["final_mean"] and min(final) >= READINGS["final_each"]))
-    blank = next((_actions(v) for k, v in stages.items() if "blank" in k), [])
+    blank = _actions(stages.get(inputs.BLANK_IMAGES_ROW, []))
     if blank:
         rows.append(_row("2. blank images", "<= 0.25", _seeds(blank), max(blank) <= READINGS["blank_each"]))
-    sft = next((_actions(v) for k, v in stages.items() if k.startswith("SFT only")), [])
-    step1 = next((_actions(v) for k, v in stages.items() if k.startswith("Step I only")), [])
+    sft = _actions(stages.get(inputs.SFT_ONLY, []))
+    step1 = _actions(stages.get(inputs.STEP_I_ONLY, []))
     if sft and step1:
         a, b = statistics.fmean(sft), statistics.fmean(step1)
         rows.append(_row("2. SFT only vs Step I only", "well above (>= 0.1)", f"{a:.3f} against {b:.3f}",

@@ -77,7 +77,7 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
     if lm is not None:
         rows.append(_row(LEARNING, f"Pretrained {study.final.slm} language model alone (text)",
                          [{"truth_history_action_accuracy": lm["action_accuracy"]}]))
-    blank = [k for k in stages if "blank" in k]
+    blank = [k for k in stages if k == inputs.BLANK_IMAGES_ROW]
     for label in [k for k in stages if k not in blank]:
         rows.append(_row(LEARNING, label, stages[label]))
     rows.append(_row(LEARNING, f"{OURS} (final recipe)", runs.get(study.final, []), study.final))

@@ -211,6 +211,12 @@ def rft_summaries(study: Study, recipe: Recipe) -> dict[int, dict]:
     return {s: d for s, d in found.items() if d is not None}
 
 
+# The report's rows of the final recipe's earlier stages and of its models fed blank images; the
+# learning table, the stage effects and benchmarks/targets.py find them by these names.
+STEP_I_ONLY = "Step I only (alignment)"
+SFT_ONLY = "SFT only (no RFT, no MoE)"
+BLANK_IMAGES_ROW = "SocialNav-MoE fed blank images"
+
 # The tables that list the final recipe's earlier stages, its blank-image models and outside models
 # beside their recipes; the claims read them too.
 STAGE_ROW_TABLES = ("table1_efficiency", "table2_accuracy")
@@ -223,9 +229,9 @@ def stage_metric_paths(study: Study, *, optional: bool = True) -> dict[str, list
     final = study.final
     runs = [study.run(final, s) for s in study.seeds]
     paths = {
-        "Step I only (alignment)": [config.results_root(study.profile) / final.backbone / "align" / METRICS],
-        "SFT only (no RFT, no MoE)": [d.parent.parent / METRICS for d in runs],
-        "SocialNav-MoE fed blank images": [d / config.BLANK_IMAGES / METRICS for d in runs],
+        STEP_I_ONLY: [config.results_root(study.profile) / final.backbone / "align" / METRICS],
+        SFT_ONLY: [d.parent.parent / METRICS for d in runs],
+        BLANK_IMAGES_ROW: [d / config.BLANK_IMAGES / METRICS for d in runs],
     }
     if optional and final.rft != "none":
         paths[f"SFT + {final.rft} (no MoE)"] = [d.parent / METRICS for d in runs]
