@@ -54,3 +54,30 @@ def test_a_file_without_per_record_is_one_clear_error(ts, tmp_path):
         ts.main([str(p), "--out", str(tmp_path / "o.json")])
     with pytest.raises(ValueError, match="not a test-scene id"):
         ts.scene_index("train-0001")
+
+
+def test_mix_expected_weights_the_chosen_slices_accuracy_per_action_by_the_unseen_mix(ts):
+    ids = ["test-0000", "test-0001", "test-0002", "test-0003", "test-0200", "test-0201", "test-0202"]
+    labels = dict(zip(ids, ["a", "a", "b", "b", "b", "b", "c"]))
+    correct = [1, 1, 0, 1, 0, 0, 1]
+    # chosen: a 1.0, b 0.5, overall 0.75; unseen actions b, b, c (c unseen in chosen -> 0.75)
+    assert ts.mix_expected(ids, correct, labels, split=200) == pytest.approx((0.5 + 0.5 + 0.75) / 3)
+    assert ts.mix_expected(ids[:4], correct[:4], labels, split=200) is None
+
+
+def test_main_with_data_reports_mix_expected_and_refuses_an_unknown_scene(ts, tmp_path):
+    data = tmp_path / "test.jsonl"
+    acts = [("stop", "slow"), ("move forward", "fast"), ("stop", "slow"), ("move forward", "fast")]
+    data.write_text("".join(json.dumps({"id": f"test-000{i}", "meta": {"action": {"direction": d, "speed": s}}})
+                            + "\n" for i, (d, s) in enumerate(acts)))
+    m = tmp_path / "m.json"
+    m.write_text(json.dumps({"per_record": {"id": [f"test-000{i}" for i in range(4)], "action": [1, 0, 0, 0]}}))
+    res = ts.main([str(m), "--split", "2", "--data", str(data), "--out", str(tmp_path / "o.json")])
+    # chosen: stop 1.0, forward 0.0; the unseen slice holds one of each -> 0.5
+    assert res["runs"][str(m)]["unseen"]["mix_expected"] == 0.5 and res["mean"]["unseen_mix_expected"] == 0.5
+    m.write_text(json.dumps({"per_record": {"id": ["test-0000", "test-0009"], "action": [1, 0]}}))
+    with pytest.raises(InputError, match="test-0009"):
+        ts.main([str(m), "--data", str(data), "--out", str(tmp_path / "o.json")])
+    data.write_text(json.dumps({"id": "test-0000", "meta": {}}) + "\n")
+    with pytest.raises(InputError, match=r"test.jsonl:1: no id or meta.action"):
+        ts.main([str(m), "--data", str(data), "--out", str(tmp_path / "o.json")])
