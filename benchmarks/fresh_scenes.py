@@ -10,8 +10,9 @@ on it with the project's own ``evaluate`` (multi-turn, own answers as history, a
         [--n 500] [--work /tmp/fresh] [--out benchmarks/results/fresh_scenes.json]
 
 Prints each model's action accuracy on the fresh scenes beside its ``metrics.json`` on the DAG's
-test split (the folder above the model), and the means over each recipe's seeds; writes the JSON to ``--out``. The
-evaluations log to a throw-away MLflow store in ``--work``.
+test split (the folder above the model), and the means over each recipe's seeds. Writes the JSON
+to ``--out``, keyed by the model folders as given (relative paths are read from the current
+directory). The evaluations log to a throw-away MLflow store in ``--work``.
 """
 
 from __future__ import annotations
@@ -98,6 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--work", type=Path, default=Path("/tmp/socialnav_fresh_scenes"))
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/fresh_scenes.json")
     args = ap.parse_args(argv)
+    args.work = args.work.resolve()     # the subcommands run in the repository root
     first = len(read_jsonl_lines(args.dag_data / "test.jsonl"))
     shutil.rmtree(args.work, ignore_errors=True)
     args.work.mkdir(parents=True)
@@ -110,7 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
     runs = {}
     for i, model in enumerate(args.models):
         out = args.work / f"eval{i}"
-        _cli("evaluate", "--config", str(cfg), "--profile", args.profile, "--model", str(model),
+        _cli("evaluate", "--config", str(cfg), "--profile", args.profile, "--model", str(model.resolve()),
              "--data", str(data), "--split", FRESH, "--turns", "multi", "--fps-frames", "0",
              "--out", str(out), env=env)
         got = read_json(out / "metrics.json")
