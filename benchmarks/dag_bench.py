@@ -132,6 +132,12 @@ def every_job_ran(jobs: list[dict], dag: dict[str, int]) -> bool:
     return collections.Counter(j["rule"] for j in jobs) == collections.Counter(dag)
 
 
+def timing_phases(text: str) -> dict[str, float]:
+    """The phases of one ``timing <stage>:`` line's ``phase Xs, ...`` part, in seconds."""
+    phases = dict(p.strip().rsplit(" ", 1) for p in text.split(","))
+    return {k: float(v.rstrip("s")) for k, v in phases.items()}
+
+
 def stage_timings(results: Path) -> dict[str, list[dict]]:
     """Every ``timing <stage>: phase Xs, ...`` line under ``results`` (the jobs' logs)."""
     out = collections.defaultdict(list)
@@ -139,8 +145,7 @@ def stage_timings(results: Path) -> dict[str, list[dict]]:
         for line in log.read_text(errors="replace").splitlines():
             m = TIMING.match(line)
             if m:
-                phases = dict(p.strip().rsplit(" ", 1) for p in m.group(2).split(","))
-                out[m.group(1)].append({k: float(v.rstrip("s")) for k, v in phases.items()})
+                out[m.group(1)].append(timing_phases(m.group(2)))
     return out
 
 

@@ -18,7 +18,6 @@ directory). The evaluations log to a throw-away MLflow store in ``--work``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import shutil
@@ -32,10 +31,10 @@ if str(ROOT / "src") not in sys.path:
     sys.path.insert(0, str(ROOT / "src"))
 
 from socialnav_moe.errors import InputError  # noqa: E402
-from socialnav_moe.io import read_json, read_jsonl_lines, write_json  # noqa: E402
+from socialnav_moe.io import read_json, read_jsonl_lines, write_json, write_jsonl  # noqa: E402
+from socialnav_moe.report.inputs import METRICS  # noqa: E402
 
 FRESH = "fresh"
-METRICS = "metrics.json"
 
 
 def _f(v: float | None) -> str:
@@ -68,10 +67,7 @@ def split_fresh(data: Path, dag_test: Path) -> int:
     fresh = mine[len(dag):]
     if not fresh:
         raise InputError(data / "test.jsonl", f"no scenes after the DAG's {len(dag)}")
-    tmp = data / f".{FRESH}.jsonl.tmp"
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in fresh))
-    tmp.replace(data / f"{FRESH}.jsonl")
-    return len(fresh)
+    return write_jsonl(data / f"{FRESH}.jsonl", fresh)
 
 
 def recipe_of(model: Path) -> str:
@@ -115,7 +111,7 @@ def main(argv: list[str] | None = None) -> dict:
         _cli("evaluate", "--config", str(cfg), "--profile", args.profile, "--model", str(model.resolve()),
              "--data", str(data), "--split", FRESH, "--turns", "multi", "--fps-frames", "0",
              "--out", str(out), env=env)
-        got = read_json(out / "metrics.json")
+        got = read_json(out / METRICS)
         dag = model.parent / METRICS if (model.parent / METRICS).is_file() else None
         runs[str(model)] = {"fresh": got["action_accuracy"], "n": got["n"],
                             "dag_test": read_json(dag)["action_accuracy"] if dag else None}

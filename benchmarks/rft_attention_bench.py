@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import statistics
 import subprocess
 import sys
@@ -27,20 +26,23 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+for _p in (ROOT / "src", ROOT / "benchmarks"):
+    if str(_p) not in sys.path:
+        sys.path.insert(0, str(_p))
+
+from dag_bench import TIMING, timing_phases  # noqa: E402
+
+from socialnav_moe.io import write_json  # noqa: E402
+
 WAYS = ("unpadded", "sdpa")
-TIMING = re.compile(r"^timing rft: (.*)$", re.M)
 
 
 def parse_timing(stderr: str) -> dict[str, float]:
     """The parts of the last ``timing rft: part 1.0s, ...`` line of a run's stderr."""
-    found = TIMING.findall(stderr)
+    found = [m.group(2) for line in stderr.splitlines() if (m := TIMING.match(line)) and m.group(1) == "rft"]
     if not found:
         raise ValueError("no 'timing rft:' line in the run's output")
-    parts = {}
-    for item in found[-1].split(", "):
-        name, _, secs = item.rpartition(" ")
-        parts[name] = float(secs.rstrip("s"))
-    return parts
+    return timing_phases(found[-1])
 
 
 def medians(runs: list[dict]) -> dict[str, dict[str, float]]:
@@ -54,7 +56,6 @@ def medians(runs: list[dict]) -> dict[str, dict[str, float]]:
 
 def child(way: str, rft_args: list[str]) -> int:
     """One run of the ``rft`` subcommand; with ``sdpa``, the unpadded attention switched off."""
-    sys.path.insert(0, str(ROOT / "src"))
     from socialnav_moe import cli
     from socialnav_moe.model import attention
 
@@ -100,8 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = {"init": args.init, "method": args.method, "reward": args.reward, "steps": args.steps,
               "threads": os.environ.get("OMP_NUM_THREADS"), "runs": runs, "median": medians(runs)}
     print(json.dumps(result["median"]))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(args.out, result)
     return result
 
 

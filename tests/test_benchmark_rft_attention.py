@@ -8,7 +8,7 @@ from conftest import CONFIG, benchmark_module
 
 @pytest.fixture(scope="module")
 def rb():
-    with benchmark_module("rft_attention_bench") as mod:
+    with benchmark_module("rft_attention_bench", helpers=("dag_bench",)) as mod:
         yield mod
 
 
