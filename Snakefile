@@ -1,6 +1,6 @@
 # SocialNav-MoE reproduction: every stage of the paper as a rule (docs/architecture.md).
 #   snakemake --cores 2 reports/all                       # the whole report, default profile
-#   snakemake --cores 2 --config profile=smoke reports/all
+#   snakemake --cores 2 --config profile=smoke -- reports/all
 import sys
 
 from socialnav_moe import config as C

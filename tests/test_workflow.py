@@ -2,14 +2,13 @@
 
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
 import pytest
 from conftest import run_snakemake
-from snei_files import FIXTURE, write_image
-from workflow_copy import SMOKE_TARGETS, copy_workflow
+from snei_files import paper_tree, write_image
+from workflow_copy import SMOKE_TARGETS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,7 +35,7 @@ def test_dry_run_builds_the_dag(profile, tmp_path):
     and images are the import's inputs)."""
     cwd = ROOT
     if profile == "paper":
-        _paper_tree(tmp_path)
+        paper_tree(tmp_path)
         cwd = tmp_path
     res = snakemake("-n", "--forceall", "--config", f"profile={profile}", "--", "reports/all", cwd=cwd)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -108,21 +107,6 @@ def _rules_to_run(stdout: str) -> set[str]:
     return set(job_counts(stdout)) if "Job stats:" in stdout else set()
 
 
-def _paper_tree(tmp_path: Path) -> tuple[Path, list[dict]]:
-    """A copy of the workflow whose paper profile reads a stand-in SNEI folder (the hand-written
-    fixture, small images, 2 test images): ``(SNEI folder, its records)``."""
-    copy_workflow(ROOT, tmp_path)
-    snei = tmp_path / "data" / "SNEI"
-    snei.mkdir(parents=True)
-    shutil.copyfile(FIXTURE, snei / "snei_llava.json")
-    records = json.loads(FIXTURE.read_text(encoding="utf-8"))
-    for i, rec in enumerate(records):
-        write_image(snei / "images" / rec["image"], color=(40 * i, 80, 120))
-    (tmp_path / "config.yaml").write_text((tmp_path / "config.yaml").read_text().replace(
-        "n_test: 60 ", "n_test: 2 "), encoding="utf-8")
-    return snei, records
-
-
 def _jobs(stdout: str) -> list[dict]:
     """Each job of a dry run's listing: its rule, resources line and shell command."""
     jobs = []
@@ -146,7 +130,7 @@ def test_slurm_dry_run_asks_gpus_for_the_gpu_rules_only(tmp_path):
     """The paper profile on a stand-in SNEI folder, dry-run through the SLURM executor with
     profiles/slurm: GPU rules ask for a GPU, the GPU partition and their threads, CPU rules ask
     for no GPU, and every job gets the config's memory and runtime (issue 15, item 4)."""
-    _paper_tree(tmp_path)
+    paper_tree(tmp_path)
     res = snakemake("-n", "-p", "--executor", "slurm", "--workflow-profile", "profiles/slurm",
                     "--config", "profile=paper", "--", "reports/all", cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -179,7 +163,7 @@ def test_a_multi_gpu_stage_launches_one_process_per_gpu(tmp_path):
     import yaml
     from accelerate.commands.config.config_args import load_config_from_file
 
-    _paper_tree(tmp_path)
+    paper_tree(tmp_path)
     cfg = yaml.safe_load((tmp_path / "config.yaml").read_text())
     cfg["profiles"]["paper"]["resources"]["sft"].update(gpu=4, launcher="workflow/accelerate/zero2.yaml")
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
@@ -211,7 +195,7 @@ def test_the_workflow_lints_clean():
 def test_editing_the_users_snei_files_reruns_the_import_and_what_reads_it(tmp_path):
     """The paper profile on a stand-in SNEI folder: import it, then edit an image, the
     annotations, or nothing; a dry run lists what would rerun (issue 16, item 6)."""
-    snei, records = _paper_tree(tmp_path)
+    snei, records = paper_tree(tmp_path)
     target = "results/paper/data/augmented"
     args = ("--cores", "1", "--config", "profile=paper", "--", target)
     res = snakemake(*args, cwd=tmp_path)

@@ -1,5 +1,5 @@
 # A SLURM cluster through Snakemake's executor plugin (snakemake-executor-plugin-slurm):
-#   snakemake --workflow-profile profiles/slurm --config profile=paper reports/all
+#   snakemake --workflow-profile profiles/slurm --config profile=paper -- reports/all
 # Each job asks for what its rule declares (threads, and the gpu / mem_mb / runtime /
 # cpus_per_gpu resources of config.yaml's profiles.paper.resources); set the placeholders below
 # to your site's partition and account. The jobs run the Python of the environment Snakemake
