@@ -1,7 +1,7 @@
 """The GPU check, ready to run on a CUDA machine (issue 15, item 6).
 
-    python benchmarks/gpu_bench.py [--out benchmarks/results/gpu.json] [--skip-smoke]
-    python benchmarks/gpu_bench.py --device cpu --tiny      # the script's own check, any machine
+    python benchmarks/gpu_bench.py [--out benchmarks/results/gpu.json] [--skip-smoke] [--skip-chain]
+    python benchmarks/gpu_bench.py --device cpu --tiny --skip-smoke --skip-chain   # the script's own check
 
 1. **Smoke profile on the GPU**: the smoke profile's Table I chain (every stage of the final
    recipe) in a temporary copy of the workflow, timed; it fails loudly if a stage breaks on CUDA.
@@ -12,6 +12,12 @@
    question (16 tokens) on that key/value cache and decodes 16 tokens greedily. Warm-up turns
    first, ``torch.cuda.synchronize`` around each timed turn. FPS = 1 / mean seconds per turn,
    the paper's Table I measure (its 1.709 FPS were on its own hardware).
+3. **One tiny seed-0 chain on the GPU**: the tiny profile's final recipe for seed 0, from an
+   empty ``results/`` (data, tokenizer, tower and language-model pretraining, Step I, SFT, RFT,
+   MoE fine-tuning and its evaluation), stopped after ``--chain-budget`` seconds (default 240,
+   so that the three parts fit 8 minutes of an H100): each job that finished, with its seconds,
+   and whether the chain completed. The CPU's figures for the same jobs are in
+   ``benchmarks/results/dag_tiny.json``.
 
 Writes JSON with the card (name, memory, CUDA and torch versions), the smoke chain's seconds
 and the FPS figures. ``--tiny`` swaps the paper-size model for a few-layer one of the same
@@ -50,6 +56,35 @@ def smoke_chain(device_note: str) -> dict:
     if res.returncode != 0:
         raise SystemExit(f"smoke chain failed on {device_note}:\n{res.stderr[-3000:]}")
     return {"targets": SMOKE_TARGETS, "seconds": round(seconds, 1)}
+
+
+def tiny_chain(budget_s: float, cores: int) -> dict:
+    """The tiny profile's seed-0 chain of the final recipe in a temporary copy of the workflow,
+    stopped after ``budget_s`` seconds: the jobs that finished (rule, seconds) and whether the
+    chain completed."""
+    from dag_bench import parse_jobs
+    from workflow_copy import copy_workflow
+
+    from socialnav_moe import config as C
+
+    final = C.final_recipe(C.load(ROOT / "config.yaml"))
+    target = f"{C.run_dir('tiny', final, 0)}/metrics.json"
+    with tempfile.TemporaryDirectory() as tmp:
+        copy_workflow(ROOT, Path(tmp))
+        t0 = time.perf_counter()
+        try:
+            res = subprocess.run([sys.executable, "-m", "snakemake", "--cores", str(cores), "--config",
+                                  "profile=tiny", "--", target], cwd=tmp, capture_output=True, text=True,
+                                 timeout=budget_s)
+            log, complete = res.stdout + res.stderr, res.returncode == 0
+        except subprocess.TimeoutExpired as stopped:
+            log = "".join(x.decode() if isinstance(x, bytes) else (x or "") for x in (stopped.stdout, stopped.stderr))
+            complete = False
+        seconds = time.perf_counter() - t0
+    jobs = [{"rule": j["rule"], "output": (j["outputs"] or [""])[0], "seconds": j["seconds"]}
+            for j in parse_jobs(log)]
+    return {"target": target, "budget_s": budget_s, "seconds": round(seconds, 1), "complete": complete,
+            "jobs": jobs}
 
 
 def paper_model(tiny: bool, device: str, dtype):
@@ -145,7 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--tiny", action="store_true", help="a few-layer model (a CPU check of the script)")
-    ap.add_argument("--skip-smoke", action="store_true", help="only the FPS measurement")
+    ap.add_argument("--skip-smoke", action="store_true", help="no smoke chain")
+    ap.add_argument("--skip-chain", action="store_true", help="no tiny seed-0 chain")
+    ap.add_argument("--chain-budget", type=float, default=240, help="seconds for the tiny chain (default 240)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--turns", type=int, default=20)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "gpu.json"))
@@ -162,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     result["model"] = {"recipe": final.slug, "dtype": str(dtype).removeprefix("torch."),
                        "params": sum(p.numel() for p in model.parameters())}
     result["action_turn"] = action_turn_fps(model, args.device, args.warmup, args.turns)
+    del model
+    if not args.skip_chain:
+        result["tiny_chain"] = tiny_chain(args.chain_budget, cores=4)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

@@ -15,7 +15,7 @@ def bench():
 
 def test_the_cpu_check_writes_the_fps_json(bench, tmp_path):
     out = tmp_path / "gpu.json"
-    assert bench.main(["--device", "cpu", "--tiny", "--skip-smoke", "--turns", "2", "--warmup", "1",
+    assert bench.main(["--device", "cpu", "--tiny", "--skip-smoke", "--skip-chain", "--turns", "2", "--warmup", "1",
                        "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     turn = res["action_turn"]

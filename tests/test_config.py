@@ -63,6 +63,22 @@ def test_several_gpus_only_for_training_stages_with_a_launcher(cfg, group, job, 
     C.validate(bad)
 
 
+@pytest.mark.parametrize("change, problem", [
+    ({"checkpoint_steps": 101}, "checkpoint_steps 101 must be a multiple of steps_per_generation 4"),
+    ({"batch_size": 12}, "batch_size 12 must be a multiple of num_generations 8"),
+])
+def test_rft_step_rules_are_checked_with_the_config(cfg, change, problem):
+    """Refused when the config loads, not after a job has loaded its model (paper: G 8, 4 steps
+    per rollout batch, a checkpoint every 100 steps)."""
+    bad = copy.deepcopy(cfg)
+    bad["profiles"]["paper"]["train"]["rft"].update(change)
+    with pytest.raises(C.ConfigError, match=problem) as err:
+        C.validate(bad)
+    assert "profiles.paper.train.rft" in str(err.value)
+    bad["profiles"]["paper"]["train"]["rft"].update(checkpoint_steps=104, batch_size=16)
+    C.validate(bad)
+
+
 def test_recipes_share_prefixes(cfg):
     recipes = C.all_recipes(cfg)
     assert len(recipes) == len(set(recipes)) == 22

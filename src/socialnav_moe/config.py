@@ -53,6 +53,9 @@ def validate(cfg: dict, file: str | Path = "config.yaml") -> dict:
                 raise ConfigError(file, f"top_k {moe['top_k']} > experts {moe['experts']}",
                                   record=f"ablations.{table}.{i}.moe")
     for name, profile in cfg["profiles"].items():
+        problem = rft_problem(profile["train"]["rft"])
+        if problem:
+            raise ConfigError(file, problem, record=f"profiles.{name}.train.rft")
         for group, job in (profile.get("resources") or {}).items():
             where = f"profiles.{name}.resources.{group}"
             if job.get("gpu", 0) > 1 and group not in MULTI_GPU_GROUPS:
@@ -62,6 +65,19 @@ def validate(cfg: dict, file: str | Path = "config.yaml") -> dict:
                 raise ConfigError(file, f"gpu {job['gpu']} needs a launcher (an accelerate config "
                                   "file, e.g. workflow/accelerate/zero2.yaml)", record=where)
     return cfg
+
+
+def rft_problem(rft: dict) -> str | None:
+    """What is wrong with a ``train.rft`` block beyond its types, or None. Checked with the
+    config, before any job starts (defaults as in ``settings.RFTSettings``)."""
+    g, spg = rft.get("num_generations", 8), rft.get("steps_per_generation", 1)
+    if rft["batch_size"] % g:
+        return f"batch_size {rft['batch_size']} must be a multiple of num_generations {g}: every step takes whole groups"
+    steps = rft.get("checkpoint_steps")
+    if steps and steps % spg:
+        return (f"checkpoint_steps {steps} must be a multiple of steps_per_generation {spg}: a checkpoint "
+                "inside a rollout batch would resume with a fresh one")
+    return None
 
 
 def load(path: str | Path = "config.yaml", overrides: dict | None = None) -> dict:

@@ -149,14 +149,33 @@ def pretrained_lm(wildcards):
     return settings(wildcards.profile).pretrain_lm is not None
 
 
+def checkpoint_files(name_or_path):
+    """Every file of a local checkpoint folder, so that replacing its weights, config or
+    tokenizer reruns what was built from it; a hub name gives none (its files live in the hub's
+    cache, outside the DAG)."""
+    folder = Path(name_or_path)
+    return sorted(str(f) for f in folder.rglob("*") if f.is_file()) if folder.is_dir() else []
+
+
+def alignment_corpus(wildcards):
+    """The paper profile's Step I caption file (``train.align.corpus``: LLaVA-558K's JSON, or a
+    folder holding one). Its images are not listed: 558K files are too many for the DAG, and an
+    edit that changes which images are read changes the caption file."""
+    from socialnav_moe.train.rows import llava_corpus_file
+
+    corpus = Path(settings(wildcards.profile).align.corpus)
+    return str(llava_corpus_file(corpus)) if corpus.is_dir() else str(corpus)
+
+
 def foundation_inputs(wildcards):
-    """Step I's inputs (smoke/tiny): the generated corpus, the tokenizer, the pretrained tower
-    and, with ``train.pretrain_lm``, the pretrained language model. The paper profile reads the
-    published checkpoints and ``train.align.corpus`` (LLaVA-558K), outside the DAG like the SNEI
-    files."""
-    if not synthetic(wildcards):
-        return {}
+    """Step I's inputs. Smoke/tiny: the generated corpus, the tokenizer, the pretrained tower and,
+    with ``train.pretrain_lm``, the pretrained language model. Paper: the alignment corpus file
+    and every file of the local checkpoints of the recipe's language model and tower."""
     p = wildcards.profile
+    if not synthetic(wildcards):
+        ckpt = settings(p).model.checkpoints
+        return {"corpus": alignment_corpus(wildcards),
+                "checkpoints": checkpoint_files(ckpt[wildcards.slm]) + checkpoint_files(ckpt[wildcards.vision])}
     out = {"corpus": f"results/{p}/data/pretrain", "tower": f"results/{p}/{wildcards.vision}/pretrain_vision",
            "tokenizer": f"results/{p}/tokenizer"}
     if pretrained_lm(wildcards):
@@ -168,7 +187,7 @@ def foundation_args(wildcards, input):
     if synthetic(wildcards):
         lm = f" --lm {input.lm}" if pretrained_lm(wildcards) else ""
         return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}{lm}"
-    return f"--corpus {settings(wildcards.profile).align.corpus}"
+    return f"--corpus {input.corpus}"
 
 
 def recipe_slug(w):

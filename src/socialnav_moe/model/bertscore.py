@@ -53,6 +53,9 @@ class Scores:
     f1: list[float]
 
 
+MAX_POSITIONS = 512
+
+
 class BertScorer:
     """BERTScore P/R/F1 with one encoder layer of one model, batched."""
 
@@ -66,11 +69,14 @@ class BertScorer:
         self.model = AutoModel.from_pretrained(path, use_safetensors=True).eval().to(accelerator())
         self.num_layers, self.batch_size = num_layers, batch_size
         self._prefix_space = self.tokenizer.__class__.__name__.startswith(("Roberta", "GPT2"))
+        # BERT-family encoders hold 512 positions; a local folder's tokenizer may name no limit
+        # (transformers then gives it ~1e30, which truncation cannot take)
+        self.max_length = min(self.tokenizer.model_max_length, MAX_POSITIONS)
 
     def _encode(self, text: str) -> list[int]:
         kw = {"add_prefix_space": True} if self._prefix_space and text.strip() else {}
         return self.tokenizer.encode(text.strip(), add_special_tokens=True, truncation=True,
-                                     max_length=self.tokenizer.model_max_length, **kw)
+                                     max_length=self.max_length, **kw)
 
     @torch.no_grad()
     def embed(self, texts: list[str]) -> list[tuple[torch.Tensor, torch.Tensor]]:

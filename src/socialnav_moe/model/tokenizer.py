@@ -25,6 +25,7 @@ The paper profile uses the checkpoint's own tokenizer; :func:`ensure_image_token
 
 from __future__ import annotations
 
+import re
 from typing import Iterable
 
 from socialnav_moe.data.snei import IMAGE_TOKEN
@@ -62,6 +63,17 @@ CHAT_TEMPLATE = (
     "{% endfor %}"
     "{% if add_generation_prompt %}{{ '<|assistant|>\n' }}{% endif %}"
 )
+
+
+# A Jinja ``{% generation %}`` ... ``{% endgeneration %}`` block (whitespace control allowed).
+_GENERATION_TAG = re.compile(r"\{%-?\s*generation\s*-?%\}")
+_END_GENERATION_TAG = re.compile(r"\{%-?\s*endgeneration\s*-?%\}")
+
+
+def has_generation_block(template: str | None) -> bool:
+    """Whether a chat template marks the assistant's tokens with a ``{% generation %}`` block
+    (matched as a Jinja tag: ``add_generation_prompt`` in a template is no such block)."""
+    return bool(template) and bool(_GENERATION_TAG.search(template)) and bool(_END_GENERATION_TAG.search(template))
 
 
 def _bpe_tokenizer():
@@ -125,7 +137,9 @@ def ensure_image_token(tokenizer):
     """Make a checkpoint tokenizer LLaVA-ready in place; return the number of tokens added.
 
     Adds ``<image>`` as a special token if missing, a pad token (``<pad>``) if there is none,
-    and :data:`CHAT_TEMPLATE` if the tokenizer has no chat template with ``{% generation %}``.
+    and :data:`CHAT_TEMPLATE` unless the tokenizer's own template has a ``{% generation %}``
+    block (:func:`has_generation_block`): without one the assistant-only loss cannot find the
+    answers (Qwen1.5's ChatML template has none, and cannot render TRL's list contents).
     The caller must resize the model's embeddings to ``len(tokenizer)``.
     """
     added = 0
@@ -137,8 +151,7 @@ def ensure_image_token(tokenizer):
         added += tokenizer.add_special_tokens({"pad_token": PAD_TOKEN})
     if tokenizer.bos_token is None:
         tokenizer.bos_token = tokenizer.eos_token
-    template = getattr(tokenizer, "chat_template", None) or ""
-    if "generation" not in template:
+    if not has_generation_block(getattr(tokenizer, "chat_template", None)):
         tokenizer.chat_template = CHAT_TEMPLATE
     return added
 

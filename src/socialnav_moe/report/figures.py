@@ -25,6 +25,7 @@ import numpy as np
 from socialnav_moe import imaging
 from socialnav_moe.data.scene_model import DIRECTIONS
 from socialnav_moe.evaluate.actions import parse_action
+from socialnav_moe.evaluate.scene_scores import truth_action
 from socialnav_moe.io import atomic_path
 from socialnav_moe.report.stats import Summary
 
@@ -65,7 +66,10 @@ class Sample:
 
 def samples(predictions: Mapping[str, Sequence[dict]], test: Mapping[str, dict], images: Path) -> list[Sample]:
     """Join each model's predictions (name -> rows) with the test records, by id, in the
-    first model's order; ids missing from any model are left out."""
+    first model's order; ids missing from any model are left out, and so are records whose
+    annotated action names no direction. The annotated action is evaluation's
+    (:func:`~socialnav_moe.evaluate.scene_scores.truth_action`): ``meta.action``, else the
+    parsed reference answer (real SNEI carries no ``meta.action``)."""
     by_model = {m: {r["id"]: r for r in rows} for m, rows in predictions.items()}
     first = next(iter(predictions.values()), [])
     out = []
@@ -73,11 +77,11 @@ def samples(predictions: Mapping[str, Sequence[dict]], test: Mapping[str, dict],
         rec = test.get(row["id"])
         if rec is None or not all(row["id"] in rows for rows in by_model.values()):
             continue
-        meta = rec.get("meta", {})
-        act = meta.get("action", {})
-        out.append(Sample(row["id"], images / row.get("image", rec["image"]),
-                          (act.get("direction"), act.get("speed")),
-                          [tuple(a) for a in meta.get("acceptable", [])],
+        truth = truth_action({"meta": rec.get("meta"), "reference": row["reference"]})
+        if truth[0] is None:
+            continue
+        out.append(Sample(row["id"], images / row.get("image", rec["image"]), truth,
+                          [tuple(a) for a in rec.get("meta", {}).get("acceptable", [])],
                           {m: rows[row["id"]]["prediction"] for m, rows in by_model.items()}))
     return out
 

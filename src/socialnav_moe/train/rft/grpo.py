@@ -45,13 +45,7 @@ def grpo_config(method: str, settings: RFTSettings, *, seed: int = 0, output_dir
     beta = settings.beta
     if beta <= 0:
         raise ValueError(f"rft.beta must be > 0 (the KL term of eq. 2), got {beta}")
-    g, bs = settings.num_generations, settings.batch_size
-    if bs % g:
-        raise ValueError(f"rft.batch_size {bs} must be a multiple of num_generations {g}")
-    if checkpoints and settings.checkpoint_steps % settings.steps_per_generation:
-        raise ValueError(f"rft.checkpoint_steps {settings.checkpoint_steps} must be a multiple of "
-                         f"steps_per_generation {settings.steps_per_generation}: a checkpoint "
-                         "inside a rollout batch would resume with a fresh one")
+    g, bs = settings.num_generations, settings.batch_size  # whole groups a step: RFTSettings checks
     eps, eps_high = settings.clip(method)
     return GRPOConfig(
         **_common_kwargs(settings, seed, output_dir, max_steps, checkpoints),
