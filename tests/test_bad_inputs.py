@@ -82,6 +82,15 @@ def test_oversized_records_are_rejected(capsys, tmp_path, case):
         assert case["problem"] in line and len(line) < 400, line[:300]
 
 
+@pytest.mark.parametrize("suffix", [".json", ".jsonl"])
+def test_json_nested_too_deeply_is_one_line(capsys, tmp_path, suffix):
+    """A few hundred thousand nested arrays: one error line, not a RecursionError traceback."""
+    file = tmp_path / f"deep{suffix}"
+    file.write_text("[" * 300_000 + "]" * 300_000 + "\n", encoding="utf-8")
+    line = validate(capsys, file)
+    assert line.startswith(f"error: {file}") and "nested too deeply" in line and len(line) < 300, line[:300]
+
+
 def _config_with(tmp_path: Path, changes: dict) -> Path:
     cfg = yaml.safe_load((ROOT / "config.yaml").read_text(encoding="utf-8"))
     for dotted, value in changes.items():

@@ -100,13 +100,19 @@ def read_text(path: str | os.PathLike, *, missing: str = "file not found",
     return text.removeprefix("\ufeff")
 
 
+TOO_DEEP = "JSON nested too deeply (deeper than Python's recursion limit)"
+
+
 def parse_json(text: str, path: str | os.PathLike) -> Any:
-    """One JSON document; a syntax error is an InputError naming ``path`` and the line."""
+    """One JSON document; a syntax error or a nesting deeper than the parser can follow is an
+    InputError naming ``path`` and the line."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(path, f"malformed JSON: {exc.msg} (column {exc.colno})",
                          record=f"line {exc.lineno}") from None
+    except RecursionError:
+        raise InputError(path, TOO_DEEP) from None
 
 
 def parse_jsonl(text: str, path: str | os.PathLike, *, objects: bool = True) -> list[tuple[int, Any]]:
@@ -124,6 +130,8 @@ def parse_jsonl(text: str, path: str | os.PathLike, *, objects: bool = True) -> 
                 if n == 1 and line.lstrip().startswith("{") else ""
             raise InputError(path, f"malformed JSON line: {exc.msg} (column {exc.colno}){hint}",
                              record=f"line {n}") from None
+        except RecursionError:
+            raise InputError(path, TOO_DEEP, record=f"line {n}") from None
         if objects and not isinstance(value, dict):
             raise InputError(path, f"a JSON Lines record must be an object, got {json_type(value)}",
                              record=f"line {n}")
