@@ -32,6 +32,26 @@ def test_one_run_per_job_with_tags_params_and_metrics(store):
     assert [m.value for m in history] == [3.0, 2.0, 1.5]
 
 
+def test_a_run_spans_the_job_from_its_process_start(store):
+    """A stage opens its run at the end of its work: the run's start is the process's start, so
+    MLflow's duration is the job's, not that of the logging block."""
+    import subprocess
+    import sys
+    import time
+
+    import mlflow
+
+    code = ("import time; time.sleep(1.5); from socialnav_moe import tracking\n"
+            "with tracking.run('sft', 'smoke'): pass")
+    t0 = time.time()
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=store)
+    mlflow.set_tracking_uri(tracking.tracking_uri())
+    run = mlflow.search_runs(experiment_names=["socialnav-moe-smoke"]).iloc[0]
+    seconds = (run["end_time"] - run["start_time"]).total_seconds()
+    assert seconds >= 1.5 and run["start_time"].timestamp() <= t0 + 1.0 and run["status"] == "FINISHED"
+    assert run["tags.mlflow.runName"] == "sft" and run["tags.rule"] == "sft"
+
+
 def test_init_store_is_idempotent(store):
     tracking.init_store(["smoke", "tiny"])
     tracking.init_store(["smoke", "tiny"])
@@ -124,3 +144,30 @@ def test_eight_processes_writing_one_store_lose_no_run(tmp_path, monkeypatch):
     status = runs.set_index("metrics.value")["status"]
     assert (status[[w * 100 + 19 for w in range(8)]] == "FAILED").all()
     assert set(status) == {"FINISHED", "FAILED"}
+
+
+def test_the_commit_is_clean_when_only_run_outputs_differ(tmp_path, monkeypatch):
+    """A rewritten report or benchmark result leaves the stamp clean; a changed source file
+    makes it ``-dirty`` and is named."""
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    for name in ("src/a.py", "reports/tiny/index.html", "benchmarks/results/x.json"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("one\n")
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "x")
+    monkeypatch.chdir(tmp_path / "reports")  # a job may run anywhere in the checkout
+    for name in ("reports/tiny/index.html", "benchmarks/results/x.json"):
+        (tmp_path / name).write_text("two\n")
+    tracking._git_state.cache_clear()
+    assert not tracking.git_commit().endswith("-dirty") and tracking.git_changed_files() == ()
+    (tmp_path / "src/a.py").write_text("two\n")
+    tracking._git_state.cache_clear()
+    try:
+        assert tracking.git_commit().endswith("-dirty") and tracking.git_changed_files() == ("src/a.py",)
+    finally:
+        tracking._git_state.cache_clear()

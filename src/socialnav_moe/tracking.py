@@ -29,13 +29,20 @@ def experiment_name(profile: str) -> str:
     return f"socialnav-moe-{profile}"
 
 
+# What a run itself rewrites (the report, the benchmarks' results): a tracked file there that
+# differs from HEAD says nothing about the code and config the run was made with.
+RUN_OUTPUTS = ("reports", "benchmarks/results")
+
+
 @functools.lru_cache(maxsize=1)
 def _git_state() -> tuple[str, tuple[str, ...]]:
-    """HEAD's hash and the tracked files that differ from it; ``("unknown", ())`` outside git."""
+    """HEAD's hash and the tracked files, outside :data:`RUN_OUTPUTS`, that differ from it;
+    ``("unknown", ())`` outside git."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                               check=True).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                 ":(top)", *(f":(top,exclude){p}" for p in RUN_OUTPUTS)],
                                 capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return "unknown", ()
@@ -43,7 +50,8 @@ def _git_state() -> tuple[str, tuple[str, ...]]:
 
 
 def git_commit() -> str:
-    """HEAD's hash, with ``-dirty`` when tracked files differ from it; ``unknown`` outside git."""
+    """HEAD's hash, with ``-dirty`` when tracked files (not run outputs) differ from it;
+    ``unknown`` outside git."""
     head, changed = _git_state()
     return head + ("-dirty" if changed else "")
 
@@ -135,10 +143,19 @@ class NoRun:
     log_metric = log_params = log_param = set_tags = set_tag = log_dict = log_text = log_metrics
 
 
+def job_start_ms() -> int:
+    """When this job's process started, in ms since the epoch: a stage opens its run once it has
+    its results, and the run is to span the whole job (its MLflow duration is the stage's)."""
+    import psutil
+
+    return int(psutil.Process().create_time() * 1000)
+
+
 @contextlib.contextmanager
 def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | None = None,
         seed: int | None = None) -> Iterator[object]:
-    """An MLflow run for one job; yields the ``mlflow`` module for ``log_metric`` etc. A job
+    """An MLflow run for one job, started at the job's start (:func:`job_start_ms`); yields the
+    ``mlflow`` module for ``log_metric`` etc. A job
     that raises leaves its run FAILED (MLflow's ``start_run`` context), never RUNNING. In a
     distributed launch only rank 0 opens the run; the other ranks get a :class:`NoRun`."""
     from socialnav_moe.proc import is_main_process
@@ -153,7 +170,9 @@ def run(rule: str, profile: str, params: Mapping | None = None, recipe: str | No
     if seed is not None:
         tags["seed"] = str(seed)
     name = "/".join(str(x) for x in (rule, recipe, None if seed is None else f"seed{seed}") if x)
-    with mlflow.start_run(experiment_id=_experiment(mlflow, profile), run_name=name, tags=tags):
+    created = mlflow.MlflowClient().create_run(_experiment(mlflow, profile), start_time=job_start_ms(),
+                                               tags=tags, run_name=name)
+    with mlflow.start_run(run_id=created.info.run_id):
         if params:
             mlflow.log_params({k: str(v)[:500] for k, v in _flatten(params).items()})
         yield mlflow
