@@ -53,15 +53,21 @@ def graph() -> dict[str, set[str]]:
     return {module_name(p): imports(p) for p in sorted(PKG.rglob("*.py"))}
 
 
+def upward_imports(g: dict[str, set[str]]) -> list[str]:
+    """Each import of a module from a floor above its own."""
+    return [f"{m} ({floor(m)}) imports {d} ({floor(d)})" for m, deps in sorted(g.items()) for d in sorted(deps)
+            if FLOORS.index(floor(d)) > FLOORS.index(floor(m))]
+
+
 def test_no_import_goes_up_a_floor():
-    upward = [f"{m} ({floor(m)}) imports {d} ({floor(d)})" for m, deps in graph().items() for d in deps
-              if FLOORS.index(floor(d)) > FLOORS.index(floor(m))]
-    assert upward == []
+    assert upward_imports(graph()) == []
 
 
-def test_ground_floor_modules_import_nothing_above_the_ground():
-    g = graph()
-    assert {m for m in g if floor(m) == "ground"} >= {f"socialnav_moe.{n}" for n in GROUND}
+def test_the_floor_check_finds_an_upward_import():
+    g = {"socialnav_moe.io": {"socialnav_moe.report.build"}, "socialnav_moe.report.build": {"socialnav_moe.io"},
+         "socialnav_moe.data.synth": {"socialnav_moe.model.build"}}
+    assert upward_imports(g) == ["socialnav_moe.data.synth (data) imports socialnav_moe.model.build (model)",
+                                 "socialnav_moe.io (ground) imports socialnav_moe.report.build (report)"]
 
 
 def cycles(g: dict[str, set[str]]) -> list[list[str]]:
