@@ -79,10 +79,12 @@ def test_one_seed_is_inconclusive_and_grid_shows_numbers():
     assert res.verdict == C.INCONCLUSIVE and "one seed" in res.outcomes[0].why
     grid = C.claims_grid([res, C.evaluate(CLAIMS["phi_best_slm"], _tables(sms))])
     row = grid.rows[0]
-    assert row[0] == "rft_helps" and row[-1] == C.INCONCLUSIVE
-    assert "0.551 vs 0.523 (+5.4%)" in row[3]                 # the paper's numbers, from its table
-    assert "0.600 (CI n/a) vs 0.500 (CI n/a)" in row[4]
-    assert grid.rows[1][-1] == C.INCONCLUSIVE and "row not in the table" in grid.rows[1][4]
+    assert row[0] == "rft_helps" and row[-1] == C.INCONCLUSIVE and row[-2].startswith(C.INCONCLUSIVE)
+    assert row[3] == "0.551 vs 0.523 (+5.4%)"                 # the paper's numbers, from its table
+    assert row[4] == "0.600 (CI n/a) vs 0.500 (CI n/a)" and row[5] == "—"
+    phi = [r for r in grid.rows if r[0] == "phi_best_slm"]
+    assert len(phi) == 2 and phi[0][1] and not phi[1][1]      # one row per comparison, the claim's text once
+    assert all(r[-1] == C.INCONCLUSIVE and "row not in the table" in r[-2] for r in phi)
     assert "SMS" in grid.caption and r"\toprule" in grid.latex()
 
 
@@ -131,4 +133,23 @@ def test_paired_comparison_decides_where_intervals_over_seeds_overlap():
                                                                          ("none", "multi"): 0.0}))
     assert same.verdict == C.INCONCLUSIVE and "contains 0" in same.outcomes[0].why
     grid = C.claims_grid([res])
-    assert "paired (SMS +0.03" in grid.rows[0][4] and "action acc." in grid.rows[0][4]
+    assert grid.rows[0][4].startswith("+0.03") and grid.rows[0][5].startswith(("+", "-"))
+    assert len(grid.rows[0][4]) < 30                           # a short line: +0.030 [+0.0xx, +0.0xx]
+
+
+def test_the_forest_plot_has_a_row_per_comparison_with_its_interval(tmp_path):
+    from socialnav_moe.report import forest
+
+    shift = {("gspo-ssr", "multi"): 0.03, ("none", "multi"): 0.0}
+    tables = _tables({k: 0.5 + v for k, v in shift.items()}, spread=0.2)
+    paired = C.evaluate(CLAIMS["rft_helps"], tables, scenes=_scene_scores(shift))
+    unpaired = C.evaluate(CLAIMS["phi_best_slm"], tables)
+    rows = forest.forest_rows([paired, unpaired])
+    assert [r["verdict"] for r in rows] == [C.AGREES, C.INCONCLUSIVE, C.INCONCLUSIVE]
+    diff, lo, hi = rows[0]["diffs"]["sms"]
+    assert lo < diff < hi and lo > 0 and rows[0]["diffs"]["action"] is not None
+    assert rows[0]["paper"] == pytest.approx(0.551 - 0.523)   # the paper's own SMS difference
+    assert rows[1]["diffs"]["sms"] is None and "not paired" in rows[1]["label"]
+    out = tmp_path / "claims.png"
+    forest.forest_figure(out, [paired, unpaired])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

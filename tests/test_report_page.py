@@ -12,7 +12,7 @@ from socialnav_moe import cli, config, tracking
 from socialnav_moe.report import inputs, page
 
 TABLES = [f"{k}.{ext}" for k in (*RF.ABLATIONS, "claims", "learning", "rft_effect") for ext in ("md", "csv", "tex")]
-FIGURES = ["outputs.png", "rft.png", "failures.png", "routing.png", "training_curves.png"]
+FIGURES = ["claims.png", "outputs.png", "rft.png", "failures.png", "routing.png", "training_curves.png"]
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,8 @@ def test_claims_follow_the_crafted_numbers(built):
     assert verdicts["beats_large_vlms"] == "inconclusive"       # GPT-4o / Claude not run
     assert verdicts["siglip_beats_clip"] == "inconclusive"      # CLIP not in the fake config
     md = (root / "reports/smoke/tables/claims.md").read_text()
-    assert "paired (SMS +0.050 [+0.050, +0.050]" in md           # RFT: the same scenes, paired
+    rft = next(line for line in md.splitlines() if line.startswith("| rft_helps"))
+    assert "| +0.050 [+0.050, +0.050] |" in rft                  # RFT: the same scenes, paired
 
 
 def test_report_is_logged_to_mlflow(built):

@@ -117,6 +117,7 @@ def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> 
 def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], commit: str, date: str) -> dict:
     from socialnav_moe.report import claims as C
     from socialnav_moe.report import effects, page
+    from socialnav_moe.report.forest import forest_figure
     from socialnav_moe.report.render import write_table
 
     keys = inputs.selected_tables(study, None)
@@ -127,6 +128,11 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
     for t in [*ours.values(), *tables.values(), grid]:
         write_table(t, out / "tables")
     figs, notes = build_figures(study, out, baselines)
+    forest_figure(out / "figures" / "claims.png", results)
+    figs.insert(0, page.Figure("figures/claims.png", "The paper's claims, comparison by comparison: our paired "
+                               "difference A - B (A: the row the paper says is better) with its 95% interval, "
+                               "SMS and exact-action accuracy; shaded: the paper's direction; diamond: the "
+                               "paper's own SMS difference."))
     if not any(b.label in ("GPT-4o", "Claude") for b in baselines):
         notes.insert(0, "GPT-4o and Claude: the paper's reported values only (no baseline metrics given)")
     dataset = [page.Figure(inputs.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),

@@ -16,9 +16,9 @@ headline metric (Sec. IV-B: "the following text compares the results of SMS"):
 * a claim disagrees if any of its comparisons disagrees, agrees if all agree, else it is
   inconclusive.
 
-The paper's own numbers for each comparison (and its relative gain, computed from its tables,
-beside the figure its text quotes) are shown next to ours, as is how many of the five text
-metrics put our means in the claimed order (point estimates, for information only).
+The claims table has one short row per comparison: the paper's own numbers (and its relative
+gain, computed from its tables), our paired differences of SMS and of exact-action accuracy, and
+the verdicts; :mod:`socialnav_moe.report.forest` draws the same differences as a forest plot.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Callable, Mapping, Sequence
 
 from socialnav_moe.report.render import Grid
 from socialnav_moe.report.stats import Paired, Summary, overlap, paired_bootstrap
-from socialnav_moe.report.tables import MAIN_METRIC, TEXT, Row, Table
+from socialnav_moe.report.tables import MAIN_METRIC, Row, Table
 
 AGREES, DISAGREES, INCONCLUSIVE = "agrees", "disagrees", "inconclusive"
 
@@ -179,61 +179,52 @@ def _ours(s: Summary | None) -> str:
     return f"{s.mean:.3f} ± {s.half:.3f}" if s.has_ci else f"{s.mean:.3f} (CI n/a)"
 
 
-def _in_order(o: Outcome) -> tuple[int, int]:
-    """(text metrics with our means in the claimed order, metrics compared)."""
-    if o.high is None or o.low is None:
-        return 0, 0
-    pairs = [(o.high.ours.get(m.key), o.low.ours.get(m.key)) for m in TEXT]
-    pairs = [(h, lo) for h, lo in pairs if h is not None and lo is not None]
-    return sum(h.mean > lo.mean for h, lo in pairs), len(pairs)
+def _diff(p: Paired | None) -> str:
+    """A paired difference as ``+0.030 [+0.010, +0.050]``."""
+    if p is None:
+        return "—"
+    return f"{p.diff:+.3f}" + (f" [{p.lo:+.3f}, {p.hi:+.3f}]" if p.lo is not None else "")
+
+
+def paper_difference(o: Outcome, metric: str = MAIN_METRIC) -> float | None:
+    """The paper's own ``high - low`` of ``metric``, from its tables (None where a row lacks it)."""
+    ph, pl = (None if r is None else r.paper.get(metric) for r in (o.high, o.low))
+    return None if ph is None or pl is None else ph - pl
+
+
+def comparison_name(o: Outcome) -> str:
+    return f"{_name(o.high)} vs {_name(o.low)}"
 
 
 def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Grid:
+    """One short row per comparison: the paper's numbers, our paired differences, the verdicts."""
     rows = []
     for res in results:
-        paper, ours = [], []
-        good = total = 0
-        for o in res.outcomes:
-            desc = f"{_name(o.high)} vs {_name(o.low)}"
-            ph = o.high.paper.get(metric) if o.high else None
-            pl = o.low.paper.get(metric) if o.low else None
-            paper.append(f"{desc}: {'—' if ph is None else f'{ph:.3f}'} vs {'—' if pl is None else f'{pl:.3f}'}"
-                         + _gain(ph, pl))
-            oh, ol = (None if r is None else r.ours.get(metric) for r in (o.high, o.low))
-            ours.append(f"{desc}: {_ours(oh)} vs {_ours(ol)}"
-                        + _gain(oh.mean if oh else None, ol.mean if ol else None) + _paired_text(o.paired)
-                        + f" -> {o.verdict}" + (f" ({o.why})" if o.why else ""))
-            g, t = _in_order(o)
-            good, total = good + g, total + t
         if not res.outcomes:
-            ours.append("no rule to check this claim")
-        quoted = f" (text: {res.quoted})" if res.quoted else ""
-        rows.append([res.id, f"{res.text}{quoted}", res.table, "; ".join(paper), "; ".join(ours),
-                     f"{good}/{total}" if total else "—", res.verdict])
-    caption = (f"The paper's claims against the reproduction. Verdict on {metric.upper()}, the paper's "
-               "headline metric, from paired comparisons on the same test scenes and seeds where both "
-               "models are ours: the mean difference with its 95% paired-bootstrap interval (scenes "
-               "resampled within seeds; the exact-action difference beside it); agrees when every "
-               "comparison's interval lies above 0, disagrees when any lies below. Elsewhere (an outside "
-               "model, runs without per-scene scores): agrees when the 95% t-intervals over seeds are "
-               "disjoint in the claimed order, disagrees when disjoint in the opposite order. Otherwise "
-               "inconclusive. Gains in brackets "
-               "are computed from the tables. The last but one column counts the text metrics "
-               "(BERTScore-P/R/F1, SBERT-cos, SMS) whose means are in the claimed order.")
-    headers = ["claim", "the paper says", "table", f"paper ({metric.upper()})",
-               f"ours ({metric.upper()}, mean ± 95% CI)", "text metrics in claimed order (ours)", "verdict"]
-    return Grid("claims", caption, headers, rows, (0.09, 0.14, 0.07, 0.2, 0.23, 0.05, 0.07))
-
-
-def _paired_text(paired: dict[str, Paired | None] | None) -> str:
-    if not paired:
-        return ""
-    parts = []
-    for m, p in paired.items():
-        if p is not None:
-            ci = f" [{p.lo:+.3f}, {p.hi:+.3f}]" if p.lo is not None else ""
-            parts.append(f"{'SMS' if m == 'sms' else 'action acc.'} {p.diff:+.3f}{ci}")
-    return f"; paired ({', '.join(parts)})" if parts else ""
+            rows.append([res.id, res.text, "no rule to check this claim", "—", "—", "—", INCONCLUSIVE, res.verdict])
+        for i, o in enumerate(res.outcomes):
+            ph, pl = (None if r is None else r.paper.get(metric) for r in (o.high, o.low))
+            paper = f"{'—' if ph is None else f'{ph:.3f}'} vs {'—' if pl is None else f'{pl:.3f}'}" + _gain(ph, pl)
+            if o.paired:
+                ours, action = _diff(o.paired.get(metric)), _diff(o.paired.get("action"))
+            else:
+                oh, ol = (None if r is None else r.ours.get(metric) for r in (o.high, o.low))
+                ours, action = f"{_ours(oh)} vs {_ours(ol)}", "—"
+            verdict = o.verdict + (f" ({o.why})" if o.why else "")
+            rows.append([res.id, res.text if i == 0 else "", comparison_name(o), paper, ours, action, verdict,
+                         res.verdict])
+    caption = (f"The paper's claims, one row per comparison \"A vs B\" (the paper says A is better). Paper: its "
+               f"{metric.upper()} of A and B from its tables (its relative gain). Ours: the paired difference "
+               f"A - B of {metric.upper()} and of exact-action accuracy on the same test scenes and seeds, "
+               "with its 95% paired-bootstrap interval (scenes resampled within seeds); where a row is not "
+               "ours (an outside model) or has no per-scene scores, the two means with their 95% t-intervals "
+               f"over seeds. A comparison agrees when the {metric.upper()} interval lies above 0, disagrees "
+               "when below (unpaired: when the intervals are disjoint), else it is inconclusive; a claim "
+               "disagrees if any comparison does and agrees if all do. The forest plot "
+               "(figures/claims.png) shows the same differences.")
+    headers = ["claim", "the paper says", "comparison", f"paper {metric.upper()}", f"ours {metric.upper()} A - B",
+               "ours action A - B", "verdict", "claim verdict"]
+    return Grid("claims", caption, headers, rows, (0.1, 0.16, 0.14, 0.12, 0.13, 0.13, 0.12, 0.07))
 
 
 def evaluate_all(claims: Sequence[Mapping], tables: Mapping[str, Table],

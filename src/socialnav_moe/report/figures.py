@@ -134,7 +134,7 @@ def routing_shares(rows: Sequence[dict]) -> tuple[list[str], np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- drawing
-def _savefig(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
@@ -216,7 +216,7 @@ def outputs_figure(path: Path, items: Sequence[Sample], models: Sequence[str], n
         ax_t.text(0, 1, _answers_text(picks[k], models), va="top", fontsize=6, family="monospace")
     _legend(fig, models)
     fig.suptitle("Model outputs on test images (arrow: direction; length: speed; bar: stop)", fontsize=10)
-    return _savefig(fig, path)
+    return save_figure(fig, path)
 
 
 def _bars(ax, groups: Mapping[str, Mapping[str, Summary | None]], title: str) -> None:
@@ -255,7 +255,7 @@ def rft_figure(path: Path, bars: Mapping[str, Mapping[str, Summary | None]],
     _legend(fig, labels)
     fig.suptitle("With vs without RFT (examples: the first test images where the two actions differ)",
                  fontsize=10)
-    return _savefig(fig, path)
+    return save_figure(fig, path)
 
 
 def failures_figure(path: Path, cases: Sequence[Sample], model: str = OURS) -> Path:
@@ -276,7 +276,7 @@ def failures_figure(path: Path, cases: Sequence[Sample], model: str = OURS) -> P
                         va="top", fontsize=6, family="monospace")
     _legend(fig, [model])
     fig.suptitle("Failure cases: where our action is farthest from the annotated one", fontsize=10)
-    return _savefig(fig, path)
+    return save_figure(fig, path)
 
 
 def routing_figure(path: Path, kinds: Sequence[str], shares: np.ndarray, title: str) -> Path:
@@ -297,7 +297,7 @@ def routing_figure(path: Path, kinds: Sequence[str], shares: np.ndarray, title: 
         ax.set_ylim(0, 1.25 * max(float(shares.max()), 1.0 / n_exp))
         ax.legend(fontsize=7, ncol=n_exp + 1, loc="upper center")
     ax.set_title(title, fontsize=9)
-    return _savefig(fig, path)
+    return save_figure(fig, path)
 
 
 def curves_figure(path: Path, curves: Mapping[str, Mapping[str, Sequence[tuple[int, float]]]],
@@ -322,4 +322,4 @@ def curves_figure(path: Path, curves: Mapping[str, Mapping[str, Sequence[tuple[i
         ax.legend(fontsize=6)
     fig.suptitle("Training curves per stage (final recipe, from MLflow)" + (f": {note}" if note and stages else ""),
                  fontsize=10, y=1.04)
-    return _savefig(fig, path)
+    return save_figure(fig, path)

@@ -90,7 +90,7 @@ def figure_recipes(study: Study) -> list[Recipe]:
 def figure_names(final: Recipe) -> list[str]:
     """The figures the full report draws (``figures/<name>.png``) for the ``final`` recipe: the
     RFT figure only when it has RFT."""
-    names = ["outputs", "rft", "failures", "routing", "training_curves"]
+    names = ["claims", "outputs", "rft", "failures", "routing", "training_curves"]
     return names if final.rft != "none" else [n for n in names if n != "rft"]
 
 
