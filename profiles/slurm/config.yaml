@@ -12,6 +12,7 @@ cores: 1024                       # caps one job's threads only (Snakemake scale
                                   # to --cores, snakemake#2821): high enough to cap nothing
 latency-wait: 60                  # shared file systems show outputs late
 retries: 1                        # a job killed at its time limit is tried once more
+# slurm-status-command: squeue   # a site without job accounting (no slurmdbd); needs MinJobAge >= 120 s
 default-resources:
   slurm_partition: "<cpu-partition>"
   slurm_account: "<account>"
