@@ -231,6 +231,12 @@ def write(profile: str, result: dict) -> None:
         print(f"  {rule:18s} {v['jobs']:3d} jobs {v['job_seconds']:8.1f} s")
 
 
+def refresh_summary(profile: str) -> None:
+    """Re-render ``reports/<profile>/summary.md`` with the record just written (its time section)."""
+    subprocess.run([sys.executable, "-m", "snakemake", "--cores", "1", "--config", f"profile={profile}", "--",
+                    f"reports/{profile}/summary.md"], cwd=ROOT, check=True, capture_output=True, text=True)
+
+
 def git_commit() -> str:
     """HEAD, with -dirty when tracked files differ (what the measured code was)."""
     from socialnav_moe import tracking
@@ -260,6 +266,7 @@ def main() -> int:
         clean = every_job_ran([j for log in logs for j in parse_jobs(log)], full_dag(args.profile))
         write(args.profile, summary(args.profile, args.cores, logs, list(walls), clean, noop,
                                     args.commit, list(stopped)))
+        refresh_summary(args.profile)
         return 0
     if not args.keep:
         # reports/all too: Snakemake does not rebuild an existing target for missing inputs
@@ -293,6 +300,7 @@ def main() -> int:
                                 {"noop_rerun_seconds": round(noop_wall, 1),
                                  "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr},
                                 commit))
+    refresh_summary(args.profile)
     return 0
 
 

@@ -66,6 +66,8 @@ def documented_commands() -> list[tuple[str, str]]:
     for block in FENCE.findall(readme):
         found += [("README.md", c) for c in _block_commands(block)]
     found += [("README.md", c.strip()) for c in INLINE.findall(readme)]
+    for doc in sorted((ROOT / "profiles").glob("*/README.md")):
+        found += [(str(doc.relative_to(ROOT)), c.strip()) for c in INLINE.findall(doc.read_text(encoding="utf-8"))]
     for name in ["Snakefile", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "profiles").glob("*/config.yaml"))]:
         found += [(name, c.strip()) for c in HEADER.findall((ROOT / name).read_text(encoding="utf-8"))]
     seen, unique = set(), []

@@ -320,6 +320,14 @@ def _report(p):
                         " {seed} and {profile} expand); repeatable")
 
 
+@command("report-summary", "socialnav_moe.report.summary:main",
+         "the results at a glance, OUT/summary.md, from OUT/tables and the DAG's record")
+def _report_summary(p):
+    _out(p, "report folder (reports/<profile>) whose tables/ it reads")
+    p.add_argument("--dag", default=None, metavar="JSON",
+                   help="benchmarks/results/dag_<profile>.json (benchmarks/dag_bench.py): the time section")
+
+
 def _tracked(args, ctx, handler):
     from socialnav_moe import tracking
 

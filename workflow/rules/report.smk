@@ -68,6 +68,23 @@ rule report_page:
     shell: cli("report") + " --out reports/{wildcards.profile} 2> {log}"
 
 
+# The DAG's own record (benchmarks/dag_bench.py), where a run left one: the summary's time section.
+DAG_RECORD = "benchmarks/results/dag_{profile}.json"
+
+
+rule report_summary:
+    input:
+        tables=[f"{REPORT}/tables/learning.csv", f"{REPORT}/tables/claims.csv"],
+        dag=lambda w: [f for f in [DAG_RECORD.format(profile=w.profile)] if Path(f).is_file()],
+    output: f"{REPORT}/summary.md",
+    params: dag=lambda w, input: f" --dag {input.dag}" if input.dag else "",
+    log: "results/{profile}/logs/report_summary.log",
+    threads: job_threads("report")
+    resources: **job_resources("report")
+    conda: ENV
+    shell: cli("report-summary", "report") + " --out reports/{wildcards.profile}{params.dag} 2> {log}"
+
+
 # One target per paper table: `snakemake --cores 2 table4` (or its output path).
 for _table in C.table_recipes(config):
     rule:
@@ -84,6 +101,7 @@ rule reports_all:
         dataset=expand(DATASET_REPORT, profile=PROFILE),
         tables=[f for t in TABLES for f in table_files(PROFILE, t)],
         page=page_files(PROFILE),
+        summary=f"reports/{PROFILE}/summary.md",
     output: "reports/all",
     log: f"results/{PROFILE}/logs/reports_all.log",
     run:

@@ -63,13 +63,16 @@ def probe_metrics(study: Study) -> dict | None:
     return inputs.optional_json(path)
 
 
+FINAL_ROW, CONSTANT_ROW = f"{OURS} (final recipe)", "Constant answer (training majority)"
+
+
 def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> Table:
     """Rows: the constant answer and the tower's probe (where pretrained here), then the final
     recipe's stages (``inputs.stage_metrics``) and the final recipe itself."""
     rows = []
     probe = probe_metrics(study)
     if probe is not None:
-        rows.append(_row(LEARNING, "Constant answer (training majority)",
+        rows.append(_row(LEARNING, CONSTANT_ROW,
                          [{"action_accuracy": probe["constant_answer_accuracy"]}]))
         rows.append(_row(LEARNING, f"Linear probe on the pretrained {study.final.vision} tower",
                          [{"probe_action_accuracy": probe["probe_action_accuracy"]}]))
@@ -80,7 +83,7 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
     blank = [k for k in stages if k == inputs.BLANK_IMAGES_ROW]
     for label in [k for k in stages if k not in blank]:
         rows.append(_row(LEARNING, label, stages[label]))
-    rows.append(_row(LEARNING, f"{OURS} (final recipe)", runs.get(study.final, []), study.final))
+    rows.append(_row(LEARNING, FINAL_ROW, runs.get(study.final, []), study.final))
     for label in blank:
         rows.append(_row(LEARNING, label, stages[label]))
     caption = (f"What the models learn (profile {study.profile}, final recipe {study.final.slug}): exact-action "
