@@ -41,21 +41,14 @@ profiles:
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
     seeds: [0, 1, 2]
-    # The ablation tables run seed 0 only (their claims are paired over the 200 test scenes);
-    # the final recipe and its stages run every seed (Tables I, II's stage rows, learning).
+    # seeds per table: the first N of `seeds` (unlisted tables, the final recipe and its stages: all)
     table_seeds: {table2_accuracy: 1, table3_slm: 1, table4_topk: 1, table5_vision: 1,
                   table6_vision_training: 1, table7_rft: 1, table8_reward: 1, table9_turns: 1}
     data:
       source: synthetic
       n_train: 265
-      # the paper's 60 is too few to decide a claim (issue 14). A one-seed paired difference of action
-      # accuracy has a 95% half-width of about 1.96 sqrt(d / n_test), d the share of scenes on which
-      # the two models disagree: 0.045-0.085 with 200 scenes; with 500, under 0.05 for d below 0.32
-      n_test: 500
-      # 200 validation scenes (val.jsonl, their own scene stream): make configuration choices on
-      # `evaluate --split val`, not on the test scenes (issue 14: every choice until 8717c39 was
-      # made on test scenes 0-199, which then score 0.06-0.13 above scenes 200-499)
-      n_val: 200
+      n_test: 500            # test scenes (the report's); more than the paper's 60, to decide claims
+      n_val: 200             # validation scenes (val.jsonl): configuration choices are made on these
       image_size: 64
       pretrain_scenes: 20000
       seed: 2026
@@ -64,40 +57,25 @@ profiles:
     model:
       vision: {image_size: 64, patch: 8, hidden: 64, layers: 2, heads: 4, intermediate: 256}
       text: {hidden: 64, layers: 4, heads: 4, intermediate: 256, vocab_size: 1024, max_positions: 512}
-    # 9,600 steps, chosen on the validation split: SFT on a Step I built on it gets 0.620 and 0.615
-    # there (seeds 0 and 1), against 0.600 and 0.565 on the 4,800-step tower, and Step I's own
-    # description states the free space right in 0.706 of the test scenes, not 0.648
-    # (docs/experiments.md, section 16; sections 7 and 8 for the steps before 4,800)
+    # the towers' own pretraining on the corpus (steps: optimiser steps of `batch_size` images)
     pretrain_vision: {steps: 9600, batch_size: 128, lr: 2.0e-3, weight_decay: 0.01, caption_hidden: 64, seed: 5}
-    train:             # sized for learning first (issue 3); the 45-minute budget is not met (README)
-      # the LMs' own pretraining (text only): the dialogues of all 20,000 corpus scenes, twice, once
-      # per SLM. From the annotated earlier answers alone (probe-lm) the action is then right for
-      # 0.935 of the 200 test dialogues (docs/experiments.md, section 9)
+    train:             # how each setting was chosen: docs/experiments.md
+      # the language models' own pretraining, text only: the corpus scenes' dialogues, once per SLM
       pretrain_lm: {epochs: 2, lr: 3.0e-3, batch_size: 32, max_samples: 20000}
-      # Step I: the corpus dialogues' first question and answer (the scene description), the tower
-      # trained too (section 9), for 5 epochs (6,250 steps): the Step I model's own description then
-      # states the nearest person's side right in 0.950 of the test scenes (0.711 after 1 epoch, 0.937
-      # after 3), and 5-epoch SFT on it gets 0.612 action accuracy on the mean of 3 seeds, 0.587 on
-      # the 3-epoch Step I (docs/experiments.md, sections 10 and 11)
+      # Step I on the corpus: each scene's description (its dialogue's first question and answer),
+      # the tower and the language model trained too
       align: {epochs: 5, lr: 2.0e-3, batch_size: 16, max_samples: 20000, train_lm: true, train_tower: true,
               caption_source: first_turn}
-      # 7 epochs (238 steps), chosen on the validation split: on the 5-epoch Step I, SFT gets 0.600,
-      # 0.565 and 0.600 there (seeds 0-2), against 0.565, 0.520 and 0.555 after 5 epochs and 0.455
-      # after 3 (seed 0); the final recipe on them 0.617 on the mean, against 0.557 (docs/experiments.md,
-      # section 13; 5 epochs were chosen on test scenes 0-199, on a 3-epoch Step I: section 11)
       sft: {epochs: 7, lr: 3.0e-3, batch_size: 16}
-      # 3 epochs at 1e-3 (99 steps): long enough for the upcycled experts to move apart (issue 14)
+      # renormalize: the top-k weights of eq. 12 renormalised over the k (the paper profile: as written)
       moeft: {epochs: 3, lr: 1.0e-3, batch_size: 16, aux_loss_coef: 0.01, renormalize: true}
-      # group_by_length: true with sft {epochs: 9, lr: 6.0e-3} runs the DAG in 75 min, not ~139, but
-      # learns less (final recipe 0.206 against blank images 0.156): docs/experiments.md
-      # temperature 1.5: 0.81 of the groups of 8 samples differ in their hard reward, 0.41 at 1.0
-      # (docs/experiments.md, section 8)
+      # max_prompts null: every training prompt; eval_prompts: held-out prompts of the before/after
+      # reward; max_completion_length in tokens (the action answers take at most 13)
       rft: {epochs: 1, lr: 1.0e-4, batch_size: 8, num_generations: 8, steps_per_generation: 2, beta: 0.04,
             epsilon_grpo: 0.2, epsilon_gspo: 3.0e-4, temperature: 1.5,
             max_completion_length: 16, max_prompts: null, eval_prompts: 100, eval_samples: 4,
-            dpo_beta: 0.1, dpo_batch_size: 4}   # every training prompt, 1 epoch; answers <= 13 tokens
-    # The SSR reward scores at MiniLM's layer 4, the evaluation's BERTScore at its last layer (6):
-    # GSPO+SSR is not trained on its own grade (benchmarks/scorer_gap.py: how far apart they are).
+            dpo_beta: 0.1, dpo_batch_size: 4}
+    # the SSR reward's scorer and layer; the evaluation's BERTScore uses another layer (eval:)
     metrics: {ssr_model: minilm, ssr_layers: 4}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
     eval: {bertscore_model: minilm, bertscore_layers: 6}
 
