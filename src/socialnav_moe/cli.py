@@ -188,8 +188,10 @@ def _sft(p):
          "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward")
 def _rft(p):
     _training_args(p, "SFT output", "output folder: model/ and rft.json")
-    p.add_argument("--method", required=True, choices=["dpo", "grpo", "gspo"])
-    p.add_argument("--reward", default=None, choices=["hard", "char", "ssr", "none"],
+    from socialnav_moe.config import REWARDS, RFT_METHODS
+
+    p.add_argument("--method", required=True, choices=[m for m in RFT_METHODS if m != "none"])
+    p.add_argument("--reward", default=None, choices=[*REWARDS, "none"],
                    help="GRPO/GSPO reward: hard (eq. 6), char (eq. 7), ssr (eq. 10); none for dpo")
     _vision_frozen_arg(p)
 

@@ -61,6 +61,7 @@ import json
 import sys
 from pathlib import Path
 
+from socialnav_moe.config import parse_rft
 from socialnav_moe.data.records import load_split
 from socialnav_moe.proc import PhaseTimer, accelerator, is_main_process
 from socialnav_moe.train.checkpoints import Resume
@@ -89,15 +90,13 @@ def main(args, cli_ctx) -> int:
     # the timer also keeps the process CPU seconds of every phase
     ctx = common.stage_context(args, cli_ctx, "rft", timer=PhaseTimer())
     timer, cfg, seed = ctx.timer, ctx.cfg, ctx.seed
-    method, reward_name = args.method, getattr(args, "reward", None)
-    if reward_name in ("none", ""):
-        reward_name = None
+    reward_arg = getattr(args, "reward", None)
+    try:  # the one check of a method and its reward (config.parse_rft)
+        method, reward_name = parse_rft({"method": args.method, "reward": None if reward_arg in ("none", "") else reward_arg})
+    except ValueError as err:
+        raise InputError(cli_ctx.config_file, str(err), record="--method/--reward") from None
     if method not in METHODS:
         raise InputError(cli_ctx.config_file, f"--method must be one of {METHODS}, got {method!r}")
-    if method == "dpo" and reward_name is not None:
-        raise InputError(cli_ctx.config_file, f"--method dpo takes no --reward (got {reward_name!r})")
-    if method != "dpo" and reward_name is None:
-        raise InputError(cli_ctx.config_file, f"--method {method} needs --reward hard|char|ssr")
     settings, metrics = ctx.settings.rft, ctx.settings.metrics
     model, processor = load(args.init)
     model.to(accelerator())   # its own before-evaluation and DPO's sampling too, not only TRL's steps
