@@ -62,12 +62,12 @@ def test_asymmetric_gspo_clip_and_kl_bias_correction_are_settings(cfg, tmp_path)
         is False                                  # eq. 5 as the paper writes it: plain k3
 
 
-def test_grpo_config_rejects_zero_beta_and_bad_batch(cfg, tmp_path):
+def test_grpo_config_rejects_zero_beta_and_a_method_without_groups(cfg, tmp_path):
+    """(A batch that is no multiple of the group size is refused with the config:
+    tests/test_config.py::test_rft_step_rules_are_checked_with_the_config.)"""
     settings = profile_settings(cfg, "smoke").rft
     with pytest.raises(ValueError, match="beta"):
         grpo_config("gspo", dataclasses.replace(settings, beta=0.0), output_dir=tmp_path)
-    with pytest.raises(ValueError, match="multiple"):
-        grpo_config("grpo", dataclasses.replace(settings, batch_size=12), output_dir=tmp_path)
     with pytest.raises(ValueError):
         grpo_config("dpo", settings, output_dir=tmp_path)
 

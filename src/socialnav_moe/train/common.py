@@ -226,13 +226,13 @@ class StageContext:
 
         return tracking.run(self.stage, self.profile, params=params, recipe=recipe, seed=self.seed)
 
-    def train_and_save(self, model, processor, rows: list[dict], settings: StageSettings, params: dict, *,
-                       recipe: str | None, out, inputs: list, max_steps: int | None = None
-                       ) -> tuple[list[tuple[int, float]], dict[str, float]]:
-        """In the stage's MLflow run: :func:`train`, save the model to ``out`` and report the
-        timing; returns ``(losses, times)``. With ``settings.lora`` the language model trains
-        through LoRA adapters, merged before the save (:mod:`socialnav_moe.train.lora`). With
-        ``settings.checkpoint_steps`` the stage
+    def fit_and_save(self, model, processor, settings, params: dict, fit: Callable, *, recipe: str | None,
+                     out, inputs: list, max_steps: int | None = None) -> tuple[object, dict[str, float]]:
+        """The shared path of every training stage: in the stage's MLflow run, ``fit(ml, resume)``
+        (the stage's own training), then save the model to ``out`` and report the timing;
+        returns ``(what fit returned, times)``. ``settings`` (a :class:`StageSettings` or
+        ``RFTSettings``): with ``lora`` the language model trains through LoRA adapters, merged
+        before the save (:mod:`socialnav_moe.train.lora`); with ``checkpoint_steps`` the stage
         checkpoints into ``<out>.resume`` and resumes from it when ``params`` and the files of
         ``inputs`` are those of the run that left it (:mod:`socialnav_moe.train.checkpoints`)."""
         from socialnav_moe.model.io import save
@@ -246,8 +246,7 @@ class StageContext:
                   if settings.checkpoint_steps else None)
         with self.run(params, recipe) as ml:
             self.timer.mark("start")
-            losses = train(model, processor, rows, settings, self.seed, ml=ml, timer=self.timer,
-                           max_steps=max_steps, resume=resume)
+            result = fit(ml, resume)
             if settings.lora is not None:
                 lora.merge(model)
             save(model, processor, out)
@@ -255,7 +254,19 @@ class StageContext:
                 resume.done()
             self.timer.mark("save")
             times = self.timer.report(self.stage, ml)
-        return losses, times
+        return result, times
+
+    def train_and_save(self, model, processor, rows: list[dict], settings: StageSettings, params: dict, *,
+                       recipe: str | None, out, inputs: list, max_steps: int | None = None
+                       ) -> tuple[list[tuple[int, float]], dict[str, float]]:
+        """An SFT-style stage (align, sft, moeft): :func:`train` on ``rows`` through
+        :meth:`fit_and_save`; returns ``(losses, times)``."""
+        def fit(ml, resume):
+            return train(model, processor, rows, settings, self.seed, ml=ml, timer=self.timer,
+                         max_steps=max_steps, resume=resume)
+
+        return self.fit_and_save(model, processor, settings, params, fit, recipe=recipe, out=out, inputs=inputs,
+                                 max_steps=max_steps)
 
 
 def stage_context(args, ctx: Context, stage: str, timer: Timer | None = None) -> StageContext:

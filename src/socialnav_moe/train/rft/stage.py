@@ -64,7 +64,6 @@ from pathlib import Path
 from socialnav_moe.config import parse_rft
 from socialnav_moe.data.records import load_split
 from socialnav_moe.proc import PhaseTimer, accelerator, is_main_process
-from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
 from socialnav_moe.train.rft.dpo import build_dpo_pairs, train_dpo
@@ -84,7 +83,7 @@ def reward_spread_share(log: list[dict]) -> float | None:
 def main(args, cli_ctx) -> int:
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import atomic_path
-    from socialnav_moe.model.io import load, save
+    from socialnav_moe.model.io import load
     from socialnav_moe.train import common
 
     # the timer also keeps the process CPU seconds of every phase
@@ -102,13 +101,8 @@ def main(args, cli_ctx) -> int:
     model.to(accelerator())   # its own before-evaluation and DPO's sampling too, not only TRL's steps
     common.unfreeze(model)
     frozen = common.parse_bool(getattr(args, "vision_frozen", True))
-    if frozen:
+    if frozen:  # before LoRA (the shared path attaches it): LoRA freezes the LM's own weights
         common.freeze(model.model.vision_tower)  # as in SFT: the tower stays as it was pretrained
-    lora_layers = 0
-    if settings.lora is not None:  # after the tower's freeze: LoRA freezes the LM's own weights
-        from socialnav_moe.train import lora
-
-        lora_layers = lora.attach(model, settings.lora, seed)
     counts = common.trainable_counts(model)
     timer.mark("start")
 
@@ -138,16 +132,16 @@ def main(args, cli_ctx) -> int:
     params = {"recipe": args.recipe, "method": method, "reward": reward_name, "stage": dataclasses.asdict(settings),
               "metrics": dataclasses.asdict(metrics), "turns": args.turns, "vision_frozen": frozen, "seed": seed,
               "records": len(records), "prompts": len(rows), "threads": ctx.threads, **counts,
-              "lora_layers": lora_layers,
               "inputs": {"init": args.init, "data": args.data}}
     result = {"method": method, "reward": reward_name, "rft": slug, "turns": args.turns, "seed": seed,
               "vision_frozen": frozen, "prompts": len(rows), "eval_prompts": len(eval_rows),
               "settings": dataclasses.asdict(settings), "metrics": dataclasses.asdict(metrics),
               "recipe": args.recipe}
-    resume = (Resume.prepare(Path(args.out) / "model", {**params, "max_steps": args.max_steps},
-                             [args.init, args.data]) if settings.checkpoint_steps else None)
-    with ctx.run(params, args.recipe) as ml:
-        timer.mark("start")
+    key = reward.name
+
+    def fit(ml, resume):
+        """The held-out reward before, RFT itself, the held-out reward after (the shared path
+        saves the model, OUT/model, and reports the timing)."""
         before = mean_rewards(model, processor, eval_rows, held_out, rewards, settings, seed + 1)
         timer.mark("eval_before")
         if method == "dpo":
@@ -171,28 +165,26 @@ def main(args, cli_ctx) -> int:
         timer.mark("eval_after")
         result.update(steps=out["steps"], reward_before=before, reward_after=after, log=out["log"],
                       groups_with_reward_spread=reward_spread_share(out["log"]))
-        key = reward.name
         ml.log_metrics({f"reward_before_greedy_{key}": before["greedy"][key],
                         f"reward_after_greedy_{key}": after["greedy"][key],
                         **({f"reward_before_sampled_{key}": before["sampled"][key],
                             f"reward_after_sampled_{key}": after["sampled"][key]} if "sampled" in before else {})})
-        # OUT/model and then OUT/rft.json, each written atomically; OUT itself is not replaced,
-        # since the MoE stage writes its folders (OUT/moe-e<E>k<K>/) beside them.
-        if settings.lora is not None:
-            lora.merge(model)
-        save(model, processor, Path(args.out) / "model")
-        if resume is not None:
-            resume.done()
-        timer.mark("save")
-        result["seconds"] = timer.as_dict()
-        result["cpu_seconds"] = timer.cpu_dict()
-        if out["steps"]:
-            result["seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["times"].items()}
-            result["cpu_seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["cpu"].items()}
-        if is_main_process():
-            with atomic_path(Path(args.out) / "rft.json") as tmp:
-                Path(tmp).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-        times = timer.report("rft", ml)
+        return out
+
+    # OUT/model, then OUT/rft.json, each written atomically; OUT itself is not replaced, since
+    # the MoE stage writes its folders (OUT/moe-e<E>k<K>/) beside them.
+    out, times = ctx.fit_and_save(model, processor, settings, params, fit, recipe=args.recipe,
+                                  out=Path(args.out) / "model", inputs=[args.init, args.data],
+                                  max_steps=args.max_steps)
+    before, after = result["reward_before"], result["reward_after"]
+    result["seconds"] = timer.as_dict()
+    result["cpu_seconds"] = timer.cpu_dict()
+    if out["steps"]:
+        result["seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["times"].items()}
+        result["cpu_seconds_per_step"] = {k: round(v / out["steps"], 3) for k, v in out["cpu"].items()}
+    if is_main_process():
+        with atomic_path(Path(args.out) / "rft.json") as tmp:
+            Path(tmp).write_text(json.dumps(result, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     b, a = before["greedy"][key], after["greedy"][key]
     print(f"rft {slug}: {len(rows)} prompts, {out['steps']} steps; {len(eval_rows)} held-out prompts,"
           f" greedy {key} reward {b:.3f} -> {a:.3f}"
