@@ -232,7 +232,11 @@ def write(profile: str, result: dict) -> None:
 
 
 def refresh_summary(profile: str) -> None:
-    """Re-render ``reports/<profile>/summary.md`` with the record just written (its time section)."""
+    """Re-render ``reports/<profile>/summary.md`` with the record just written (its time
+    section), where the run's report is there to render it from."""
+    if not (ROOT / "reports" / profile / "tables" / "learning.csv").is_file():
+        print(f"no reports/{profile}/tables: summary.md not rendered", file=sys.stderr)
+        return
     subprocess.run([sys.executable, "-m", "snakemake", "--cores", "1", "--config", f"profile={profile}", "--",
                     f"reports/{profile}/summary.md"], cwd=ROOT, check=True, capture_output=True, text=True)
 

@@ -24,7 +24,6 @@ dependencies:
       - mlflow==3.18.0
       - POT==0.9.7.post1
       - matplotlib==3.11.2
-      - psutil==7.2.2
       - numpy==2.4.6
       - pillow==13.0.0
       - PyYAML==6.0.4

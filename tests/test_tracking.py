@@ -33,15 +33,15 @@ def test_one_run_per_job_with_tags_params_and_metrics(store):
 
 
 def test_a_run_spans_the_job_from_its_process_start(store):
-    """A stage opens its run at the end of its work: the run's start is the process's start, so
-    MLflow's duration is the job's, not that of the logging block."""
+    """A stage opens its run at the end of its work: the run's start is the job's (``cli.main``
+    marks it), so MLflow's duration is the job's, not that of the logging block."""
     import subprocess
     import sys
     import time
 
     import mlflow
 
-    code = ("import time; time.sleep(1.5); from socialnav_moe import tracking\n"
+    code = ("import time; from socialnav_moe import tracking; tracking.mark_job_start(); time.sleep(1.5)\n"
             "with tracking.run('sft', 'smoke'): pass")
     t0 = time.time()
     subprocess.run([sys.executable, "-c", code], check=True, cwd=store)

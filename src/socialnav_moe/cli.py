@@ -358,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from socialnav_moe import tracking
+
+    tracking.mark_job_start()  # the job's MLflow run starts here, whenever the stage opens it
     args = build_parser().parse_args(argv)
     module, func = COMMANDS[args.command][0].split(":")
     try:

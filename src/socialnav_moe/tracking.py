@@ -12,6 +12,7 @@ import contextlib
 import functools
 import os
 import subprocess
+import time
 from pathlib import Path
 from typing import Iterator, Mapping
 
@@ -143,12 +144,19 @@ class NoRun:
     log_metric = log_params = log_param = set_tags = set_tag = log_dict = log_text = log_metrics
 
 
-def job_start_ms() -> int:
-    """When this job's process started, in ms since the epoch: a stage opens its run once it has
-    its results, and the run is to span the whole job (its MLflow duration is the stage's)."""
-    import psutil
+_JOB_START: list[float] = []
 
-    return int(psutil.Process().create_time() * 1000)
+
+def mark_job_start() -> None:
+    """Note that a job starts now (``cli.main`` does, for each subcommand it runs)."""
+    _JOB_START[:] = [time.time()]
+
+
+def job_start_ms() -> int:
+    """When the job started (:func:`mark_job_start`; else now), in ms since the epoch: a stage
+    opens its run once it has its results, and the run is to span the whole job (its MLflow
+    duration is the stage's, model loading and training included)."""
+    return int(1000 * (_JOB_START[0] if _JOB_START else time.time()))
 
 
 @contextlib.contextmanager
