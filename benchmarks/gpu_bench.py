@@ -6,7 +6,7 @@
 1. **Smoke profile on the GPU**: the smoke profile's Table I chain (every stage of the final
    recipe) in a temporary copy of the workflow, timed; it fails loudly if a stage breaks on CUDA.
 2. **Action-turn FPS at batch size 1** of a paper-size model (the final recipe's architecture
-   from the checkpoints' published configs, :mod:`socialnav_moe.train.sizes`) with random
+   from the checkpoints' published configs, :mod:`socialnav_moe.analysis.sizes`) with random
    weights in bf16, no download: one frame's dialogue context (its image tokens and about 300
    tokens of earlier turns) is prefilled once, then each timed action turn feeds the action
    question (16 tokens) on that key/value cache and decodes 16 tokens greedily. Warm-up turns
@@ -93,8 +93,8 @@ def paper_model(tiny: bool, device: str, dtype):
     import torch
 
     from socialnav_moe import config as C
+    from socialnav_moe.analysis import sizes
     from socialnav_moe.settings import profile_settings
-    from socialnav_moe.train import sizes
 
     cfg = C.load(ROOT / "config.yaml")
     final = C.final_recipe(cfg)

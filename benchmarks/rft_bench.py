@@ -40,7 +40,7 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS") or 1))
     from socialnav_moe import config
     from socialnav_moe.data import snei
-    from socialnav_moe.model.bertscore import get_scorer
+    from socialnav_moe.scoring.bertscore import get_scorer
 
     cfg = config.load(config_file)
     m = profile_settings(cfg, profile).metrics

@@ -146,7 +146,7 @@ def main() -> None:
     import torch
 
     from socialnav_moe import config
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     torch.set_num_threads(args.threads)
     cfg = config.load("config.yaml")

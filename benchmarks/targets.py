@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     from socialnav_moe.report import inputs
-    from socialnav_moe.report.build import build_tables
+    from socialnav_moe.report.assemble import build_tables
     from socialnav_moe.report.inputs import Study
 
     cfg = config.load(args.config)

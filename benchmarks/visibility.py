@@ -11,7 +11,7 @@ Scenes. The train scenes are the first ``--scenes`` scenes of the profile's pret
 (``synth.draw_scene(seed, PRETRAIN, i, taken)``, stream 1), the held-out scenes the first
 ``--heldout`` scenes of the fine-tuning stream (stream 0: the profile's train/test scenes, then
 further ones drawn the same way). ``taken`` holds the held-out scenes, so no train scene equals
-a held-out one. Each is rendered with ``render.render(scene, size)``, ``size`` the profile's
+a held-out one. Each is rendered with ``draw.render(scene, size)``, ``size`` the profile's
 ``data.image_size`` (64 for tiny) unless ``--size`` is given.
 
 Facts (``visibility_facts.py``). :data:`FACTS` maps a name to its classes and a label function of the scene state; each
@@ -53,7 +53,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from socialnav_moe.data import render, synth  # noqa: E402
+from socialnav_moe.data import draw, synth  # noqa: E402
 from socialnav_moe.data.scene_model import Scene  # noqa: E402
 
 if str(Path(__file__).resolve().parent) not in sys.path:
@@ -86,7 +86,7 @@ def make_split(seed: int, n_train: int, n_heldout: int, size: int):
 
 
 def _encode(scenes: list[Scene], size: int):
-    x = np.stack([render.render(s, size) for s in scenes]).transpose(0, 3, 1, 2).copy() \
+    x = np.stack([draw.render(s, size) for s in scenes]).transpose(0, 3, 1, 2).copy() \
         if scenes else np.zeros((0, 3, size, size), np.uint8)
     y = np.array([[FACTS[f][0].index(v) for f, v in labels(s).items()] for s in scenes],
                  dtype=np.int64).reshape(len(scenes), len(FACTS))
@@ -244,16 +244,16 @@ def score(y_train: np.ndarray, y_held: np.ndarray, p_held: np.ndarray, p_train: 
 
 def renderer_sizes(size: int) -> dict:
     """Pixel sizes of the person cues at a few depths (the final image: f = size / 2 px/m)."""
-    f, h, (a, b) = size / 2, render.CAM_HEIGHT, render.WALK_SPREAD
+    f, h, (a, b) = size / 2, draw.CAM_HEIGHT, draw.WALK_SPREAD
     out = {}
     for y in (1.5, 3.0, 5.0, 7.0):
         m = f / y
-        out[f"y{y:g}"] = {"person_height_px": round((render.SHOULDER + 2 * render.HEAD) * m, 2),
-                          "torso_width_px": round(2 * render.TORSO * m, 2),
-                          "facing_stripe_px": round(render.STRIPE * m, 2),
-                          "head_diameter_px": round(2 * render.HEAD * m, 2),
-                          "leg_width_px": round(render.LEG * m, 2),
-                          "feet_gap_standing_px": round(2 * render.STAND_SPREAD * m, 2),
+        out[f"y{y:g}"] = {"person_height_px": round((draw.SHOULDER + 2 * draw.HEAD) * m, 2),
+                          "torso_width_px": round(2 * draw.TORSO * m, 2),
+                          "facing_stripe_px": round(draw.STRIPE * m, 2),
+                          "head_diameter_px": round(2 * draw.HEAD * m, 2),
+                          "leg_width_px": round(draw.LEG * m, 2),
+                          "feet_gap_standing_px": round(2 * draw.STAND_SPREAD * m, 2),
                           "feet_gap_walking_px": [round(2 * (a + b * v) * m, 2)
                                                   for v in (0.5, 1.4)],
                           "lane_0.6m_offset_px": round(0.6 * m, 2),

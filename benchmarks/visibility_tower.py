@@ -31,7 +31,7 @@ def load(path: str | Path):
         raise SystemExit(f"{path}: no config.json (not a saved tower or model folder)")
     cfg = json.loads(cfg_file.read_text(encoding="utf-8"))
     if cfg.get("model_type") == "llava":
-        from socialnav_moe.model.io import load as load_model  # strict: MoE layers, Phi's bias
+        from socialnav_moe.model.weights import load as load_model  # strict: MoE layers, Phi's bias
 
         vision = _vision(cfg["vision_config"]["model_type"], cfg_file)
         model, _ = load_model(path)

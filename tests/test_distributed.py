@@ -22,7 +22,7 @@ from conftest import CONFIG  # noqa: E402
 def test_two_process_sft_saves_once_and_logs_one_run(stage_env, tmp_path):
     import mlflow
 
-    from socialnav_moe.model.io import load, read_state_dict
+    from socialnav_moe.model.weights import load, read_state_dict
 
     cfg = yaml.safe_load(Path(CONFIG).read_text())
     cfg["profiles"]["smoke"]["train"]["sft"]["checkpoint_steps"] = 2

@@ -1,5 +1,5 @@
-"""The package's floors import one way: ground -> data -> model -> train -> evaluate -> report
--> cli (docs/architecture.md), with no import circle, counting imports inside functions too;
+"""The package's floors import one way: ground -> data -> scoring -> model -> train -> evaluate
+-> analysis -> report -> cli (docs/architecture.md), with no import circle, counting imports inside functions too;
 no source file is much over 400 lines."""
 
 import ast
@@ -9,7 +9,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
 GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking"}
-FLOORS = ["ground", "data", "model", "train", "evaluate", "report", "cli"]
+FLOORS = ["ground", "data", "scoring", "model", "train", "evaluate", "analysis", "report", "cli"]
 
 
 def module_name(path: Path) -> str:
@@ -64,10 +64,10 @@ def test_no_import_goes_up_a_floor():
 
 
 def test_the_floor_check_finds_an_upward_import():
-    g = {"socialnav_moe.io": {"socialnav_moe.report.build"}, "socialnav_moe.report.build": {"socialnav_moe.io"},
+    g = {"socialnav_moe.io": {"socialnav_moe.report.assemble"}, "socialnav_moe.report.assemble": {"socialnav_moe.io"},
          "socialnav_moe.data.synth": {"socialnav_moe.model.build"}}
     assert upward_imports(g) == ["socialnav_moe.data.synth (data) imports socialnav_moe.model.build (model)",
-                                 "socialnav_moe.io (ground) imports socialnav_moe.report.build (report)"]
+                                 "socialnav_moe.io (ground) imports socialnav_moe.report.assemble (report)"]
 
 
 def cycles(g: dict[str, set[str]]) -> list[list[str]]:

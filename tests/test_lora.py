@@ -16,7 +16,7 @@ pytest.importorskip("peft")
 from conftest import CONFIG  # noqa: E402
 
 from socialnav_moe import cli  # noqa: E402
-from socialnav_moe.model.io import load, read_state_dict  # noqa: E402
+from socialnav_moe.model.weights import load, read_state_dict  # noqa: E402
 from socialnav_moe.settings import LoraSettings, load_context  # noqa: E402
 from socialnav_moe.train import lora  # noqa: E402
 

@@ -20,7 +20,7 @@ def test_unrelated_pairs_never_pair_a_text_with_itself():
 def test_sbert_cos_equals_sentence_transformers():
     from sentence_transformers import SentenceTransformer, util
 
-    from socialnav_moe.model.bertscore import resolve_model
+    from socialnav_moe.scoring.bertscore import resolve_model
 
     preds, refs = ["Turn right slowly.", "Stop now."], ["Make a slight right turn.", "Go fast."]
     st = SentenceTransformer(resolve_model("minilm"), device="cpu")

@@ -11,9 +11,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from socialnav_moe.model.build import build, make_processor  # noqa: E402
-from socialnav_moe.model.io import CheckpointError, load, read_state_dict, save  # noqa: E402  # noqa: E402
 from socialnav_moe.model.moe import MoEBlock, moe_blocks, upcycle  # noqa: E402
 from socialnav_moe.model.tokenizer import train_tokenizer  # noqa: E402
+from socialnav_moe.model.weights import CheckpointError, load, read_state_dict, save  # noqa: E402  # noqa: E402
 
 SIZES = dict(hidden=32, layers=4, heads=4, intermediate=64, image_size=32, patch=8, vision_hidden=32,
              vision_layers=2, vision_heads=4, vision_intermediate=64, max_positions=256)

@@ -22,8 +22,8 @@ CHAIN = "results/smoke/phi-siglip/frozen-multi-augmented/seed0/sft/gspo-ssr/moe-
 def model_dir(tmp_path_factory):
     """An untrained tiny VLM folder (its answers are noise, its protocol is the real one)."""
     from socialnav_moe.model.build import build, make_processor
-    from socialnav_moe.model.io import save
     from socialnav_moe.model.tokenizer import train_tokenizer
+    from socialnav_moe.model.weights import save
 
     tok = train_tokenizer(["The robot should make a slight right at a moderate speed.",
                            "What do you see? A person directly ahead, about 3 meters away."] * 10, 320)

@@ -27,9 +27,9 @@ CAPS = {"max_new_tokens": 6, "history_max_new_tokens": 10}
 def env(tmp_path_factory):
     """Smoke data, an untrained dense model and its 2-expert upcycled MoE twin (seconds)."""
     from socialnav_moe.model.build import build, make_processor
-    from socialnav_moe.model.io import save
     from socialnav_moe.model.moe import upcycle
     from socialnav_moe.model.tokenizer import train_tokenizer
+    from socialnav_moe.model.weights import save
 
     root = tmp_path_factory.mktemp("predict")
     settings = profile_settings(config.load(CONFIG), "smoke")
@@ -48,7 +48,7 @@ def env(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def moe(env):
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     return load(env["moe"])
 
@@ -194,7 +194,7 @@ def test_routing_shares_per_turn_kind(env, moe):
             assert len(shares) == 2 and sum(shares) == pytest.approx(1.0, abs=1e-5)
         layers = row["routing_layers"]                      # token counts per MoE layer and expert
         assert len({sum(layer) for layer in layers}) == 1 and all(len(layer) == 2 for layer in layers)
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     dense, proc = load(env["dense"])
     (row,) = P.predict_records(dense, proc, env["test"][:1], env["data"] / "images", **CAPS)

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from socialnav_moe.config import Recipe
-from socialnav_moe.report import inputs, render, stats
+from socialnav_moe.report import formats, inputs, stats
 from socialnav_moe.report.tables import SPECS, build_table
 
 T975_DF2 = 4.302652729911275  # t(0.975, 2), from a printed table
@@ -47,19 +47,19 @@ def test_fallback_t_table_matches_scipy():
 def test_one_seed_has_no_ci_and_missing_values_are_skipped():
     s = stats.summarize([0.5, None, float("nan")])
     assert s.n == 1 and s.mean == 0.5 and not s.has_ci and s.half is None
-    assert render.cell_text(s, ".3f", "md") == "0.500 (CI n/a)"
+    assert formats.cell_text(s, ".3f", "md") == "0.500 (CI n/a)"
     assert stats.summarize([None]) is None
-    assert render.cell_text(None, ".3f", "tex") == "--"
+    assert formats.cell_text(None, ".3f", "tex") == "--"
 
 
 def test_a_cell_with_fewer_seeds_than_the_profile_says_how_many():
     two = stats.summarize([0.5, float("nan"), 0.7])
-    assert render.cell_text(two, ".3f", "md", n_seeds=3) == f"0.600 ± {two.half:.3f} (n=2)"
+    assert formats.cell_text(two, ".3f", "md", n_seeds=3) == f"0.600 ± {two.half:.3f} (n=2)"
     three = stats.summarize([0.5, 0.6, 0.7])
-    assert render.cell_text(three, ".3f", "md", n_seeds=3) == f"0.600 ± {three.half:.3f}"
-    assert render.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=3) == "0.500 (n=1)"
-    assert render.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=1) == "0.500 (CI n/a)"
-    assert render.cell_text(three, ".3f", "md", n_seeds=3, seeded=False) == "0.600"
+    assert formats.cell_text(three, ".3f", "md", n_seeds=3) == f"0.600 ± {three.half:.3f}"
+    assert formats.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=3) == "0.500 (n=1)"
+    assert formats.cell_text(stats.summarize([0.5]), ".3f", "md", n_seeds=1) == "0.500 (CI n/a)"
+    assert formats.cell_text(three, ".3f", "md", n_seeds=3, seeded=False) == "0.600"
 
 
 def test_counts_read_with_units():
@@ -128,7 +128,7 @@ def test_efficiency_table_scales_parameters_to_billions():
     ours = t.find({"slm": "phi"})
     assert ours.ours["params_total"].mean == pytest.approx(5.0e6)
     assert ours.paper["params_total"] == pytest.approx(5.74e9) and ours.paper["fps"] == 1.709
-    md = render.to_markdown(t)
+    md = formats.to_markdown(t)
     assert "| **5.74B** | **5M** | **2M** |" in md   # counts with units; no interval: seeds cannot vary it
     assert "11.000 ± 2.484" in md
     assert "Claude (reported by the paper)" in md
@@ -148,7 +148,7 @@ def _table():
 
 
 def test_latex_is_booktabs_with_bold_and_pairs():
-    tex = render.to_latex(_table())
+    tex = formats.to_latex(_table())
     for rule in (r"\toprule", r"\midrule", r"\bottomrule", r"\cmidrule(lr){2-3}"):
         assert rule in tex
     assert r"\multicolumn{2}{c}{SMS}" in tex and r"\textbf{0.523}" in tex
@@ -159,10 +159,10 @@ def test_latex_is_booktabs_with_bold_and_pairs():
 
 def test_markdown_and_csv():
     t = _table()
-    md = render.to_markdown(t)
+    md = formats.to_markdown(t)
     assert "| SLM | BERTScore-P (paper) | BERTScore-P (ours) |" in md
     assert "**0.590 (n=1)**" in md               # qwen's single seed (of 3) is the best SMS
-    rows = list(csv.DictReader(io.StringIO(render.to_csv(t))))
+    rows = list(csv.DictReader(io.StringIO(formats.to_csv(t))))
     phi = rows[0]
     assert phi["SLM"] == "Phi-2" and float(phi["sms_paper"]) == 0.523 and phi["sms_n"] == "3"
     s = stats.summarize([0.49, 0.50, 0.51])
@@ -173,10 +173,10 @@ def test_markdown_and_csv():
 
 def test_write_table_is_atomic_and_keeps_identical_files(tmp_path):
     t = _table()
-    paths = render.write_table(t, tmp_path)
+    paths = formats.write_table(t, tmp_path)
     assert sorted(p.name for p in paths) == ["table3_slm.csv", "table3_slm.md", "table3_slm.tex"]
     before = {p: p.stat().st_mtime_ns for p in paths}
-    render.write_table(t, tmp_path)
+    formats.write_table(t, tmp_path)
     assert {p: p.stat().st_mtime_ns for p in paths} == before
     assert not list(tmp_path.glob(".*tmp"))
 

@@ -18,7 +18,7 @@ pytest.importorskip("trl")
 from conftest import CONFIG, Stop, stop_after_step  # noqa: E402
 
 from socialnav_moe import cli  # noqa: E402
-from socialnav_moe.model.io import CheckpointError, read_state_dict  # noqa: E402
+from socialnav_moe.model.weights import CheckpointError, read_state_dict  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.checkpoints import FINGERPRINT, Resume, resume_dir  # noqa: E402
 
@@ -108,7 +108,7 @@ def test_a_checkpoint_cut_short_is_skipped_and_one_with_wrong_tensors_refused(en
     assert Resume.prepare(tmp_path / "model", {"a": 1}, []).checkpoint() is not None
     assert Resume.prepare(tmp_path / "model", {"a": 2}, []).checkpoint() is None  # emptied
 
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
     from socialnav_moe.train.checkpoints import StrictCheckpointMixin
 
     model, _ = load(env["align"])

@@ -31,7 +31,7 @@ def test_lengths_must_match():
 
 @pytest.fixture(scope="module")
 def scorer():
-    from socialnav_moe.model.bertscore import get_scorer
+    from socialnav_moe.scoring.bertscore import get_scorer
     return get_scorer("minilm", 6)
 
 
@@ -43,7 +43,7 @@ CANDS = ["The robot should make a slight right turn at a slow speed.",
 def test_ssr_equals_bert_score_f1(scorer):
     import bert_score
 
-    from socialnav_moe.model.bertscore import resolve_model
+    from socialnav_moe.scoring.bertscore import resolve_model
 
     refs = [REF] * len(CANDS)
     ours = ssr_reward(CANDS, refs, scorer=scorer)
@@ -63,7 +63,7 @@ def test_ssr_equals_bert_score_f1(scorer):
 
 
 def test_ssr_reuses_one_model(scorer):
-    from socialnav_moe.model.bertscore import get_scorer
+    from socialnav_moe.scoring.bertscore import get_scorer
     assert get_scorer("minilm", 6) is scorer
     assert ssr_reward(["stop"], ["stop"]) == ssr_reward(["stop"], ["stop"], scorer=scorer)
 
@@ -71,7 +71,7 @@ def test_ssr_reuses_one_model(scorer):
 def test_equation_functions_by_hand():
     import torch
 
-    from socialnav_moe.model.bertscore import f1, greedy_precision_recall
+    from socialnav_moe.scoring.bertscore import f1, greedy_precision_recall
 
     sim = torch.tensor([[0.9, 0.1, 0.2], [0.3, 0.5, 0.4]])
     p, r = greedy_precision_recall(sim, torch.tensor([True, True]), torch.tensor([True, True, False]))

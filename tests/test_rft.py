@@ -151,7 +151,7 @@ def test_reward_adapter_matches_the_reward_functions():
 
 
 def test_ssr_adapter_and_cached_scorer_match_bertscore():
-    from socialnav_moe.model.bertscore import get_scorer
+    from socialnav_moe.scoring.bertscore import get_scorer
 
     plain = get_scorer("minilm", 6).score(OUTS * 2, [REF] * 8).f1
     adapter = RewardAdapter("ssr")
@@ -196,8 +196,8 @@ def test_dpo_pairs_never_chosen_equals_rejected_and_skip_all_correct():
 def sft_model(env, cfg):
     """A smoke-size model built here and fine-tuned briefly on the action turns (no alignment)."""
     from socialnav_moe.model.build import build, make_processor
-    from socialnav_moe.model.io import save
     from socialnav_moe.model.tokenizer import train_tokenizer
+    from socialnav_moe.model.weights import save
 
     settings = env["settings"]
     texts = [c["value"] for r in env["records"] for c in r["conversations"]]
@@ -214,7 +214,7 @@ def sft_model(env, cfg):
 
 
 def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     model, processor = load(sft_model)
     rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
@@ -238,7 +238,7 @@ def test_gradient_checkpointing_gives_the_same_gspo_update(env, sft_model):
     without, on CPU: the recomputed forward is the same forward."""
     import torch
 
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
     weights = []
@@ -290,7 +290,7 @@ def mlflow_store(env):
 def test_cli_gspo_writes_model_and_report_deterministically(env, sft_model, small_config, mlflow_store):
     import mlflow
 
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     outs = [env["root"] / f"cli{i}" for i in range(2)]
     keep = outs[1] / "moe-e2k1" / "keep.txt"   # a later stage's output beside model/ and rft.json

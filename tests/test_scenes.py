@@ -8,8 +8,8 @@ import pytest
 
 from socialnav_moe import config
 from socialnav_moe.data import conversations as C
+from socialnav_moe.data import draw as R
 from socialnav_moe.data import planner as PL
-from socialnav_moe.data import render as R
 from socialnav_moe.data import scene_model as SM
 from socialnav_moe.data import scenes as S
 

@@ -34,7 +34,7 @@ SETTINGS = EvalSettings(bertscore_model="minilm", bertscore_layers=6)
 def _bert_score_means(tmp_path, rescale: dict | None):
     import bert_score
 
-    from socialnav_moe.model.bertscore import resolve_model
+    from socialnav_moe.scoring.bertscore import resolve_model
 
     kw = {}
     if rescale:
@@ -262,9 +262,9 @@ def test_bad_predictions_are_one_error_line_and_no_output(tmp_path, capsys, text
 @pytest.fixture(scope="module")
 def model_dir(data, tmp_path_factory):
     from socialnav_moe.model.build import build, make_processor
-    from socialnav_moe.model.io import save
     from socialnav_moe.model.moe import upcycle
     from socialnav_moe.model.tokenizer import train_tokenizer
+    from socialnav_moe.model.weights import save
 
     settings = profile_settings(config.load(CONFIG), "smoke")
     records = load_split(data, "train")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from socialnav_moe import cli
-from socialnav_moe.train import sizes as S
+from socialnav_moe.analysis import sizes as S
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 PAPER = {"phi": "microsoft/phi-2", "qwen": "Qwen/Qwen1.5-1.8B",

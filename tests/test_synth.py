@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from socialnav_moe import cli
-from socialnav_moe.data import render, synth
+from socialnav_moe.data import draw, synth
 from socialnav_moe.data.scene_model import NORMS, Scene
 from socialnav_moe.settings import SyntheticData
 
@@ -56,7 +56,7 @@ def test_record_layout_and_meta(generated):
         assert action in meta["acceptable"] and set(meta["norms"]) <= set(NORMS)
         sc = Scene.from_dict(meta["scene"])
         with Image.open(data / "images" / rec["image"]) as img:     # the image shows the scene
-            assert np.array_equal(np.asarray(img), render.render(sc, 32))
+            assert np.array_equal(np.asarray(img), draw.render(sc, 32))
 
 
 def test_same_seed_gives_identical_bytes(generated, tmp_path, monkeypatch):
@@ -114,7 +114,7 @@ def test_validation_scenes_are_their_own_stream(generated, tmp_path):
 def test_failure_leaves_nothing(tmp_path, monkeypatch):
     def broken(*args):
         raise RuntimeError("boom")
-    monkeypatch.setattr(synth.render, "render", broken)
+    monkeypatch.setattr(synth.draw, "render", broken)
     with pytest.raises(RuntimeError):
         synth.generate(SETTINGS, tmp_path / "data", tmp_path / "pre")
     assert list(tmp_path.iterdir()) == []

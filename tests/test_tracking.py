@@ -88,7 +88,7 @@ def test_an_experiment_made_before_the_tag_gets_it(store):
 
 
 def test_a_dirty_report_names_the_files_that_differed(monkeypatch):
-    from socialnav_moe.report.build import commit_text
+    from socialnav_moe.report.assemble import commit_text
 
     monkeypatch.setattr(tracking, "_git_state", lambda: ("abc123", ()))
     assert commit_text() == "abc123"

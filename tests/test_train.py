@@ -20,12 +20,12 @@ from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import action_prompt, load_split  # noqa: E402
 from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
-from socialnav_moe.model.io import load, save  # noqa: E402
 from socialnav_moe.model.moe import (  # noqa: E402
     MoEBlock,
     moe_blocks,
     upcycle,  # noqa: E402
 )
+from socialnav_moe.model.weights import load, save  # noqa: E402
 from socialnav_moe.settings import StageSettings, profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rows import caption_rows, dialogue_rows, row_length, to_dataset  # noqa: E402

@@ -204,7 +204,7 @@ def _moeft(p):
     p.add_argument("--top-k", type=int, required=True, help="experts per token")
 
 
-@command("sizes", "socialnav_moe.train.sizes:main",
+@command("sizes", "socialnav_moe.analysis.sizes:main",
          "total / active parameters of every architecture of the recipes and the estimated memory "
          "of each training stage, from the checkpoints' published configs (meta device, no weights)")
 def _sizes(p):
@@ -310,7 +310,7 @@ def _report_data(p):
     _out(p, "report folder to write")
 
 
-@command("report", "socialnav_moe.report.build:main",
+@command("report", "socialnav_moe.report.assemble:main",
          "the paper's tables (paper vs reproduced), its claims checked, figures and index.html")
 def _report(p):
     _out(p, "report folder (reports/<profile>)")

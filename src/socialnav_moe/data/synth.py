@@ -33,7 +33,7 @@ import numpy as np
 from PIL import Image
 
 from socialnav_moe import io
-from socialnav_moe.data import conversations, render, scenes
+from socialnav_moe.data import conversations, draw, scenes
 from socialnav_moe.data.planner import analyse, annotate
 from socialnav_moe.data.scene_model import Scene
 from socialnav_moe.settings import Context, SyntheticData
@@ -95,7 +95,7 @@ def write_finetune(data: SyntheticData, out: Path) -> set[str]:
         scene, rng = draw_scene(data.seed, stream, index, taken)
         taken.add(scene_key(scene))
         records[rid.split("-")[0]].append(finetune_record(scene, rng, rid, data.annotator))
-        img = render.render(scene, data.image_size)
+        img = draw.render(scene, data.image_size)
         Image.fromarray(img).save(out / "images" / f"{rid}.png", format="PNG")
     for split, recs in records.items():
         io.write_jsonl(out / f"{split}.jsonl", recs)
@@ -117,7 +117,7 @@ def pretrain_chunk(job: tuple) -> list[dict]:
         captions.append({"id": f"pre-{i:0{width}d}", "caption": text, "action": _action(action),
                          "acceptable": [list(a) for a in analysis.acceptable],
                          "conversations": turns})
-        images[i] = render.render(scene, size)
+        images[i] = draw.render(scene, size)
     images.flush()
     return captions
 

@@ -11,7 +11,7 @@ import re
 
 import numpy as np
 
-from socialnav_moe.model.bertscore import get_scorer, resolve_model, score_pairs
+from socialnav_moe.scoring.bertscore import get_scorer, resolve_model, score_pairs
 
 _SENTENCE = re.compile(r"[^.!?]+[.!?]*")
 _WORD = re.compile(r"[a-z0-9]+(?:'[a-z]+)?")

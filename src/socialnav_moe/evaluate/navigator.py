@@ -91,7 +91,7 @@ class Navigator:
     @classmethod
     def from_pretrained(cls, path: str | Path, **kw) -> "Navigator":
         """Load a model folder of any stage (safetensors, strict key check, MoE layers rebuilt)."""
-        from socialnav_moe.model.io import load
+        from socialnav_moe.model.weights import load
 
         model, processor = load(path)
         return cls(model, processor, **kw)
@@ -123,7 +123,7 @@ class Navigator:
 
 def main(args, ctx) -> int:
     """``act --model DIR --image IMG [--question Q] [--history FILE] [--json]``."""
-    from socialnav_moe.model.io import CheckpointError
+    from socialnav_moe.model.weights import CheckpointError
 
     try:
         nav = Navigator.from_pretrained(args.model)

@@ -208,8 +208,8 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
     import torch
 
     from socialnav_moe.data.records import load_split
-    from socialnav_moe.model.io import load
     from socialnav_moe.model.moe import expert_divergences, param_counts
+    from socialnav_moe.model.weights import load
 
     records = load_split(data_dir, split, cfg)
     model, processor = load(model_dir)

@@ -59,7 +59,7 @@ def action_accuracy(model_dir: str | Path, data_dir: str | Path, split: str = "t
                     history: str = "truth", history_max_new_tokens: int = 96, cfg: dict | None = None) -> dict:
     """``{"n", "exact", "direction", "speed"}`` of the model's greedy action answers on a split."""
     from socialnav_moe.data.records import load_split
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
 
     model, processor = load(model_dir)
     records = load_split(data_dir, split, cfg)

@@ -108,7 +108,7 @@ def make_server(model: str, host: str = "127.0.0.1", port: int = 8000) -> HTTPSe
 
 def main(args, ctx) -> int:
     """``serve --model DIR [--host H] [--port P]``: serve until interrupted."""
-    from socialnav_moe.model.io import CheckpointError
+    from socialnav_moe.model.weights import CheckpointError
 
     try:
         server = make_server(args.model, args.host, args.port)

@@ -149,7 +149,7 @@ def build_lm(slm: str, sizes: dict, tokenizer, seed: int = 0):
 def load_lm_into(model, lm) -> None:
     """Put a causal LM's weights into a LLaVA model built for the same text config: the decoder
     strictly by its state dict, the head as a module (Phi's head has a bias, which the config then
-    records for ``model.io.load``, as in :func:`build_pretrained`)."""
+    records for ``model.weights.load``, as in :func:`build_pretrained`)."""
     model.model.language_model.load_state_dict(lm.model.state_dict(), strict=True)
     if getattr(lm.lm_head, "bias", None) is not None:
         setattr(model.config, LM_HEAD_BIAS_KEY, True)

@@ -180,7 +180,7 @@ def upcycle(model: nn.Module, experts: int, top_k: int = 1, renormalize: bool = 
     """Replace the MLP of the chosen decoder layers by :class:`MoEBlock` upcycled from it, in place.
 
     Works for Phi, Qwen2 and StableLM layers (each has ``.mlp``). Records the settings in
-    ``model.config.socialnav_moe`` so :func:`socialnav_moe.model.io.load` rebuilds the structure.
+    ``model.config.socialnav_moe`` so :func:`socialnav_moe.model.weights.load` rebuilds the structure.
     Raises if the model is already upcycled.
     """
     if getattr(model.config, CONFIG_KEY, None):

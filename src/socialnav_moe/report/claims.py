@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Mapping, Sequence
 
-from socialnav_moe.report.render import Grid
+from socialnav_moe.report.formats import Grid
 from socialnav_moe.report.stats import Paired, Summary, overlap, paired_bootstrap
 from socialnav_moe.report.tables import MAIN_METRIC, Row, Table
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 from socialnav_moe.io import atomic_path
-from socialnav_moe.report.render import Grid, to_html
+from socialnav_moe.report.formats import Grid, to_html
 from socialnav_moe.report.tables import Table
 
 CSS = """

@@ -118,7 +118,7 @@ class Resume:
 class StrictCheckpointMixin:
     """Trainer methods that write a checkpoint's weights under the model's own tensor names
     (``save_original_format=False``) and read them back with a strict key check
-    (:func:`socialnav_moe.model.io.check_keys`), instead of the Trainer's silent
+    (:func:`socialnav_moe.model.weights.check_keys`), instead of the Trainer's silent
     ``load_state_dict(strict=False)``. Only the main process writes."""
 
     def _save(self, output_dir=None, state_dict=None):
@@ -132,7 +132,7 @@ class StrictCheckpointMixin:
             self.processing_class.save_pretrained(output_dir)
 
     def _load_from_checkpoint(self, resume_from_checkpoint, model=None):
-        from socialnav_moe.model.io import check_keys, read_state_dict
+        from socialnav_moe.model.weights import check_keys, read_state_dict
 
         model = self.accelerator.unwrap_model(model if model is not None else self.model,
                                               keep_torch_compile=False)

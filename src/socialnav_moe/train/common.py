@@ -235,7 +235,7 @@ class StageContext:
         before the save (:mod:`socialnav_moe.train.lora`); with ``checkpoint_steps`` the stage
         checkpoints into ``<out>.resume`` and resumes from it when ``params`` and the files of
         ``inputs`` are those of the run that left it (:mod:`socialnav_moe.train.checkpoints`)."""
-        from socialnav_moe.model.io import save
+        from socialnav_moe.model.weights import save
 
         if settings.lora is not None:
             from socialnav_moe.train import lora

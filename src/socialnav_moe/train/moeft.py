@@ -36,8 +36,8 @@ def set_trainable(model) -> int:
 
 
 def main(args, cli_ctx) -> int:
-    from socialnav_moe.model.io import load
     from socialnav_moe.model.moe import param_counts, upcycle
+    from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
     ctx = common.stage_context(args, cli_ctx, "moeft")

@@ -31,7 +31,7 @@ def set_trainable(model, vision_frozen: bool) -> None:
 
 
 def main(args, cli_ctx) -> int:
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
     ctx = common.stage_context(args, cli_ctx, "sft")

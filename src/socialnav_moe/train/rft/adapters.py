@@ -49,14 +49,14 @@ class CachedScorer:
         return out
 
     def score(self, candidates: list[str], references: list[str]):
-        from socialnav_moe.model.bertscore import score_pairs
+        from socialnav_moe.scoring.bertscore import score_pairs
 
         return score_pairs(self.embed, candidates, references)
 
 
 def cached_scorer(model: str = "minilm", num_layers: int = 6) -> CachedScorer:
     """The process-wide scorer of ``(model, num_layers)`` behind a :class:`CachedScorer`."""
-    from socialnav_moe.model.bertscore import get_scorer
+    from socialnav_moe.scoring.bertscore import get_scorer
 
     return CachedScorer(get_scorer(str(model), int(num_layers)))
 

@@ -41,7 +41,7 @@ def ssr_reward(responses: list[str], references: list[str], *, scorer=None,
     (eqs. 8-9), with ``scorer`` or the process-wide scorer of ``model`` at ``num_layers``."""
     _check(responses, references)
     if scorer is None:
-        from socialnav_moe.model.bertscore import get_scorer
+        from socialnav_moe.scoring.bertscore import get_scorer
         scorer = get_scorer(model, num_layers)
     return scorer.score(list(responses), list(references)).f1
 

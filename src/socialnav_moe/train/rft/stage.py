@@ -83,7 +83,7 @@ def reward_spread_share(log: list[dict]) -> float | None:
 def main(args, cli_ctx) -> int:
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import atomic_path
-    from socialnav_moe.model.io import load
+    from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
     # the timer also keeps the process CPU seconds of every phase

@@ -118,7 +118,7 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
     from socialnav_moe.report import claims as C
     from socialnav_moe.report import effects, page
     from socialnav_moe.report.forest import forest_figure
-    from socialnav_moe.report.render import write_table
+    from socialnav_moe.report.formats import write_table
 
     keys = inputs.selected_tables(study, None)
     tables, runs = build_tables(study, keys, baselines)
@@ -183,7 +183,7 @@ def main(args, ctx) -> int:
 
 def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int:
     from socialnav_moe.report import claims as C
-    from socialnav_moe.report.render import write_table
+    from socialnav_moe.report.formats import write_table
 
     keys = inputs.selected_tables(study, wanted)
     tables, runs = build_tables(study, keys, baselines)
