@@ -24,7 +24,7 @@ that reads the description well. Each scene then falls in one of five kinds:
 reference action: what the model would get with a perfect decider on its own words. Set beside
 the action accuracy, it says which half of the chain to work on. Each file is reported on all
 its scenes, per reference action, and with ``--split`` on scenes below and from that index
-(``heldout_slices.py``'s two slices). ``described_if`` is the described accuracy with one part of
+(test scenes below and from ``--split``). ``described_if`` is the described accuracy with one part of
 the parsed description taken from the annotation (:data:`ANNOTATED_PARTS`: the free space, the
 norms, both, the people and obstacles): what stating that part right would be worth.
 ``misdescribed`` names the facts behind the wrong
@@ -48,7 +48,6 @@ for p in (ROOT / "src", HERE):
         sys.path.insert(0, str(p))
 
 from description_facts import compare, read_predictions, turn_answers  # noqa: E402
-from heldout_slices import scene_index  # noqa: E402
 from stated_decide import decide  # noqa: E402
 from stated_parse import parse  # noqa: E402
 
@@ -62,6 +61,14 @@ KINDS = ("correct", "follows_wrong_description", "ignores_right_description", "n
 ANNOTATED_PARTS = {"free_space": ("free",), "norms": ("norms",), "free_space+norms": ("free", "norms"),
                    "people_and_obstacles": ("entities",)}
 
+
+
+def scene_index(rid: str) -> int:
+    """``test-0042`` -> 42."""
+    split, _, num = rid.partition("-")
+    if split != "test" or not num.isdigit():
+        raise ValueError(f"not a test-scene id: {rid!r}")
+    return int(num)
 
 def kind(own: tuple, implied: tuple, truth: tuple) -> str:
     """Which of :data:`KINDS` a scene is (``unscored`` when ``truth`` is not a full action)."""

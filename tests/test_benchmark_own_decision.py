@@ -5,7 +5,7 @@ import json
 import pytest
 from conftest import benchmark_module
 
-HELPERS = ("description_facts", "heldout_slices", "stated_parse", "stated_decide")
+HELPERS = ("description_facts", "stated_parse", "stated_decide")
 
 CLEAR = ("The robot is on a paved footpath in daylight. There are no people or obstacles nearby. "
          "There is free space straight ahead.",

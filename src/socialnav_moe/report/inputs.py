@@ -212,7 +212,7 @@ def rft_summaries(study: Study, recipe: Recipe) -> dict[int, dict]:
 
 
 # The report's rows of the final recipe's earlier stages and of its models fed blank images; the
-# learning table, the stage effects and benchmarks/targets.py find them by these names.
+# learning table, the stage effects and the summary find them by these names.
 STEP_I_ONLY = "Step I only (alignment)"
 SFT_ONLY = "SFT only (no RFT, no MoE)"
 BLANK_IMAGES_ROW = "SocialNav-MoE fed blank images"
