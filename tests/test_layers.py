@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
-GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking"}
+GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking", "plan"}
 FLOORS = ["ground", "data", "scoring", "model", "train", "evaluate", "analysis", "report", "cli"]
 
 
@@ -61,6 +61,19 @@ def upward_imports(g: dict[str, set[str]]) -> list[str]:
 
 def test_no_import_goes_up_a_floor():
     assert upward_imports(graph()) == []
+
+
+def test_the_workflow_imports_no_report_module():
+    """The rules build their targets from ``plan`` (the DAG's recipes, seeds and files), the
+    floor the report reads them from too; no rule file imports the report."""
+    import re
+
+    root = PKG.parents[1]
+    texts = [(root / "Snakefile").read_text()] + [p.read_text() for p in sorted((root / "workflow").rglob("*.smk"))]
+    lines = [line.strip() for t in texts for line in t.splitlines()
+             if re.match(r"\s*(from|import)\s+socialnav_moe", line)]
+    assert any("socialnav_moe import plan" in line for line in lines)
+    assert [line for line in lines if re.search(r"socialnav_moe\.report\b|socialnav_moe import .*\breport\b", line)] == []
 
 
 def test_the_floor_check_finds_an_upward_import():

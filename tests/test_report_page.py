@@ -8,8 +8,8 @@ import subprocess
 import pytest
 import report_fake as RF
 
-from socialnav_moe import cli, config, tracking
-from socialnav_moe.report import inputs, page
+from socialnav_moe import cli, config, plan, tracking
+from socialnav_moe.report import page
 
 TABLES = [f"{k}.{ext}" for k in (*RF.ABLATIONS, "claims", "learning", "rft_effect") for ext in ("md", "csv", "tex")]
 FIGURES = ["claims.png", "outputs.png", "rft.png", "failures.png", "routing.png", "training_curves.png"]
@@ -124,7 +124,7 @@ def test_training_curves_read_from_mlflow(built):
 def test_one_table_needs_only_its_metrics(built, tmp_path, monkeypatch):
     root, _, cfg_path, cfg = built
     monkeypatch.chdir(root)
-    needed = inputs.required_inputs(inputs.Study.of(cfg, RF.PROFILE), tmp_path, ["table4_topk"])
+    needed = plan.required_inputs(plan.Study.of(cfg, RF.PROFILE), tmp_path, ["table4_topk"])
     assert needed and all(p.name == "metrics.json" for p in needed)
     assert len(needed) == 2 * len(RF.SEEDS)
     rc = cli.main(["report", "--config", str(cfg_path), "--profile", RF.PROFILE, "--out", str(tmp_path),

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from socialnav_moe import plan
 from socialnav_moe.config import Recipe
 from socialnav_moe.report import formats, inputs, stats
 from socialnav_moe.report.tables import SPECS, build_table
@@ -189,23 +190,23 @@ def test_table_seeds_run_a_table_with_the_first_n_seeds(tmp_path):
     cfg = config.load(CONFIG)
     cfg["profiles"]["tiny"]["seeds"] = [0, 1, 2]
     cfg["profiles"]["tiny"]["table_seeds"] = {"table4_topk": 1, "table7_rft": 2}
-    study = inputs.Study.of(cfg, "tiny")
+    study = plan.Study.of(cfg, "tiny")
     final = study.final
     only_t4 = next(r for r in study.tables["table4_topk"] if r.top_k == 2 and r.experts == 4)
     only_t7 = next(r for r in study.tables["table7_rft"] if r.rft == "dpo")
     assert study.seeds_of("table4_topk") == (0,) and study.seeds_of("table1_efficiency") == (0, 1, 2)
     assert study.recipe_seeds(only_t4) == (0,) and study.recipe_seeds(only_t7) == (0, 1)
     assert study.recipe_seeds(final) == (0, 1, 2)            # the final recipe runs every seed
-    paths = inputs.required_inputs(study, tmp_path, ["table4_topk"])
-    assert paths == [study.run(r, s) / inputs.METRICS for r in study.tables["table4_topk"]
+    paths = plan.required_inputs(study, tmp_path, ["table4_topk"])
+    assert paths == [study.run(r, s) / plan.METRICS for r in study.tables["table4_topk"]
                      for s in study.recipe_seeds(r)]
-    assert study.run(only_t4, 0) / inputs.METRICS in paths       # a Table IV-only recipe: seed 0
-    assert study.run(only_t4, 1) / inputs.METRICS not in paths
+    assert study.run(only_t4, 0) / plan.METRICS in paths       # a Table IV-only recipe: seed 0
+    assert study.run(only_t4, 1) / plan.METRICS not in paths
     # a table waits for every seed that load_runs reads: the final recipe in Table VII, all three
     # (the tiny DAG once ran report_table table7_rft before seed 1 of the final recipe existed)
-    t7 = inputs.required_inputs(study, tmp_path, ["table7_rft"])
-    assert {study.run(final, s) / inputs.METRICS for s in (0, 1, 2)} <= set(t7)
-    assert study.run(only_t7, 2) / inputs.METRICS not in t7
+    t7 = plan.required_inputs(study, tmp_path, ["table7_rft"])
+    assert {study.run(final, s) / plan.METRICS for s in (0, 1, 2)} <= set(t7)
+    assert study.run(only_t7, 2) / plan.METRICS not in t7
     runs = {final: [{"seed": s} for s in (0, 1, 2)], only_t7: [{"seed": 0}, {"seed": 1}]}
     assert inputs.table_runs(study, "table7_rft", runs) == {final: [{"seed": 0}, {"seed": 1}],
                                                            only_t7: [{"seed": 0}, {"seed": 1}]}

@@ -4,6 +4,7 @@
 import json
 from pathlib import Path
 
+from socialnav_moe import plan as P
 from socialnav_moe.settings import JOB_GROUPS
 
 # The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
@@ -210,9 +211,7 @@ def rft_args(w):
 def model_targets(profile, rft_methods=None):
     """The MoEFT model folder of every recipe and each seed it runs with (optionally only some
     RFT methods)."""
-    from socialnav_moe.report.inputs import Study
-
-    study = Study.of(config, profile)
+    study = P.Study.of(config, profile)
     return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
             for s in study.recipe_seeds(r)
             if rft_methods is None or r.rft_method in rft_methods]
@@ -234,18 +233,14 @@ def eval_recipe(kind):
 def stage_metrics(profile):
     """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
     of its models fed blank images (every seed): the report's list of them."""
-    from socialnav_moe.report.inputs import Study, stage_metric_paths
-
-    rows = stage_metric_paths(Study.of(config, profile), optional=False).values()
+    rows = P.stage_metric_paths(P.Study.of(config, profile), optional=False).values()
     return [str(p) for paths in rows for p in paths]
 
 
 def metrics_targets(profile):
     """metrics.json of every recipe and each seed it runs with (``table_seeds``), and
     :func:`stage_metrics`."""
-    from socialnav_moe.report.inputs import Study
-
-    study = Study.of(config, profile)
+    study = P.Study.of(config, profile)
     runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config) for s in study.recipe_seeds(r)]
     return [f"{r}/metrics.json" for r in runs] + stage_metrics(profile)
 
@@ -257,17 +252,15 @@ def table_files(profile, table):
 
 def page_files(profile):
     """The page, its figures and the tables of our own (report.effects) that only the page writes."""
-    from socialnav_moe.report import effects
-
-    own = [f for t in effects.table_keys(config) for f in table_files(profile, t)]
+    own = [f for t in P.own_table_keys(config) for f in table_files(profile, t)]
     return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
-                                                for f in R.figure_names(C.final_recipe(config))] + own
+                                                for f in P.figure_names(C.final_recipe(config))] + own
 
 
 def report_inputs(wildcards, tables=None):
-    """The metrics (and predictions) the report reads, from report.inputs.required_inputs."""
+    """The metrics (and predictions) the report reads, from plan.required_inputs."""
     out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
     # a file inside the data folder (a directory output) is required as that folder
     paths = [data if str(p).startswith(f"{data}/") else str(p)
-             for p in R.required_inputs(R.Study.of(config, wildcards.profile), out, tables)]
+             for p in P.required_inputs(P.Study.of(config, wildcards.profile), out, tables)]
     return list(dict.fromkeys(paths))

@@ -1,8 +1,6 @@
 # Reports: the dataset report, one rule per paper table, the claims, the figures and the page,
 # then reports/all listing every artifact.  `snakemake --cores 2 table4` builds Table IV alone.
 
-from socialnav_moe.report import inputs as R
-
 REPORT = "reports/{profile}"
 DATASET_REPORT = [
     f"{REPORT}/figures/dataset_examples.png",
@@ -17,8 +15,7 @@ DATA_CHECKS = [f for f in ("benchmarks/results/visibility.json", "benchmarks/res
 TABLES = list(C.table_recipes(config)) + ["claims"]
 # The tables that list the final recipe's earlier stages and its blank-image models beside their
 # recipes, and the claims, which read every table.
-from socialnav_moe.report.inputs import STAGE_ROW_TABLES
-STAGE_ROW_TABLES = (*STAGE_ROW_TABLES, "claims")
+STAGE_ROW_TABLES = (*P.STAGE_ROW_TABLES, "claims")
 TABLE_FORMATS = ("md", "csv", "tex")
 
 

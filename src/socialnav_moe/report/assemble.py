@@ -15,8 +15,9 @@ import datetime
 import sys
 from pathlib import Path
 
+from socialnav_moe import plan
+from socialnav_moe.plan import Study
 from socialnav_moe.report import inputs
-from socialnav_moe.report.inputs import Study
 from socialnav_moe.report.tables import MAIN_METRIC, SPECS, Table, summarize_metric
 
 FIGURE_METRICS = ("sms", "sbert_cos", "bertscore_f1", "action_accuracy", "acceptable_rate")
@@ -38,7 +39,7 @@ def build_tables(study: Study, keys: list[str], baselines: list[inputs.Baseline]
 
     tables = {k: build_table(SPECS[k], paper[k], study.tables[k], inputs.table_runs(study, k, runs),
                              study.profile, len(study.seeds_of(k)),
-                             seeds_in(k) if k in inputs.STAGE_ROW_TABLES else None) for k in keys}
+                             seeds_in(k) if k in plan.STAGE_ROW_TABLES else None) for k in keys}
     return tables, runs
 
 
@@ -70,7 +71,7 @@ def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> 
 
     fig_dir, notes, made = out / "figures", [], []
     seeds, final, profile = study.seeds, study.final, study.profile
-    test, images = inputs.load_test(profile), inputs.images_dir(profile)
+    test, images = inputs.load_test(profile), plan.images_dir(profile)
     preds = inputs.load_predictions(study, final)
     first = preds[seeds[0]]
     models = {F.OURS: first} | {b.label: b.predictions for b in baselines if b.predictions}
@@ -79,8 +80,8 @@ def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> 
     made.append(Figure("figures/outputs.png", f"Model outputs on test images (seed {seeds[0]}): blue the "
                        "annotated action, red ours" + (", other colours: " + ", ".join(list(models)[1:])
                                                        if len(models) > 1 else "") + "; one image per annotated direction."))
-    if "rft" in inputs.figure_names(final):
-        base = inputs.no_rft(final)
+    if "rft" in plan.figure_names(final):
+        base = plan.no_rft(final)
         runs = inputs.load_runs(study, [final, base])
         pairs = F.samples({"with RFT": first, "without RFT": inputs.load_predictions(study, base)[seeds[0]]},
                           test, images)
@@ -120,7 +121,7 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
     from socialnav_moe.report.forest import forest_figure
     from socialnav_moe.report.formats import write_table
 
-    keys = inputs.selected_tables(study, None)
+    keys = plan.selected_tables(study, None)
     tables, runs = build_tables(study, keys, baselines)
     results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
     grid = C.claims_grid(results)
@@ -135,10 +136,10 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
                                "paper's own SMS difference."))
     if not any(b.label in ("GPT-4o", "Claude") for b in baselines):
         notes.insert(0, "GPT-4o and Claude: the paper's reported values only (no baseline metrics given)")
-    dataset = [page.Figure(inputs.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),
-               page.Figure(inputs.DATASET_FIGURES[1], "One training image under each augmentation.")]
+    dataset = [page.Figure(plan.DATASET_FIGURES[0], "SNEI-style dataset examples (test scenes with their dialogues)."),
+               page.Figure(plan.DATASET_FIGURES[1], "One training image under each augmentation.")]
     text = page.render(study.profile, commit, date, study.seeds, MAIN_METRIC, grid, ours | tables, figs,
-                       dataset, (out / inputs.DATASET_TABLE).read_text(encoding="utf-8"), notes)
+                       dataset, (out / plan.DATASET_TABLE).read_text(encoding="utf-8"), notes)
     page.write(out / "index.html", text)
     return {v: sum(r.verdict == v for r in results) for v in (C.AGREES, C.DISAGREES, C.INCONCLUSIVE)}
 
@@ -162,8 +163,8 @@ def main(args, ctx) -> int:
     study = Study.of(ctx.cfg, ctx.profile)
     profile, out = study.profile, Path(args.out)
     wanted = [t for spec in (args.tables or []) for t in spec.split(",") if t]
-    inputs.selected_tables(study, wanted)  # unknown names fail here
-    inputs.check_exists(inputs.required_inputs(study, out, wanted or None))
+    plan.selected_tables(study, wanted)  # unknown names fail here
+    inputs.check_exists(plan.required_inputs(study, out, wanted or None))
     known = [r["model"] for k in SPECS for r in inputs.paper_results().get(k, {}).get("rows", []) if "model" in r]
     baselines = inputs.discover_baselines(profile, known) + [inputs.parse_baseline(b, study)
                                                              for b in args.baseline or []]
@@ -185,10 +186,10 @@ def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int
     from socialnav_moe.report import claims as C
     from socialnav_moe.report.formats import write_table
 
-    keys = inputs.selected_tables(study, wanted)
+    keys = plan.selected_tables(study, wanted)
     tables, runs = build_tables(study, keys, baselines)
     for k in dict.fromkeys(wanted):
-        if k == inputs.CLAIMS:
+        if k == plan.CLAIMS:
             results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
             write_table(C.claims_grid(results), out / "tables")
         else:

@@ -16,9 +16,9 @@ Both are :class:`~socialnav_moe.report.tables.Table` objects, written like the p
 
 from __future__ import annotations
 
-from socialnav_moe import config
+from socialnav_moe import config, plan
+from socialnav_moe.plan import Study
 from socialnav_moe.report import inputs
-from socialnav_moe.report.inputs import Study
 from socialnav_moe.report.tables import (
     OURS,
     Label,
@@ -32,14 +32,14 @@ from socialnav_moe.report.tables import (
     summarize_metric,
 )
 
-LEARNING = TableSpec("learning", "L", (Label("Model", "model"),), (), (
+LEARNING = TableSpec(plan.LEARNING_TABLE, "L", (Label("Model", "model"),), (), (
     Metric("action_accuracy", "Action acc. (own history)"),
     Metric("truth_history_action_accuracy", "Action acc. (ground-truth history)"),
     Metric("probe_action_accuracy", "Action acc. (linear probe on the tower)"),
     Metric("perception_free_space_accuracy", "Free space stated right (own description)"),
     Metric("direction_accuracy", "Direction acc. (own history)"),
     Metric("sms", "SMS")))
-RFT_EFFECT = TableSpec("rft_effect", "R", (Label("RFT", "rft", rft_name),), (), (
+RFT_EFFECT = TableSpec(plan.RFT_EFFECT_TABLE, "R", (Label("RFT", "rft", rft_name),), (), (
     Metric("own_before", "Own reward before", better=None),
     Metric("own_after", "Own reward after"),
     Metric("hard_before", "Hard reward before", better=None),
@@ -76,11 +76,11 @@ def learning_table(study: Study, runs: dict, stages: dict[str, list[dict]]) -> T
                          [{"action_accuracy": probe["constant_answer_accuracy"]}]))
         rows.append(_row(LEARNING, f"Linear probe on the pretrained {study.final.vision} tower",
                          [{"probe_action_accuracy": probe["probe_action_accuracy"]}]))
-    lm = inputs.optional_json(inputs.lm_probe_file(study)) if study.pretrains_lm else None
+    lm = inputs.optional_json(plan.lm_probe_file(study)) if study.pretrains_lm else None
     if lm is not None:
         rows.append(_row(LEARNING, f"Pretrained {study.final.slm} language model alone (text)",
                          [{"truth_history_action_accuracy": lm["action_accuracy"]}]))
-    blank = [k for k in stages if k == inputs.BLANK_IMAGES_ROW]
+    blank = [k for k in stages if k == plan.BLANK_IMAGES_ROW]
     for label in [k for k in stages if k not in blank]:
         rows.append(_row(LEARNING, label, stages[label]))
     rows.append(_row(LEARNING, FINAL_ROW, runs.get(study.final, []), study.final))
@@ -136,13 +136,8 @@ def rft_table(study: Study) -> Table | None:
     return _table(RFT_EFFECT, rows, caption, len(study.seeds))
 
 
-def table_keys(cfg: dict) -> list[str]:
-    """The tables :func:`build` writes for the config's recipes (the report rule's outputs)."""
-    return [LEARNING.key] + ([RFT_EFFECT.key] if any(r.rft != "none" for r in config.all_recipes(cfg)) else [])
-
-
 def build(study: Study, runs: dict) -> dict[str, Table]:
-    """The tables of :func:`table_keys` by key (the RFT table needs each RFT run's ``rft.json``)."""
+    """The tables of ``plan.own_table_keys`` by key (the RFT table needs each RFT run's ``rft.json``)."""
     tables = {LEARNING.key: learning_table(study, runs, inputs.stage_metrics(study))}
     rft = rft_table(study)
     if rft is not None:

@@ -15,8 +15,8 @@ import io
 from pathlib import Path
 
 from socialnav_moe.io import atomic_path, read_json, read_text
+from socialnav_moe.plan import BLANK_IMAGES_ROW, SFT_ONLY, STEP_I_ONLY
 from socialnav_moe.report.effects import CONSTANT_ROW, FINAL_ROW
-from socialnav_moe.report.inputs import BLANK_IMAGES_ROW, SFT_ONLY, STEP_I_ONLY
 
 LEARNING_ROWS = (FINAL_ROW, SFT_ONLY, STEP_I_ONLY, BLANK_IMAGES_ROW, CONSTANT_ROW)  # shown, in this order
 
