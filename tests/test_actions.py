@@ -6,7 +6,7 @@ import pytest
 
 from socialnav_moe.data import conversations as C
 from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
-from socialnav_moe.evaluate.actions import majority_action, parse_action, parse_direction, parse_speed, score
+from socialnav_moe.evaluate.actions import parse_action, parse_direction, parse_speed, score
 
 TABLE = [
     # generator-style answers
@@ -87,10 +87,7 @@ def test_outputs_are_in_the_vocabulary():
         assert s is None or s in SPEEDS
 
 
-def test_majority_and_score():
-    acts = [("stop", "slow"), ("move forward", "fast"), ("stop", "slow")]
-    assert majority_action(acts) == ("stop", "slow")
-    assert majority_action([("b", "x"), ("a", "y")]) == ("a", "y")  # ties: sorted order
+def test_score():
     s = score([("stop", "slow"), ("stop", "fast"), (None, None)],
               [("stop", "slow"), ("stop", "slow"), ("turn left", "slow")])
     assert s == {"n": 3, "left_out": 0, "exact": 1 / 3, "direction": 2 / 3, "speed": 1 / 3}

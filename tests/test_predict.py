@@ -15,7 +15,6 @@ from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
 from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
 from socialnav_moe.evaluate import predict as P  # noqa: E402
-from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.model import decode as D  # noqa: E402
 from socialnav_moe.settings import profile_settings  # noqa: E402
 
@@ -230,12 +229,3 @@ def test_predict_cli_bad_data_is_one_error_line(env, tmp_path, capsys):
     assert not out.exists()
 
 
-def test_quick_eval_runs_on_the_shared_generation(env, moe):
-    model, processor = moe
-    recs = env["test"][:3]
-    truth = quick.generate_answers(model, processor, recs, env["data"] / "images", max_new_tokens=4)
-    own = quick.generate_answers(model, processor, recs, env["data"] / "images", max_new_tokens=4,
-                                 history="generated", history_max_new_tokens=4)
-    rows = P.predict_records(model, processor, recs, env["data"] / "images", max_new_tokens=4,
-                             history_max_new_tokens=4)
-    assert len(truth) == 3 and own == [r["prediction"] for r in rows]

@@ -1,5 +1,5 @@
 """Training stages on smoke sizes: loss mask, sample layout, what each stage trains, determinism,
-MoE round trip, MLflow runs, the quick action check. Everything runs in this process (the CLI
+MoE round trip, MLflow runs. Everything runs in this process (the CLI
 handlers are called through ``cli.main``), a few optimiser steps each."""
 
 import dataclasses
@@ -18,7 +18,6 @@ from conftest import smoke_align  # noqa: E402
 from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import action_prompt, load_split  # noqa: E402
-from socialnav_moe.evaluate import quick  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
 from socialnav_moe.model.moe import (  # noqa: E402
     MoEBlock,
@@ -270,22 +269,6 @@ def test_moe_model_reloads_with_identical_logits(env, sft_frozen, tmp_path):
     batch.pop("labels")
     with torch.no_grad():
         assert torch.equal(model.eval()(**batch).logits, again(**batch).logits)
-
-
-def test_quick_action_accuracy_and_constant_answer(env, sft_frozen):
-    res = quick.action_accuracy(sft_frozen[0], env["data"], max_new_tokens=8)
-    assert res["n"] == 8 and {"exact", "direction", "speed"} <= res.keys()
-    blank = quick.action_accuracy(sft_frozen[0], env["data"], blank_images=True,
-                                  max_new_tokens=4, turns="single")
-    assert blank["n"] == 8 and blank["blank_images"] and blank["turns"] == "single"
-    gen = quick.action_accuracy(sft_frozen[0], env["data"], max_new_tokens=4, history="generated",
-                                history_max_new_tokens=3, return_answers=True)
-    assert gen["n"] == 8 and gen["history"] == "generated" and len(gen["answers"]) == 8
-    train, test = records(env), records(env, "test")
-    const = quick.constant_answer_accuracy(train, test)
-    want = tuple(const["action"])
-    assert const["exact"] == np.mean([(r["meta"]["action"]["direction"], r["meta"]["action"]["speed"])
-                                      == want for r in test])
 
 
 def test_action_prompt_uses_ground_truth_history(env):

@@ -232,16 +232,6 @@ def _serve(p):
     p.add_argument("--port", type=int, default=8000)
 
 
-@command("quick-eval", "socialnav_moe.evaluate.quick:main",
-         "quick action accuracy of a model on a split (greedy action answers, parsed)", config="optional")
-def _quick_eval(p):
-    p.add_argument("--model", required=True, help="model folder")
-    _split_args(p)
-    p.add_argument("--history", default="truth", choices=["truth", "generated"],
-                   help="earlier answers: ground truth (default) or the model's own")
-    p.add_argument("--out", default=None, help="write the result as JSON here")
-
-
 def _predict_args(p):
     p.add_argument("--model", required=True, help="model folder")
     _split_args(p)

@@ -42,7 +42,6 @@ angles or clock positions are not recognised.
 from __future__ import annotations
 
 import re
-from collections import Counter
 from typing import Iterable
 
 _SIDE = r"(?:to (?:the|its|your) )?(?P<side>left|right)\b"
@@ -140,13 +139,6 @@ def parse_action(text: str) -> tuple[str | None, str | None]:
     if direction == "stop" and speed is None:
         speed = "slow"
     return direction, speed
-
-
-def majority_action(actions: Iterable[tuple[str, str]]) -> tuple[str, str]:
-    """The most frequent ``(direction, speed)``; ties go to the first in sorted order."""
-    counts = Counter(tuple(a) for a in actions)
-    top = max(counts.values())
-    return sorted(a for a, n in counts.items() if n == top)[0]
 
 
 def complete(action: tuple[str | None, str | None] | None) -> bool:
