@@ -126,15 +126,15 @@ def set_trainable(model, train_lm: bool, train_tower: bool = False) -> None:
         unfreeze(model.model.vision_tower)
 
 
-def main(args, cli_ctx) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, cli_ctx, "align")
-    profile, seed, model_settings = ctx.profile, ctx.seed, ctx.settings.model
-    stage = ctx.stage_settings()
+    job = common.start_job(args, ctx, "align")
+    profile, seed, model_settings = job.profile, job.seed, job.settings.model
+    stage = job.stage_settings()
     tiny = model_settings.text is not None
     if tiny and (args.tokenizer is None or args.tower is None):
-        raise InputError(cli_ctx.config_file, f"profile {profile!r} builds its models here: align needs "
+        raise InputError(ctx.config_file, f"profile {profile!r} builds its models here: align needs "
                          "--tokenizer and --tower")
     if tiny:
         model, processor = build_tiny(model_settings, args.slm, args.vision, args.tokenizer, args.tower, seed,
@@ -143,14 +143,14 @@ def main(args, cli_ctx) -> int:
         model, processor = build_paper(model_settings, args.slm, args.vision, seed)
     set_trainable(model, stage.train_lm, stage.train_tower)
     counts = common.trainable_counts(model)
-    ctx.timer.mark("start")
+    job.timer.mark("start")
     rows = caption_rows(args.corpus, stage.max_samples, stage.caption_source)
-    ctx.timer.mark("data")
+    job.timer.mark("data")
     params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "vision": args.vision, "seed": seed,
-              "samples": len(rows), "threads": ctx.threads, **counts,
+              "samples": len(rows), "threads": job.threads, **counts,
               "inputs": {"tower": args.tower, "tokenizer": args.tokenizer, "lm": getattr(args, "lm", None),
                          "corpus": args.corpus}}
-    losses, times = ctx.train_and_save(model, processor, rows, stage, params,
+    losses, times = job.train_and_save(model, processor, rows, stage, params,
                                        recipe=config.backbone(args.slm, args.vision), out=args.out,
                                        inputs=[p for p in params["inputs"].values() if p],
                                        max_steps=args.max_steps)

@@ -1,9 +1,10 @@
-"""Shared pieces of the training stages (``align``, ``sft``, ``moeft``; ``rft`` uses some).
+"""Shared pieces of the training stages (``pretrain_lm``, ``align``, ``sft``, ``moeft``, ``rft``).
 
-* **Stage set-up** (:func:`stage_context`): the preamble every stage handler runs first (the
+* **The stage's job** (:func:`start_job`): the preamble every training handler runs first (the
   timer, torch threads, no progress bars, the config and profile, the seed), returning a
-  :class:`StageContext` that also opens the stage's MLflow run and, for the SFT-style stages,
-  trains and saves the model in it (:meth:`StageContext.train_and_save`).
+  :class:`StageJob` that opens the stage's MLflow run and trains and saves the model in it
+  (:meth:`StageJob.fit_and_save`; :meth:`StageJob.train_and_save` for the SFT-style stages).
+  A handler's ``ctx`` is always the CLI's :class:`~socialnav_moe.settings.Context`.
 * **Training** (:func:`train`): the rows of :mod:`socialnav_moe.train.rows` through the trainer
   of :mod:`socialnav_moe.train.trainer`; :func:`run_trainer` runs any TRL trainer (SFT, GRPO,
   DPO) in a scratch folder.
@@ -205,8 +206,8 @@ def image_mean_std(vision: str):
 
 # ----------------------------------------------------------------------------- stage set-up
 @dataclass
-class StageContext:
-    """What a stage handler sets up before its own work (see :func:`stage_context`)."""
+class StageJob:
+    """One training stage's job: what its handler set up before its own work (:func:`start_job`)."""
 
     stage: str       # the stage's name: MLflow rule, timing label, ``train.<stage>`` block
     cfg: dict        # the loaded config
@@ -269,7 +270,7 @@ class StageContext:
                                  max_steps=max_steps)
 
 
-def stage_context(args, ctx: Context, stage: str, timer: Timer | None = None) -> StageContext:
+def start_job(args, ctx: Context, stage: str, timer: Timer | None = None) -> StageJob:
     """The preamble of the ``align`` / ``sft`` / ``moeft`` / ``rft`` handlers.
 
     ``timer`` (default: a :class:`Timer` counting from the process start), torch threads from
@@ -279,4 +280,4 @@ def stage_context(args, ctx: Context, stage: str, timer: Timer | None = None) ->
     timer = Timer() if timer is None else timer
     threads = set_threads()
     quiet()
-    return StageContext(stage, ctx.cfg, ctx.profile, ctx.settings, args.seed, threads, timer)
+    return StageJob(stage, ctx.cfg, ctx.profile, ctx.settings, args.seed, threads, timer)

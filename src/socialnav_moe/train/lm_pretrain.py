@@ -36,37 +36,37 @@ def load_lm(path: str | Path):
     return AutoModelForCausalLM.from_pretrained(str(path), use_safetensors=True)
 
 
-def main(args, cli_ctx) -> int:
+def main(args, ctx) -> int:
     from transformers import AutoTokenizer
 
     from socialnav_moe.io import atomic_path
     from socialnav_moe.model.build import build_lm
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, cli_ctx, "pretrain_lm")
-    if ctx.settings.pretrain_lm is None or ctx.settings.model.text is None:
-        raise InputError(cli_ctx.config_file, f"profile {ctx.profile!r} has no train.pretrain_lm "
+    job = common.start_job(args, ctx, "pretrain_lm")
+    if job.settings.pretrain_lm is None or job.settings.model.text is None:
+        raise InputError(ctx.config_file, f"profile {job.profile!r} has no train.pretrain_lm "
                          "(only the smoke/tiny profiles build and pretrain their language models)")
-    stage = ctx.stage_settings()
+    stage = job.stage_settings()
     tok_dir = Path(args.tokenizer)
     if not (tok_dir / "tokenizer.json").is_file() and not (tok_dir / "tokenizer_config.json").is_file():
         raise InputError(tok_dir, "no tokenizer (run the tokenizer stage first)")
     tokenizer = AutoTokenizer.from_pretrained(str(tok_dir))
     rows = corpus_dialogue_rows(args.corpus, stage.max_samples)
-    lm = build_lm(args.slm, ctx.settings.model.sizes(), tokenizer, ctx.seed)
+    lm = build_lm(args.slm, job.settings.model.sizes(), tokenizer, job.seed)
     counts = common.trainable_counts(lm)
-    ctx.timer.mark("data")
-    params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "seed": ctx.seed, "samples": len(rows),
-              "threads": ctx.threads, **counts, "inputs": {"tokenizer": args.tokenizer, "corpus": args.corpus}}
-    with ctx.run(params, args.slm) as ml:
-        ctx.timer.mark("start")
-        losses = common.train(lm, tokenizer, rows, stage, ctx.seed, ml=ml, timer=ctx.timer,
+    job.timer.mark("data")
+    params = {"stage": dataclasses.asdict(stage), "slm": args.slm, "seed": job.seed, "samples": len(rows),
+              "threads": job.threads, **counts, "inputs": {"tokenizer": args.tokenizer, "corpus": args.corpus}}
+    with job.run(params, args.slm) as ml:
+        job.timer.mark("start")
+        losses = common.train(lm, tokenizer, rows, stage, job.seed, ml=ml, timer=job.timer,
                               max_steps=args.max_steps)
         with atomic_path(args.out, is_dir=True) as tmp:
             lm.save_pretrained(tmp, safe_serialization=True)
             (Path(tmp) / "loss.csv").write_text("step,loss\n" + "".join(f"{s},{v:.6f}\n" for s, v in losses))
-        ctx.timer.mark("save")
-        times = ctx.timer.report("pretrain_lm", ml)
+        job.timer.mark("save")
+        times = job.timer.report("pretrain_lm", ml)
     first, last = (losses[0][1], losses[-1][1]) if losses else (float("nan"), float("nan"))
     print(f"pretrain-lm {args.slm}: {len(rows)} dialogues, {len(losses)} steps, loss {first:.3f} -> "
           f"{last:.3f}, {counts['parameters']} parameters; {times['total']:.0f}s -> {args.out}", file=sys.stderr)

@@ -35,30 +35,30 @@ def set_trainable(model) -> int:
     return sum(p.numel() for b in blocks for p in b.parameters())
 
 
-def main(args, cli_ctx) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe.model.moe import param_counts, upcycle
     from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, cli_ctx, "moeft")
-    stage = ctx.stage_settings()
-    seed = ctx.seed
+    job = common.start_job(args, ctx, "moeft")
+    stage = job.stage_settings()
+    seed = job.seed
     if not 1 <= args.top_k <= args.experts:
-        raise InputError(cli_ctx.config_file, f"--top-k {args.top_k} must be in 1..--experts {args.experts}")
+        raise InputError(ctx.config_file, f"--top-k {args.top_k} must be in 1..--experts {args.experts}")
     model, processor = load(args.init)
     upcycle(model, experts=args.experts, top_k=args.top_k, renormalize=stage.renormalize,
             layers="alternate", seed=seed, aux_loss_coef=stage.aux_loss_coef)
     set_trainable(model)
     counts = {**common.trainable_counts(model), **{f"params_{k}": v for k, v in param_counts(model).items()}}
-    ctx.timer.mark("start")
-    records = load_split(args.data, "train", ctx.cfg)
+    job.timer.mark("start")
+    records = load_split(args.data, "train", job.cfg)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
-    ctx.timer.mark("data")
+    job.timer.mark("data")
     params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,
               "experts": args.experts, "top_k": args.top_k,
-              "seed": seed, "records": len(records), "samples": len(rows), "threads": ctx.threads,
+              "seed": seed, "records": len(records), "samples": len(rows), "threads": job.threads,
               **counts, "inputs": {"init": args.init, "data": args.data}}
-    losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
+    losses, times = job.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
                                        out=args.out, inputs=[args.init, args.data],
                                        max_steps=args.max_steps)
     print(f"moeft e{args.experts}k{args.top_k}: {len(rows)} samples, {len(losses)} steps, loss "

@@ -30,25 +30,25 @@ def set_trainable(model, vision_frozen: bool) -> None:
         freeze(model.model.vision_tower)
 
 
-def main(args, cli_ctx) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
-    ctx = common.stage_context(args, cli_ctx, "sft")
-    stage = ctx.stage_settings()
+    job = common.start_job(args, ctx, "sft")
+    stage = job.stage_settings()
     frozen = common.parse_bool(args.vision_frozen)
     model, processor = load(args.init)
     set_trainable(model, frozen)
     counts = common.trainable_counts(model)
-    ctx.timer.mark("start")
-    records = load_split(args.data, "train", ctx.cfg)
+    job.timer.mark("start")
+    records = load_split(args.data, "train", job.cfg)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
-    ctx.timer.mark("data")
+    job.timer.mark("data")
     params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,
-              "vision_frozen": frozen, "seed": ctx.seed,
-              "records": len(records), "samples": len(rows), "threads": ctx.threads, **counts,
+              "vision_frozen": frozen, "seed": job.seed,
+              "records": len(records), "samples": len(rows), "threads": job.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
-    losses, times = ctx.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
+    losses, times = job.train_and_save(model, processor, rows, stage, params, recipe=args.recipe,
                                        out=args.out, inputs=[args.init, args.data],
                                        max_steps=args.max_steps)
     print(f"sft: {len(rows)} samples ({args.turns}-turn, vision {'frozen' if frozen else 'trained'}), "

@@ -80,23 +80,23 @@ def reward_spread_share(log: list[dict]) -> float | None:
 
 
 # ----------------------------------------------------------------------------- CLI
-def main(args, cli_ctx) -> int:
+def main(args, ctx) -> int:
     from socialnav_moe.errors import InputError
     from socialnav_moe.io import atomic_path
     from socialnav_moe.model.weights import load
     from socialnav_moe.train import common
 
     # the timer also keeps the process CPU seconds of every phase
-    ctx = common.stage_context(args, cli_ctx, "rft", timer=PhaseTimer())
-    timer, cfg, seed = ctx.timer, ctx.cfg, ctx.seed
+    job = common.start_job(args, ctx, "rft", timer=PhaseTimer())
+    timer, cfg, seed = job.timer, job.cfg, job.seed
     reward_arg = getattr(args, "reward", None)
     try:  # the one check of a method and its reward (config.parse_rft)
         method, reward_name = parse_rft({"method": args.method, "reward": None if reward_arg in ("none", "") else reward_arg})
     except ValueError as err:
-        raise InputError(cli_ctx.config_file, str(err), record="--method/--reward") from None
+        raise InputError(ctx.config_file, str(err), record="--method/--reward") from None
     if method not in METHODS:
-        raise InputError(cli_ctx.config_file, f"--method must be one of {METHODS}, got {method!r}")
-    settings, metrics = ctx.settings.rft, ctx.settings.metrics
+        raise InputError(ctx.config_file, f"--method must be one of {METHODS}, got {method!r}")
+    settings, metrics = job.settings.rft, job.settings.metrics
     model, processor = load(args.init)
     model.to(accelerator())   # its own before-evaluation and DPO's sampling too, not only TRL's steps
     common.unfreeze(model)
@@ -131,7 +131,7 @@ def main(args, cli_ctx) -> int:
     slug = method if reward_name is None else f"{method}-{reward_name}"
     params = {"recipe": args.recipe, "method": method, "reward": reward_name, "stage": dataclasses.asdict(settings),
               "metrics": dataclasses.asdict(metrics), "turns": args.turns, "vision_frozen": frozen, "seed": seed,
-              "records": len(records), "prompts": len(rows), "threads": ctx.threads, **counts,
+              "records": len(records), "prompts": len(rows), "threads": job.threads, **counts,
               "inputs": {"init": args.init, "data": args.data}}
     result = {"method": method, "reward": reward_name, "rft": slug, "turns": args.turns, "seed": seed,
               "vision_frozen": frozen, "prompts": len(rows), "eval_prompts": len(eval_rows),
@@ -173,7 +173,7 @@ def main(args, cli_ctx) -> int:
 
     # OUT/model, then OUT/rft.json, each written atomically; OUT itself is not replaced, since
     # the MoE stage writes its folders (OUT/moe-e<E>k<K>/) beside them.
-    out, times = ctx.fit_and_save(model, processor, settings, params, fit, recipe=args.recipe,
+    out, times = job.fit_and_save(model, processor, settings, params, fit, recipe=args.recipe,
                                   out=Path(args.out) / "model", inputs=[args.init, args.data],
                                   max_steps=args.max_steps)
     before, after = result["reward_before"], result["reward_after"]
