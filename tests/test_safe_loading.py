@@ -28,7 +28,7 @@ def folders(tmp_path, request):
     from safetensors.torch import load_file
     from transformers import AutoModelForCausalLM, GPT2Config
 
-    from socialnav_moe.model import build, io
+    from socialnav_moe.model import build, weights
     from socialnav_moe.model.tokenizer import train_tokenizer
     from socialnav_moe.settings import VisionSizes
     from socialnav_moe.train.vision.tower import build_tower
@@ -45,7 +45,7 @@ def folders(tmp_path, request):
                                      ).save_pretrained(out["lm"])
     tokenizer = train_tokenizer(["The robot should slow down.", "A person walks ahead."] * 5, 300)
     model = build.build("phi", "siglip", sizes, tokenizer, seed=0)
-    io.save(model, build.make_processor(tokenizer, model.config), out["vlm"])
+    weights.save(model, build.make_processor(tokenizer, model.config), out["vlm"])
     for folder in out.values():
         (weights,) = folder.glob("*.safetensors")           # the real thing was written ...
         state = load_file(str(weights))
@@ -63,7 +63,7 @@ def test_every_loader_refuses_a_pickle_and_never_runs_it(folders):
     from transformers import AutoModel
 
     from socialnav_moe.errors import InputError
-    from socialnav_moe.model import build, io
+    from socialnav_moe.model import build, weights
     from socialnav_moe.train.lm_pretrain import load_lm
     from socialnav_moe.train.vision.tower import load_tower
 
@@ -72,11 +72,11 @@ def test_every_loader_refuses_a_pickle_and_never_runs_it(folders):
         "tower": lambda: load_tower(out["tower"], "siglip"),
         "pretrained tower": lambda: build.load_vision_tower(str(out["tower"])),
         "pretrained LM": lambda: load_lm(out["lm"]),
-        "stage model": lambda: io.load(out["vlm"]),
+        "stage model": lambda: weights.load(out["vlm"]),
         "bertscore-style AutoModel": lambda: AutoModel.from_pretrained(str(out["lm"]),
                                                                        use_safetensors=True),
     }
     for name, load in loaders.items():
-        with pytest.raises((OSError, io.CheckpointError, InputError, ValueError)):
+        with pytest.raises((OSError, weights.CheckpointError, InputError, ValueError)):
             load()
         assert not marker.exists(), f"{name} unpickled the weights"
