@@ -119,7 +119,7 @@ def _bpe(texts: list[str], out: Path, specials: list[str], vocab_size: int = 420
     return vocab, merges
 
 
-def _lm(kind: str, cfg_cls, tokenizer, out: Path, dtype, **extra) -> None:
+def _lm(cfg_cls, tokenizer, out: Path, dtype, **extra) -> None:
     import torch
     from transformers import AutoModelForCausalLM
 
@@ -140,16 +140,16 @@ def language_models(root: Path, texts: list[str]) -> None:
 
     files = _bpe(texts, root / "tokenizer-files", [EOT, "<|im_start|>", "<|im_end|>"])
     phi_tok = CodeGenTokenizer(*files, unk_token=EOT, bos_token=EOT, eos_token=EOT)
-    _lm("phi", PhiConfig, phi_tok, root / "phi", torch.float16, partial_rotary_factor=0.4)
+    _lm(PhiConfig, phi_tok, root / "phi", torch.float16, partial_rotary_factor=0.4)
     qwen_tok = Qwen2Tokenizer(*files, unk_token=None, bos_token=None, eos_token=EOT, pad_token=EOT,
                               extra_special_tokens=["<|im_start|>", "<|im_end|>"])
     qwen_tok.chat_template = CHATML
-    _lm("qwen", Qwen2Config, qwen_tok, root / "qwen", torch.bfloat16, num_key_value_heads=2)
+    _lm(Qwen2Config, qwen_tok, root / "qwen", torch.bfloat16, num_key_value_heads=2)
     stable_tok = GPT2Tokenizer(*files, unk_token=EOT, bos_token=EOT, eos_token=EOT)
-    _lm("stablelm", StableLmConfig, stable_tok, root / "stablelm", torch.bfloat16, num_key_value_heads=2)
+    _lm(StableLmConfig, stable_tok, root / "stablelm", torch.bfloat16, num_key_value_heads=2)
 
 
-def _vision(kind: str) -> dict:
+def _vision() -> dict:
     return dict(image_size=IMAGE_SIZE, patch_size=8, hidden_size=32, intermediate_size=64,
                 num_hidden_layers=2, num_attention_heads=2)
 
@@ -166,9 +166,9 @@ def vision_towers(root: Path) -> None:
     from transformers import CLIPConfig, CLIPModel, SiglipConfig, SiglipImageProcessor, SiglipModel
 
     torch.manual_seed(0)
-    SiglipModel(SiglipConfig(text_config=_text(128), vision_config=_vision("siglip"))).save_pretrained(root / "siglip")
+    SiglipModel(SiglipConfig(text_config=_text(128), vision_config=_vision())).save_pretrained(root / "siglip")
     SiglipImageProcessor(size={"height": IMAGE_SIZE, "width": IMAGE_SIZE}).save_pretrained(root / "siglip")
-    clip = CLIPConfig(text_config=_text(128), vision_config=_vision("clip"), projection_dim=16)
+    clip = CLIPConfig(text_config=_text(128), vision_config=_vision(), projection_dim=16)
     CLIPModel(clip).save_pretrained(root / "clip")
     (root / "clip" / "preprocessor_config.json").write_text(json.dumps({
         "crop_size": IMAGE_SIZE, "do_center_crop": True, "do_normalize": True, "do_resize": True,
