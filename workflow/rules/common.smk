@@ -129,15 +129,21 @@ def stage_params(stage):
 
 
 # ----------------------------------------------------------------------------- data (data.smk)
+def folder_files(path):
+    """Every file under a folder, as inputs: editing any file of it reruns what read it (the
+    folder's own time changes only when a file is added or removed). Not a folder (a hub name
+    of a checkpoint, whose files live in the hub's cache): none."""
+    folder = Path(path)
+    return sorted(str(f) for f in folder.rglob("*") if f.is_file()) if folder.is_dir() else []
+
+
 def snei_inputs(w):
     """The user's files import-snei reads, so that editing the annotations, the test-id
     list or any image reruns the import (and what depends on it) and nothing else: every
     file under the image folder, not the folder (whose time changes only when a file is
     added or removed)."""
     snei = settings(w.profile).data.snei
-    images = Path(snei.images)
-    files = sorted(str(p) for p in images.rglob("*") if p.is_file()) if images.is_dir() else []
-    return [snei.annotations, *([snei.test_ids] if snei.test_ids else []), *files]
+    return [snei.annotations, *([snei.test_ids] if snei.test_ids else []), *folder_files(snei.images)]
 
 
 # ----------------------------------------------------------------------------- training (train.smk)
@@ -148,14 +154,6 @@ def synthetic(wildcards):
 def pretrained_lm(wildcards):
     """Whether the profile pretrains its language models (``train.pretrain_lm``, smoke/tiny)."""
     return settings(wildcards.profile).pretrain_lm is not None
-
-
-def checkpoint_files(name_or_path):
-    """Every file of a local checkpoint folder, so that replacing its weights, config or
-    tokenizer reruns what was built from it; a hub name gives none (its files live in the hub's
-    cache, outside the DAG)."""
-    folder = Path(name_or_path)
-    return sorted(str(f) for f in folder.rglob("*") if f.is_file()) if folder.is_dir() else []
 
 
 def alignment_corpus(wildcards):
@@ -176,7 +174,7 @@ def foundation_inputs(wildcards):
     if not synthetic(wildcards):
         ckpt = settings(p).model.checkpoints
         return {"corpus": alignment_corpus(wildcards),
-                "checkpoints": checkpoint_files(ckpt[wildcards.slm]) + checkpoint_files(ckpt[wildcards.vision])}
+                "checkpoints": folder_files(ckpt[wildcards.slm]) + folder_files(ckpt[wildcards.vision])}
     out = {"corpus": f"results/{p}/data/pretrain", "tower": f"results/{p}/{wildcards.vision}/pretrain_vision",
            "tokenizer": f"results/{p}/tokenizer"}
     if pretrained_lm(wildcards):

@@ -71,7 +71,7 @@ DAG_RECORD = "benchmarks/results/dag_{profile}.json"
 
 rule report_summary:
     input:
-        tables=[f"{REPORT}/tables/learning.csv", f"{REPORT}/tables/claims.csv"],
+        tables=[f"{REPORT}/tables/{P.LEARNING_TABLE}.csv", f"{REPORT}/tables/{P.CLAIMS}.csv"],
         dag=lambda w: [f for f in [DAG_RECORD.format(profile=w.profile)] if Path(f).is_file()],
     output: f"{REPORT}/summary.md",
     params: dag=lambda w, input: f" --dag {input.dag}" if input.dag else "",

@@ -1,6 +1,6 @@
 """``python -m socialnav_moe report``: the paper's tables, the claims, the figures and one page.
 
-Reads the results tree of a profile (:mod:`socialnav_moe.report.inputs` lists the files),
+Reads the results tree of a profile (:mod:`socialnav_moe.plan` lists the files, :mod:`.inputs` reads them),
 writes ``OUT/tables/<table>.{md,csv,tex}`` (the nine tables, ``claims``, and the ``learning`` and
 ``rft_effect`` tables of :mod:`socialnav_moe.report.effects`), ``OUT/figures/*.png``
 and ``OUT/index.html``, and logs ``OUT`` as the artifacts of one MLflow run (rule ``report``).

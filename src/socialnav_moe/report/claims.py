@@ -186,9 +186,14 @@ def _diff(p: Paired | None) -> str:
     return f"{p.diff:+.3f}" + (f" [{p.lo:+.3f}, {p.hi:+.3f}]" if p.lo is not None else "")
 
 
+def paper_values(o: Outcome, metric: str = MAIN_METRIC) -> tuple[float | None, float | None]:
+    """The paper's own ``metric`` of the high and the low row, from its tables (None where a row lacks it)."""
+    return tuple(None if r is None else r.paper.get(metric) for r in (o.high, o.low))
+
+
 def paper_difference(o: Outcome, metric: str = MAIN_METRIC) -> float | None:
-    """The paper's own ``high - low`` of ``metric``, from its tables (None where a row lacks it)."""
-    ph, pl = (None if r is None else r.paper.get(metric) for r in (o.high, o.low))
+    """The paper's own ``high - low`` of ``metric`` (None where a row lacks it)."""
+    ph, pl = paper_values(o, metric)
     return None if ph is None or pl is None else ph - pl
 
 
@@ -203,7 +208,7 @@ def claims_grid(results: Sequence[ClaimResult], metric: str = MAIN_METRIC) -> Gr
         if not res.outcomes:
             rows.append([res.id, res.text, "no rule to check this claim", "—", "—", "—", INCONCLUSIVE, res.verdict])
         for i, o in enumerate(res.outcomes):
-            ph, pl = (None if r is None else r.paper.get(metric) for r in (o.high, o.low))
+            ph, pl = paper_values(o, metric)
             paper = f"{'—' if ph is None else f'{ph:.3f}'} vs {'—' if pl is None else f'{pl:.3f}'}" + _gain(ph, pl)
             if o.paired:
                 ours, action = _diff(o.paired.get(metric)), _diff(o.paired.get("action"))

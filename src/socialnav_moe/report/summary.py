@@ -15,7 +15,7 @@ import io
 from pathlib import Path
 
 from socialnav_moe.io import atomic_path, read_json, read_text
-from socialnav_moe.plan import BLANK_IMAGES_ROW, SFT_ONLY, STEP_I_ONLY
+from socialnav_moe.plan import BLANK_IMAGES_ROW, CLAIMS, LEARNING_TABLE, SFT_ONLY, STEP_I_ONLY
 from socialnav_moe.report.effects import CONSTANT_ROW, FINAL_ROW
 
 LEARNING_ROWS = (FINAL_ROW, SFT_ONLY, STEP_I_ONLY, BLANK_IMAGES_ROW, CONSTANT_ROW)  # shown, in this order
@@ -64,7 +64,8 @@ def claims_lines(rows: list[dict], forest: bool) -> list[str]:
            f"{counts['inconclusive']} are inconclusive (verdict on SMS, paired 95% intervals: "
            f"[tables/claims.md](tables/claims.md){plot})."]
     decided = [(cid, text, v) for cid, (text, v) in verdicts.items() if v != "inconclusive"]
-    out += [""] + [f"- {cid} ({text}): **{v}**" for cid, text, v in decided] if decided else []
+    if decided:
+        out += [""] + [f"- {cid} ({text}): **{v}**" for cid, text, v in decided]
     return out
 
 
@@ -100,9 +101,9 @@ def render(profile: str, tables: Path, dag: dict | None, dag_name: str | None = 
              + (f" and `{dag_name}`" if dag_name else "") + "; every table sets the paper's numbers beside ours.",
              "", "## What the models learn", "",
              "Exact-action accuracy on the test split (mean ± 95% t-interval over the seeds), from "
-             "[tables/learning.md](tables/learning.md):", "", *learning_lines(read_csv(tables / "learning.csv")),
+             "[tables/learning.md](tables/learning.md):", "", *learning_lines(read_csv(tables / f"{LEARNING_TABLE}.csv")),
              "", "## The claims at a glance", "",
-             *claims_lines(read_csv(tables / "claims.csv"), (tables.parent / "figures" / "claims.png").is_file())]
+             *claims_lines(read_csv(tables / f"{CLAIMS}.csv"), (tables.parent / "figures" / "claims.png").is_file())]
     if dag is not None:
         lines += ["", "## Time", "", *time_lines(dag)]
     return "\n".join(lines) + "\n"
