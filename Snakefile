@@ -21,6 +21,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/data.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/checks.smk"
 include: "workflow/rules/report.smk"
 
 # Rules that run in the Snakemake process itself or only gather targets: never sent to a cluster.

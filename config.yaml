@@ -78,6 +78,8 @@ profiles:
     # the SSR reward's scorer and layer; the evaluation's BERTScore uses another layer (eval:)
     metrics: {ssr_model: minilm, ssr_layers: 4}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
     eval: {bertscore_model: minilm, bertscore_layers: 6}
+    # the dataset report's data checks: probe scenes (train, held-out) and epochs, twins per test scene
+    checks: {visibility_scenes: 20000, visibility_heldout: 1000, visibility_epochs: 15, twin_samples: 40}
 
   paper:             # GPU cluster: real SNEI and the paper's checkpoints
     seeds: [0]

@@ -93,7 +93,6 @@ def main() -> int:
     print(f"action-turn FPS: {cached['fps']:.1f} with cache reuse, {scratch['fps']:.1f} without "
           f"(x{result['fps_speedup']:.2f}); same answers: {same}; {cached['threads']} thread(s), "
           f"load {load_before[0]:.1f} before")
-    sys.path.insert(0, str(ROOT / "src"))
     from socialnav_moe.io import write_json
 
     write_json(args.out, result)

@@ -36,15 +36,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT / "src") not in sys.path:
-    sys.path.insert(0, str(ROOT / "src"))
 
 CONTEXT_TOKENS, QUESTION_TOKENS, ANSWER_TOKENS = 300, 16, 16
 
 
 def smoke_chain(device_note: str) -> dict:
     """The smoke profile's Table I chain in a temporary copy of the workflow."""
-    from workflow_copy import SMOKE_TARGETS, copy_workflow
+    from socialnav_moe.checkout import SMOKE_TARGETS, copy_workflow
 
     with tempfile.TemporaryDirectory() as tmp:
         copy_workflow(ROOT, Path(tmp))
@@ -63,9 +61,9 @@ def tiny_chain(budget_s: float, cores: int) -> dict:
     stopped after ``budget_s`` seconds: the jobs that finished (rule, seconds) and whether the
     chain completed."""
     from dag_bench import parse_jobs
-    from workflow_copy import copy_workflow
 
     from socialnav_moe import config as C
+    from socialnav_moe.checkout import copy_workflow
 
     final = C.final_recipe(C.load(ROOT / "config.yaml"))
     target = f"{C.run_dir('tiny', final, 0)}/metrics.json"

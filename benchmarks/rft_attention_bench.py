@@ -25,14 +25,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+from dag_bench import TIMING, timing_phases
+
+from socialnav_moe.io import write_json
+
 ROOT = Path(__file__).resolve().parents[1]
-for _p in (ROOT / "src", ROOT / "benchmarks"):
-    if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
-
-from dag_bench import TIMING, timing_phases  # noqa: E402
-
-from socialnav_moe.io import write_json  # noqa: E402
 
 WAYS = ("unpadded", "sdpa")
 

@@ -14,24 +14,27 @@ from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from workflow_copy import SMOKE_TARGETS, copy_workflow  # noqa: E402
+from socialnav_moe.checkout import SMOKE_TARGETS, copy_workflow  # noqa: E402
 
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
 
 @contextlib.contextmanager
 def benchmark_module(name: str, helpers: tuple[str, ...] = ()):
-    """``benchmarks/<name>.py`` imported as module ``name`` (registered in ``sys.modules``, where
-    dataclasses look their module up); it and the ``helpers`` it imports are dropped afterwards."""
-    spec = importlib.util.spec_from_file_location(
-        name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+    """``benchmarks/<name>.py`` imported as module ``name``, as ``python benchmarks/<name>.py``
+    would see it (its folder first on the path, for the benches it imports; registered in
+    ``sys.modules``, where dataclasses look their module up); it, the ``helpers`` it imports and
+    the path entry are dropped afterwards."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
+    sys.path.insert(0, str(BENCHMARKS))
     try:
         spec.loader.exec_module(mod)
         yield mod
     finally:
+        sys.path.remove(str(BENCHMARKS))
         for n in (name, *helpers):
             sys.modules.pop(n, None)
 

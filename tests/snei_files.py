@@ -8,7 +8,8 @@ import shutil
 from pathlib import Path
 
 from PIL import Image
-from workflow_copy import copy_workflow
+
+from socialnav_moe.checkout import copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "snei_llava.json"

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 from conftest import run_snakemake
-from workflow_copy import copy_workflow
+
+from socialnav_moe.checkout import copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 

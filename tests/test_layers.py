@@ -1,6 +1,7 @@
 """The package's floors import one way: ground -> data -> scoring -> model -> train -> evaluate
--> analysis -> report -> cli (docs/architecture.md), with no import circle, counting imports inside functions too;
-no source file is much over 400 lines."""
+-> checks -> analysis -> report -> cli (docs/architecture.md), with no import circle, counting imports inside
+functions too; no source file is much over 400 lines; ``benchmarks/`` holds timing benches that use the
+package's public names only."""
 
 import ast
 from pathlib import Path
@@ -8,8 +9,9 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
-GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking", "plan"}
-FLOORS = ["ground", "data", "scoring", "model", "train", "evaluate", "analysis", "report", "cli"]
+GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "tracking", "plan", "checkout"}
+FLOORS = ["ground", "data", "scoring", "model", "train", "evaluate", "checks", "analysis", "report", "cli"]
+BENCHMARKS = PKG.parents[1] / "benchmarks"
 
 
 def module_name(path: Path) -> str:
@@ -126,3 +128,36 @@ def test_the_circle_finder_finds_a_circle():
 @pytest.mark.parametrize("path", sorted(PKG.rglob("*.py")), ids=lambda p: str(p.relative_to(PKG)))
 def test_no_source_file_much_over_400_lines(path):
     assert len(path.read_text().splitlines()) <= 420
+
+
+def private_uses(path: Path) -> list[str]:
+    """Each private name (``_x``) of the package that ``path`` imports or reads off a package module."""
+    tree = ast.parse(path.read_text())
+    modules = set()
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("socialnav_moe"):
+            for a in node.names:
+                (out.append(f"{node.module}.{a.name}") if a.name.startswith("_") else modules.add(a.asname or a.name))
+        elif isinstance(node, ast.Import):
+            modules |= {a.asname or a.name.split(".")[0] for a in node.names if a.name.startswith("socialnav_moe")}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__") \
+                and isinstance(node.value, ast.Name) and node.value.id in modules:
+            out.append(f"{node.value.id}.{node.attr}")
+    return out
+
+
+@pytest.mark.parametrize("path", sorted(BENCHMARKS.glob("*.py")), ids=lambda p: p.name)
+def test_benchmarks_are_timing_benches_on_public_names(path):
+    text = path.read_text()
+    assert path.name.endswith("_bench.py"), "benchmarks/ holds timing benches (*_bench.py) only"
+    assert "sys.path" not in text
+    assert private_uses(path) == []
+
+
+def test_the_private_name_finder_finds_one(tmp_path):
+    f = tmp_path / "x_bench.py"
+    f.write_text("from socialnav_moe.data import planner\nfrom socialnav_moe.io import _umask\n"
+                 "planner._lateral_reach()\nplanner.trace(None)\n")
+    assert private_uses(f) == ["socialnav_moe.io._umask", "planner._lateral_reach"]

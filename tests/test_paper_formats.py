@@ -18,7 +18,8 @@ import paper_formats as PF
 import pytest
 import yaml
 from conftest import run_snakemake
-from workflow_copy import copy_workflow
+
+from socialnav_moe.checkout import copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE_TABLES = ["table1_efficiency", "table5_vision"]  # the final recipe; both towers

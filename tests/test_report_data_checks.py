@@ -8,16 +8,19 @@ from socialnav_moe.report import dataset as D
 
 
 def _vis(profile="tiny"):
-    return {"profile": profile, "command": "python benchmarks/visibility.py --scenes 8",
-            "facts": {"p1_side": {"accuracy": 0.97, "majority": 0.47},
-                      "p2_facing": {"accuracy": 0.899, "majority": 0.5}}}
+    return {"profile": profile, "probe": "CNN",
+            "facts": {"p1_side": {"accuracy": 0.97, "majority": 0.47, "beats_majority": True},
+                      "p2_facing": {"accuracy": 0.6, "majority": 0.5, "beats_majority": False}}}
 
 
-def _stated(profile="tiny"):
-    return {"profile": profile, "sizes": {"test": 500, "train": 265},
-            "rules_stated_only": {"test": {"exact": 0.962}, "train": {"exact": 0.981}},
-            "determinacy": {"ceiling": 0.968},
-            "classifier": {"train_265": {"facts_tree": {"exact": 0.89}, "bow_logreg": {"exact": 0.752}}}}
+def _stated(profile="tiny", determinacy=True):
+    doc = {"profile": profile, "sizes": {"test": 500, "train": 265},
+           "rules_stated_only": {"test": {"exact": 0.962}, "train": {"exact": 0.981}},
+           "classifier": {"train_265": {"facts_tree": {"exact": 0.89}, "bow_logreg": {"exact": 0.752},
+                                        "majority": {"exact": 0.3}}}}
+    if determinacy:
+        doc["determinacy"] = {"ceiling": 0.968}
+    return doc
 
 
 def _write(tmp_path, name, doc):
@@ -26,26 +29,24 @@ def _write(tmp_path, name, doc):
     return p
 
 
-def test_visibility_target_is_per_fact(tmp_path):
+def test_visibility_rows_carry_the_checks_own_verdict(tmp_path):
     rows = DC.visibility_rows(_vis(), tmp_path / "visibility.json")
-    assert rows == [("p1_side", 0.97, 0.47, True), ("p2_facing", 0.899, 0.5, False)]
+    assert rows == [("p1_side", 0.97, 0.47, True), ("p2_facing", 0.6, 0.5, False)]
 
 
-def test_stated_target_only_on_the_test_rules(tmp_path):
+def test_stated_rows_name_the_sizes_and_leave_out_a_skipped_ceiling(tmp_path):
     rows = DC.stated_rows(_stated(), tmp_path / "stated_facts.json")
-    assert rows[0][1:] == (0.962, True) and "500 test scenes" in rows[0][0]
-    assert [r[2] for r in rows[1:]] == [None] * 4
-    low = _stated()
-    low["rules_stated_only"]["test"]["exact"] = 0.949
-    assert DC.stated_rows(low, tmp_path / "s.json")[0][2] is False
+    assert rows[0] == ("planner's rules on the stated facts, 500 test scenes", 0.962)
+    assert [a for _, a in rows] == [0.962, 0.981, 0.968, 0.89, 0.752, 0.3]
+    assert all("265" in n for n, _ in rows[3:])
+    assert len(DC.stated_rows(_stated(determinacy=False), tmp_path / "s.json")) == 5
 
 
 def test_section_shows_own_profile_and_names_the_other(tmp_path):
     vis = _write(tmp_path, "visibility.json", _vis())
     other = _write(tmp_path, "stated_facts.json", _stated(profile="smoke"))
-    lines = DC.section([vis, other], "tiny")
-    text = "\n".join(lines)
-    assert "| p1_side | 0.970 | 0.470 | yes |" in text and "| p2_facing | 0.899 | 0.500 | **no** |" in text
+    text = "\n".join(DC.section([vis, other], "tiny"))
+    assert "| p1_side | 0.970 | 0.470 | yes |" in text and "| p2_facing | 0.600 | 0.500 | **no** |" in text
     assert "written for profile 'smoke', not 'tiny'" in text and "0.962" not in text
 
 

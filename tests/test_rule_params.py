@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 from conftest import run_snakemake
-from workflow_copy import SMOKE_TARGETS
+
+from socialnav_moe.checkout import SMOKE_TARGETS
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = SMOKE_TARGETS

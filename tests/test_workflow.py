@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 from conftest import run_snakemake
 from snei_files import paper_tree, write_image
-from workflow_copy import SMOKE_TARGETS
+
+from socialnav_moe.checkout import SMOKE_TARGETS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,6 +60,11 @@ def test_tiny_runs_the_ablation_tables_with_seed_0_and_the_final_recipe_with_eve
     assert counts["evaluate_blank"] == len(tiny["seeds"]) and counts["pretrain_lm"] == 3
     rfts = {(r.backbone, r.sft_setting, r.rft) for r in config.all_recipes(cfg) if r.rft != "none"}
     assert counts["rft"] == len(tiny["seeds"]) + len(rfts) - (final.rft != "none")
+    # the data checks run once for the profile (it has a `checks` block); smoke has none
+    assert counts["check_visibility"] == counts["check_stated_facts"] == 1 and "checks" not in cfg["profiles"]["smoke"]
+    assert "--checks results/tiny/checks/visibility.json results/tiny/checks/stated_facts.json" in \
+        snakemake("-n", "-p", "--forceall", "--config", "profile=tiny", "--",
+                  "reports/tiny/tables/dataset_stats.md").stdout
 
 
 def job_counts(stdout: str) -> dict[str, int]:

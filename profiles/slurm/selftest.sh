@@ -2,7 +2,7 @@
 # Self-test of the SLURM profile (profiles/slurm) on one Debian machine, as root:
 #   bash profiles/slurm/selftest.sh
 # 1. stands up a one-node Slurm (munged, slurmctld, slurmd; no accounting), all of its state
-#    under $WORK; 2. runs the smoke profile's Table I chain (benchmarks/workflow_copy.py's
+#    under $WORK; 2. runs the smoke profile's Table I chain (socialnav_moe.checkout's
 #    SMOKE_TARGETS) through the SLURM executor in a fresh copy of the workflow, the profile's
 #    placeholders filled there (cpu / gpu partitions, no account); 3. checks that Snakemake
 #    exits 0, that every Slurm job it submitted ended COMPLETED with exit code 0 and that the
@@ -184,8 +184,8 @@ log "$SLURM_VERSION up: $(sinfo -h -o '%P %a %D %T' | tr '\n' ';')"
 export PATH=$VENV/bin:$PATH           # the sbatch'ed jobs (same host) find the same python
 unset MLFLOW_TRACKING_URI             # the jobs log to the copy's own results/mlflow.db
 PLUGIN_VERSION=$("$PY" -c 'import importlib.metadata as m; print(m.version("snakemake-executor-plugin-slurm"))')
-mapfile -t TARGETS < <(cd "$REPO/benchmarks" && "$PY" -c 'from workflow_copy import SMOKE_TARGETS; print("\n".join(SMOKE_TARGETS))')
-[[ ${#TARGETS[@]} -gt 0 ]] || die "no SMOKE_TARGETS read from benchmarks/workflow_copy.py"
+mapfile -t TARGETS < <("$PY" -c 'from socialnav_moe.checkout import SMOKE_TARGETS; print("\n".join(SMOKE_TARGETS))')
+[[ ${#TARGETS[@]} -gt 0 ]] || die "no SMOKE_TARGETS read from socialnav_moe.checkout"
 log "targets: ${TARGETS[*]}"
 
 # Each copy runs its own src/ (PYTHONPATH before the editable install's $REPO/src), so that

@@ -211,6 +211,54 @@ def _sizes(p):
     p.add_argument("--out", default=None, help="also write the figures as JSON")
 
 
+@command("check-visibility", "socialnav_moe.checks.visibility:main",
+         "data check: a small probe reads each fact the planner reads from the pixels (or from a "
+         "trained tower's features) of held-out scenes", track=True)
+def _check_visibility(p):
+    _out(p, "JSON file to write")
+    p.add_argument("--scenes", type=int, default=None, help="probe training scenes (default: the profile's checks)")
+    p.add_argument("--heldout", type=int, default=None, help="held-out scenes (default: the profile's checks)")
+    p.add_argument("--epochs", type=int, default=None, help="probe epochs (default: the profile's checks)")
+    p.add_argument("--size", type=int, default=None, help="image size (default: the profile's)")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3e-3)
+    _seed_arg(p, 0)
+    p.add_argument("--tower", default=None, metavar="DIR",
+                   help="probe the token features a VLM's projector reads from this tower (a "
+                        "pretrain-vision tower folder or a VLM model folder), not the pixels")
+
+
+@command("check-stated-facts", "socialnav_moe.checks.stated_facts:main",
+         "data check: does the annotated action follow from the facts the earlier answers state?",
+         track=True)
+def _check_stated(p):
+    _out(p, "JSON file to write")
+    p.add_argument("--n-train", type=int, default=None, help="training scenes (default: the profile's)")
+    p.add_argument("--n-test", type=int, default=None, help="test scenes (default: the profile's)")
+    p.add_argument("--big", type=int, nargs="?", const=4000, default=None,
+                   help="also fit the classifiers on this many training scenes (default 4000)")
+    p.add_argument("--samples", type=int, default=None,
+                   help="twins per test scene of the determinacy check (0: skip; default: the profile's)")
+
+
+def _predictions_arg(p):
+    p.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
+    _out(p, "JSON file to write")
+
+
+@command("check-description", "socialnav_moe.checks.description:main",
+         "diagnosis: which facts a model's own description states as the annotation does", config=None)
+def _check_description(p):
+    _predictions_arg(p)
+
+
+@command("check-own-decision", "socialnav_moe.checks.own_decision:main",
+         "diagnosis: is a wrong action the one the model's own description implies, or a decision "
+         "error?", config=None)
+def _check_own_decision(p):
+    _predictions_arg(p)
+
+
 @command("act", "socialnav_moe.evaluate.navigator:main",
          "one frame -> one action: the answer, its direction and speed, and the latency", config=None)
 def _act(p):
@@ -296,7 +344,7 @@ def _report_data(p):
     p.add_argument("--original", required=True, help="original dataset folder")
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
     p.add_argument("--checks", nargs="*", default=None, metavar="JSON",
-                   help="benchmarks/results/visibility.json, stated_facts.json: the data checks to show")
+                   help="the JSON files of check-visibility and check-stated-facts: the data checks to show")
     _out(p, "report folder to write")
 
 

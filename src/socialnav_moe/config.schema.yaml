@@ -107,7 +107,7 @@ $defs:
       resources:               # per rule group: what one job asks the scheduler for
         type: object
         propertyNames: {enum: [synth, import_snei, augment, tokenizer, pretrain_vision, pretrain_lm,
-                               align, sft, rft, moeft, evaluate, report]}
+                               align, sft, rft, moeft, evaluate, checks, report]}
         additionalProperties:
           type: object
           additionalProperties: false
@@ -126,6 +126,14 @@ $defs:
       train: {$ref: "#/$defs/train"}
       metrics: {$ref: "#/$defs/metrics"}
       eval: {$ref: "#/$defs/eval"}
+      checks:                  # the data checks of a synthetic set, shown in the dataset report
+        type: object
+        additionalProperties: false
+        properties:
+          visibility_scenes: {type: integer, minimum: 2}   # probe training scenes (corpus)
+          visibility_heldout: {type: integer, minimum: 1}  # held-out scenes (fine-tuning stream)
+          visibility_epochs: {type: integer, minimum: 1}
+          twin_samples: {type: integer, minimum: 0}        # twins per test scene (0: no determinacy check)
       augment:
         type: object
         additionalProperties: false

@@ -255,7 +255,7 @@ class BaselineSettings:
 
 
 JOB_GROUPS = ("synth", "import_snei", "augment", "tokenizer", "pretrain_vision", "pretrain_lm",
-              "align", "sft", "rft", "moeft", "evaluate", "report")
+              "align", "sft", "rft", "moeft", "evaluate", "checks", "report")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,6 +282,16 @@ class JobResources:
 
 
 @dataclasses.dataclass(frozen=True)
+class CheckSettings:
+    """The data checks of a synthetic set (``check-visibility``, ``check-stated-facts``)."""
+
+    visibility_scenes: int = 4000      # probe training scenes, from the pretraining corpus
+    visibility_heldout: int = 1000     # held-out scenes, from the fine-tuning stream
+    visibility_epochs: int = 15
+    twin_samples: int = 40             # twins per test scene of the determinacy check (0: none)
+
+
+@dataclasses.dataclass(frozen=True)
 class ProfileSettings:
     """Every settings block of one profile, typed."""
 
@@ -300,6 +310,7 @@ class ProfileSettings:
     eval: EvalSettings
     table_seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
     resources: Mapping[str, JobResources] = dataclasses.field(default_factory=dict)
+    checks: CheckSettings | None = None  # the dataset report's data checks (synthetic sets only)
 
     def job(self, group: str) -> JobResources:
         """The resources of one job of ``group`` (:data:`JOB_GROUPS`; unlisted: one thread)."""
@@ -338,7 +349,8 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
         metrics=metrics, eval=eval_settings(p.get("eval"), metrics),
         table_seeds=dict(p.get("table_seeds") or {}),
-        resources={k: _build(JobResources, v) for k, v in (p.get("resources") or {}).items()})
+        resources={k: _build(JobResources, v) for k, v in (p.get("resources") or {}).items()},
+        checks=_build(CheckSettings, p["checks"]) if "checks" in p else None)
 
 
 def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:

@@ -104,6 +104,8 @@ STAGE_SETTINGS = {
     "moeft": [f"{_P}.train.moeft", _AQ],
     "evaluate": [f"{_P}.eval", f"{_P}.metrics", _AQ],  # BERTScore falls back to the SSR scorer
     "probe-lm": [_AQ],  # the action turn of records without turn kinds
+    "check-visibility": [f"{_P}.checks", f"{_P}.data"],
+    "check-stated-facts": [f"{_P}.checks", f"{_P}.data"],
     "report-data": [f"{_P}.augment.seed"],  # the augmentation figure
     "report-table": [f"{_P}.seeds", f"{_P}.table_seeds", "final", _table_rows],  # `report --tables T`
     "report": [f"{_P}.seeds", f"{_P}.table_seeds", "final", "ablations"],

@@ -8,10 +8,9 @@ DATASET_REPORT = [
     f"{REPORT}/tables/dataset_stats.md",
     f"{REPORT}/tables/dataset_stats.csv",
 ]
-# The data checks of the synthetic set (benchmarks/visibility.py, stated_facts.py; committed
-# results, shown in the dataset statistics where present and written for the profile).
-DATA_CHECKS = [f for f in ("benchmarks/results/visibility.json", "benchmarks/results/stated_facts.json")
-               if Path(f).is_file()]
+# The data checks of a synthetic set (checks.smk), shown in the dataset statistics where the
+# profile has a `checks` block.
+DATA_CHECKS = [f"{CHECKS}/{name}.json" for name in CHECK_NAMES] if settings(PROFILE).checks else []
 TABLES = list(C.table_recipes(config)) + ["claims"]
 # The tables that list the final recipe's earlier stages and its blank-image models beside their
 # recipes, and the claims, which read every table.

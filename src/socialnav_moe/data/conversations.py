@@ -156,7 +156,7 @@ def _group_phrase(members: list[Pedestrian], rng: np.random.Generator) -> str:
                        f"a conversational group of {n}"])
 
 
-def _entities(scene: Scene) -> list[tuple[float, str, object]]:
+def entities(scene: Scene) -> list[tuple[float, str, object]]:
     """(distance, kind, thing) for every single person, group and obstacle, nearest first."""
     singles = [(p.distance, "person", p) for p in scene.pedestrians if p.group < 0
                or p.group not in scene.groups()]
@@ -227,11 +227,11 @@ def stated_open_moves(text: str) -> tuple[str, ...] | None:
 def perception(scene: Scene, rng: np.random.Generator) -> str:
     """What the robot sees: the place, every person, group and obstacle, and the free space."""
     parts = ["The robot is {} {}.".format(*_place(scene, rng))]
-    entities = _entities(scene)
-    if not entities:
+    things = entities(scene)
+    if not things:
         parts.append(_pick(rng, ["There are no people or obstacles nearby.",
                                  "Nobody is around and nothing is in the way."]))
-    for i, (d, kind, thing) in enumerate(entities):
+    for i, (d, kind, thing) in enumerate(things):
         lead = _pick(rng, ["I can see", "I see"] if i == 0 else ["I also see", "I can also see"])
         parts.append(f"{lead} {describe(d, kind, thing, rng)}.")
     parts.append(_free_space_sentence(scene, rng))
@@ -258,7 +258,7 @@ def _forecast(p: Pedestrian, rng: np.random.Generator) -> str:
 def prediction(scene: Scene, rng: np.random.Generator) -> str:
     """How each person and group will move in the next seconds."""
     parts = []
-    for d, kind, thing in _entities(scene):
+    for d, kind, thing in entities(scene):
         x, y = _where(thing, kind)
         where = f"{bearing(x, y)}, about {max(1, round(d))} m away,"
         if kind == "person":
@@ -317,7 +317,7 @@ def caption(scene: Scene, rng: np.random.Generator) -> str:
     """A perception caption (pretraining corpus): the place, every person, group and obstacle,
     and the free space, as a description would state them (never the action). The free space
     is what the action turns build on; 265 fine-tuning scenes alone do not teach it (issue 14)."""
-    things = [_cap(describe(d, kind, thing, rng)) + "." for d, kind, thing in _entities(scene)]
+    things = [_cap(describe(d, kind, thing, rng)) + "." for d, kind, thing in entities(scene)]
     # the free space second, so that a caption cut to a token budget keeps it
     parts = [_cap(_place(scene, rng)[1]) + ".", _free_space_sentence(scene, rng)]
     return " ".join(parts + (things or ["Nobody is around."]))

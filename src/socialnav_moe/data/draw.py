@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw
 from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
 
 # A camera at 1.6 m with the horizon a quarter down the image: a metre of depth spans 1.6 times
-# the rows a 1.0 m camera gives (benchmarks/visibility.py: the stated distance of far people).
+# the rows a 1.0 m camera gives (check-visibility: the stated distance of far people).
 CAM_HEIGHT, HORIZON, CEILING, FAR = 1.6, 0.25, 2.6, 16.0
 # brightness, (r, g, b) tint
 LIGHT = {"day": (1.0, (1.0, 1.0, 1.0)), "overcast": (0.85, (0.93, 0.96, 1.02)),
@@ -34,7 +34,7 @@ SKIN, HAIR, PANTS, SHADOW = (240, 190, 150), (45, 30, 20), (35, 35, 60), (60, 60
 FRONT, PACK = (255, 255, 255), (20, 20, 20)            # front-of-torso stripe, backpack
 # A person, in metres (stylised: wider than life so that it stays legible at 32-64 px).
 # The front stripe is half the torso's width and a walker's feet are far apart, so that facing and
-# walking stay visible at 5-7 m (benchmarks/visibility.py).
+# walking stay visible at 5-7 m (check-visibility).
 HIP, SHOULDER, TORSO, LEG, STRIPE, HEAD = 0.82, 1.38, 0.3, 0.16, 0.3, 0.17
 STAND_SPREAD, WALK_SPREAD = 0.06, (0.2, 0.25)   # half the feet gap, m: standing; walking a + b * speed
 OBSTACLE_COLOURS = {"bench": (140, 85, 35), "trash bin": (30, 90, 50), "planter": (190, 90, 50),

@@ -1,15 +1,15 @@
-"""Where is the own-history action lost: in what the model says it sees, or in what it decides
-from that? (issue 14, item 2)
+"""``check-own-decision``: is the own-history action lost in what the model says it sees, or
+in what it decides from that?
 
-    python benchmarks/own_decision.py PREDICTIONS.jsonl [...] [--split 200] [--out FILE]
+    python -m socialnav_moe check-own-decision PREDICTIONS.jsonl [...] --out FILE
 
 Reads the ``predictions.jsonl`` of multi-turn evaluations. For every test scene it parses the
-model's *own* perception, prediction and reasoning answers (``stated_parse.parse``) and runs the
-planner's decision steps on them exactly as ``stated_facts.py``'s ``rules_stated_only`` does on
-the annotated answers (``stated_decide.decide(..., geometry=False)``): the action the model's
-own description implies. On the annotated answers that rule gives the label for 0.962 of the
-500 tiny test scenes (``benchmarks/results/stated_facts.json``), so it stands for a decider
-that reads the description well. Each scene then falls in one of five kinds:
+model's *own* perception, prediction and reasoning answers (:func:`.parse.parse`) and runs the
+planner's decision on them exactly as ``check-stated-facts``'s ``rules_stated_only`` does on
+the annotated answers (``decide.decide(..., geometry=False)``): the action the model's own
+description implies. On the annotated answers that rule recovers the label for most scenes
+(``check-stated-facts`` measures how many), so it stands for a decider that reads the
+description well. Each scene then falls in one of five kinds:
 
 * ``correct``: the model's action (``prediction``, parsed as the evaluation parses it) is the
   reference action;
@@ -23,52 +23,33 @@ that reads the description well. Each scene then falls in one of five kinds:
 ``described_accuracy`` is the share of scored scenes whose own description implies the
 reference action: what the model would get with a perfect decider on its own words. Set beside
 the action accuracy, it says which half of the chain to work on. Each file is reported on all
-its scenes, per reference action, and with ``--split`` on scenes below and from that index
-(test scenes below and from ``--split``). ``described_if`` is the described accuracy with one part of
-the parsed description taken from the annotation (:data:`ANNOTATED_PARTS`: the free space, the
-norms, both, the people and obstacles): what stating that part right would be worth.
-``misdescribed`` names the facts behind the wrong
-implied actions: over the scenes whose own description implies a wrong action, the share whose
-description states each fact otherwise than the annotation (``description_facts.compare``).
-Writes ``benchmarks/results/own_decision.json``.
+its scenes and per reference action. ``described_if`` is the described accuracy with one part
+of the parsed description taken from the annotation (:data:`ANNOTATED_PARTS`: the free space,
+the norms, both, the people and obstacles): what stating that part right would be worth.
+``misdescribed`` names the facts behind the wrong implied actions: over the scenes whose own
+description implies a wrong action, the share whose description states each fact otherwise
+than the annotation (``description.compare``). Writes ``--out``.
 """
 
 from __future__ import annotations
 
-import argparse
 import statistics
-import sys
 from collections import Counter
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-HERE = Path(__file__).resolve().parent
-for p in (ROOT / "src", HERE):
-    if str(p) not in sys.path:
-        sys.path.insert(0, str(p))
+from socialnav_moe.checks.decide import decide
+from socialnav_moe.checks.description import compare, read_predictions, turn_answers
+from socialnav_moe.checks.parse import parse
+from socialnav_moe.evaluate.actions import complete, parse_action
+from socialnav_moe.io import write_json
 
-from description_facts import compare, read_predictions, turn_answers  # noqa: E402
-from stated_decide import decide  # noqa: E402
-from stated_parse import parse  # noqa: E402
-
-from socialnav_moe.evaluate.actions import complete, parse_action  # noqa: E402
-from socialnav_moe.io import write_json  # noqa: E402
-
-OUT = ROOT / "benchmarks" / "results" / "own_decision.json"
 KINDS = ("correct", "follows_wrong_description", "ignores_right_description", "neither")
-# Parts of the parsed description (``stated_parse.parse``'s keys) that ``described_if`` takes from
+# Parts of the parsed description (:func:`.parse.parse`'s keys) that ``described_if`` takes from
 # the annotation instead, one set at a time
 ANNOTATED_PARTS = {"free_space": ("free",), "norms": ("norms",), "free_space+norms": ("free", "norms"),
                    "people_and_obstacles": ("entities",)}
 
 
-
-def scene_index(rid: str) -> int:
-    """``test-0042`` -> 42."""
-    split, _, num = rid.partition("-")
-    if split != "test" or not num.isdigit():
-        raise ValueError(f"not a test-scene id: {rid!r}")
-    return int(num)
 
 def kind(own: tuple, implied: tuple, truth: tuple) -> str:
     """Which of :data:`KINDS` a scene is (``unscored`` when ``truth`` is not a full action)."""
@@ -85,7 +66,7 @@ def kind(own: tuple, implied: tuple, truth: tuple) -> str:
 
 def classify(record: dict) -> dict:
     """The model's action, the action its own description implies, the reference, the kind, and
-    the facts its description states otherwise than the annotation (``description_facts.compare``)."""
+    the facts its description states otherwise than the annotation (``description.compare``)."""
     own = parse_action(record["prediction"])
     truth = parse_action(record["reference"])
     said, annotated = parse(turn_answers(record, "answer")), parse(turn_answers(record, "reference"))
@@ -121,19 +102,15 @@ def summarise(rows: list[dict]) -> dict:
                              for name in ANNOTATED_PARTS}}
 
 
-def report(rows: list[dict], split: int | None) -> dict:
-    """:func:`summarise` on every scene, on the two slices (with ``split``) and per reference
-    action (``per_action``, the most frequent first)."""
-    out = {"all": summarise(rows)}
-    if split is not None:
-        out["chosen_on"] = summarise([r for r in rows if scene_index(r["id"]) < split])
-        out["unseen"] = summarise([r for r in rows if scene_index(r["id"]) >= split])
+def report(rows: list[dict]) -> dict:
+    """:func:`summarise` on every scene and per reference action (``per_action``, the most
+    frequent first)."""
     by_action: dict[str, list[dict]] = {}
     for r in rows:
         if r["kind"] != "unscored":
             by_action.setdefault(", ".join(r["truth"]), []).append(r)
     ranked = sorted(by_action.items(), key=lambda kv: -len(kv[1]))    # stable: ties keep order
-    return {"slices": out, "per_action": {a: summarise(rs) for a, rs in ranked},
+    return {"slices": {"all": summarise(rows)}, "per_action": {a: summarise(rs) for a, rs in ranked},
             "misdescribed": misdescribed(rows)}
 
 
@@ -141,17 +118,9 @@ def _f(v: float | None) -> str:
     return "  n/a" if v is None else f"{v:5.3f}"
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
-    ap.add_argument("--split", type=int, default=None,
-                    help="also report scenes below and from this test index")
-    ap.add_argument("--out", type=Path, default=OUT)
-    args = ap.parse_args(argv)
+def main(args, ctx) -> int:
     files = {p: [classify(r) for r in read_predictions(Path(p))] for p in args.predictions}
-    result = {"files": {p: report(rows, args.split) for p, rows in files.items()},
-              "command": "python benchmarks/own_decision.py " + " ".join(
-                  argv if argv is not None else sys.argv[1:])}
+    result = {"files": {p: report(rows) for p, rows in files.items()}}
     if len(files) > 1:
         result["mean"] = {k: statistics.fmean(r["slices"]["all"][k] for r in result["files"].values())
                           for k in ("action_accuracy", "described_accuracy", *KINDS)}
@@ -172,8 +141,4 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"own description implies a wrong action in {mis['n']} scenes; stated wrong there: "
               + ", ".join(f"{f} {v:.2f}" for f, v in list(mis["facts"].items())[:5]))
     print(f"-> {args.out}")
-    return result
-
-
-if __name__ == "__main__":
-    main()
+    return 0

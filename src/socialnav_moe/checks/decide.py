@@ -1,83 +1,36 @@
-"""The planner mirror of ``stated_facts.py``: the planner's decision steps on a scene rebuilt
-from the stated facts.
+"""The planner's decision on a scene rebuilt from the stated facts (the stated-facts check).
 
-:func:`planner_steps` runs ``planner.analyse`` step by step (with stated norms and free space
-taking precedence), :func:`rebuild` places each stated thing at its stated bearing and distance,
-:func:`decide` combines the two, :func:`cause` names the first step where two runs part and
-:func:`explain` puts the stated text next to the quantity the planner used.
+:func:`planner_steps` runs the planner's own :func:`~socialnav_moe.data.planner.decide` with
+stated norms and free space taking precedence, :func:`rebuild` places each stated thing at its
+stated bearing and distance, :func:`decide` combines the two, :func:`cause` names the first
+step where two runs part and :func:`explain` puts the stated text next to the quantity the
+planner used.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT / "src") not in sys.path:
-    sys.path.insert(0, str(ROOT / "src"))
+from socialnav_moe.checks.parse import BEARING_DEG, OBSTACLE_SIZES, free_space, parse_entity, sentences
+from socialnav_moe.data import planner
+from socialnav_moe.data.planner import STOP, Trace
+from socialnav_moe.data.scene_model import GROUP_SHAPES, MOVES, Obstacle, Pedestrian, Scene
 
-from stated_parse import (  # noqa: E402
-    BEARING_DEG,
-    OBSTACLE_SIZES,
-    _free_space,
-    _sentences,
-    parse_entity,
-)
-
-from socialnav_moe.data import planner  # noqa: E402
-from socialnav_moe.data.scene_model import (  # noqa: E402
-    GROUP_SHAPES,
-    MOVES,
-    Obstacle,
-    Pedestrian,
-    Scene,
-)
-
-STOP = ("stop", "slow")
 HALF_WIDTH = {"walkway": (2.0, 3.2), "corridor": (1.8, 2.6)}   # scenes.sample_scene
 WALK_SPEED = (0.5, 1.4)                                       # every walker the sampler makes
 DEFAULT_SPEED = 1.0
-STATED_OPEN_ROOM = 0.45  # (LOOKAHEAD_GAP 0.3 + the room cap 0.6) / 2
+STATED_OPEN_ROOM = 0.45  # the middle of an open move's room: LOOKAHEAD_GAP (0.3) to the score's cap (0.6)
 
 
 # ============================================================================= the planner's steps
-@dataclasses.dataclass
-class Steps:
-    norms: list[str]
-    near: float
-    groups_near: bool
-    open_: list[bool]
-    speeds: list[str]
-    speed: str
-    directions: list[str]
-    safe: list[tuple[str, str]]
-    rooms: dict[str, float]
-    preferred: tuple[str, str]
-
-
 def _reconcile(open_: np.ndarray, look, free: dict):
-    """Make the rolled-out open moves agree with the stated free space (left / ahead / right,
-    or one flag per move). A move the statement opens but the rebuilt scene blocks gets the
-    middle of the room an open move has (LOOKAHEAD_GAP .. the score's 0.6 cap)."""
-    out = open_.copy()
-    if all(m in free for m in MOVES):
-        out = np.array([bool(free[m]) for m in MOVES])
-    else:
-        if free.get("ahead") is not None:
-            out[0] = free["ahead"]
-        for side in ("left", "right"):
-            idx = [MOVES.index(f"slight {side}"), MOVES.index(f"turn {side}")]
-            stated = free.get(side)
-            if stated is False:
-                out[idx] = False
-            elif stated is True and not out[idx].any():
-                gap = np.minimum(look.people, look.obstacles)
-                out[max(idx, key=lambda i: gap[i])] = True
+    """Make the rolled-out open moves agree with the stated free space (one flag per move; None:
+    not stated). A move the statement opens but the rebuilt scene blocks gets the middle of the
+    room an open move has (STATED_OPEN_ROOM)."""
+    out = np.array([bool(ok) if free.get(m) is None else bool(free[m]) for m, ok in zip(MOVES, open_)])
     opened = out & ~open_
     if opened.any():
         people, obstacles = look.people.copy(), look.obstacles.copy()
@@ -88,52 +41,34 @@ def _reconcile(open_: np.ndarray, look, free: dict):
 
 
 def planner_steps(scene: Scene, norms: list[str] | None = None, free: dict | None = None,
-                  geometry: bool = True) -> Steps:
-    """``planner.analyse``, step by step; ``norms`` / ``free`` replace what the scene gives.
+                  geometry: bool = True) -> Trace:
+    """``planner.trace``, with ``norms`` / ``free`` replacing what the scene gives.
 
     ``geometry=False`` (the stated-only decider) keeps of the scene's geometry only what the
-    statement leaves open (which move of a stated side is open, the nearest distance): every
-    open move gets the same room (STATED_OPEN_ROOM) in the planner's score, and the 2-s
-    safety check is skipped (the dialogue states no clearances).
+    statement leaves open (the nearest distance): every open move gets the same room
+    (STATED_OPEN_ROOM) in the planner's score, and the 2-s safety check is skipped (the
+    dialogue states no clearances).
     """
-    look, open_ = planner._lookahead(scene)
+    look, open_ = planner.lookahead(scene)
     if norms is None:
-        norms = planner._norms(scene, look, open_)
+        norms = planner.social_norms(scene, look, open_)
     if free is not None:
         open_, look = _reconcile(open_, look, free)
     if not geometry:
         same = np.full(len(MOVES), STATED_OPEN_ROOM)
         look = look._replace(people=same, obstacles=same)
-    crossing = "yield_crossing" in norms
-    speeds, speed = planner._speeds(scene, crossing, "slow_near_crowd" in norms,
-                                    norms != ["clear_path"])
-    directions = planner._directions(open_, norms)
-    candidates = [(d, s) for d in directions for s in speeds]
-    safe = planner._safe(scene, candidates) if geometry else candidates
-    moves = list(dict.fromkeys(d for d, _ in safe))
-    rooms = {d: round(float(planner._direction_score(d, look, MOVES.index(d))), 3)
-             for d in MOVES}
-    if crossing or not moves:
-        preferred = STOP
-    else:
-        best = max(moves, key=lambda d: planner._direction_score(d, look, MOVES.index(d)))
-        preferred = (best, speed) if (best, speed) in safe else next(a for a in safe
-                                                                     if a[0] == best)
-    near = min((p.distance for p in scene.pedestrians if p.y > 0), default=math.inf)
-    groups_near = any(m.distance < 2.5 for ms in scene.groups().values() for m in ms)
-    return Steps(list(norms), near, groups_near, [bool(v) for v in open_], speeds, speed,
-                 directions, safe, rooms, tuple(preferred))
+    return planner.decide(scene, look, open_, norms, check_safety=geometry)
 
 
 def speed_breakpoints(step: float = 0.01) -> dict[str, list[float]]:
-    """Distances where ``planner._speeds`` changes its answer (one standing person straight
+    """Distances where ``planner.speeds`` changes its answer (one standing person straight
     ahead), with and without caution: the thresholds as the planner has them now."""
     out = {}
     for caution in (False, True):
         last, points = None, []
         for d in np.arange(1.0, 8.0, step):
             s = Scene("walkway", 3.0, "day", pedestrians=(Pedestrian(0.0, float(d), "away"),))
-            got = planner._speeds(s, False, False, caution)
+            got = planner.speeds(s, False, False, caution)
             if last is not None and got != last:
                 points.append(round(float(d), 2))
             last = got
@@ -207,7 +142,7 @@ def rebuild(facts: dict) -> Scene:
                  tuple(obstacles))
 
 
-def decide(facts: dict, geometry: bool = True) -> tuple[tuple[str, str], Steps, Scene]:
+def decide(facts: dict, geometry: bool = True) -> tuple[tuple[str, str], Trace, Scene]:
     """The planner's decision on the scene rebuilt from the stated facts (``geometry=False``:
     with no clearance the statement does not give, :func:`planner_steps`)."""
     scene = rebuild(facts)
@@ -220,7 +155,7 @@ def _fmt_m(d: float) -> str:
     return "none" if not math.isfinite(d) else f"{d:.2f} m"
 
 
-def cause(true: Steps, guess: Steps) -> str:
+def cause(true: Trace, guess: Trace) -> str:
     """The first decision step where the guessed (rebuilt or twin) scene parts from the true one."""
     t, g = true.preferred, guess.preferred
     if true.norms != guess.norms:
@@ -247,7 +182,7 @@ def cause(true: Steps, guess: Steps) -> str:
 def _near_phrase(answers: dict, scene: Scene) -> str:
     """The perception phrase of the nearest person (or group member)."""
     text = answers.get("perception", "")
-    for sentence in _sentences(text):
+    for sentence in sentences(text):
         e = parse_entity(re.sub(r"^i (?:can )?(?:also )?see\s+", "", sentence.rstrip("."),
                                 flags=re.I))
         if e and e["kind"] in ("person", "group"):
@@ -255,12 +190,12 @@ def _near_phrase(answers: dict, scene: Scene) -> str:
     return "(no person stated)"
 
 
-def explain(rid: str, answers: dict, norms: list[str], label, got, why: str, true: Steps,
-            guess: Steps, scene: Scene, other: str = "the stated facts give") -> dict:
+def explain(rid: str, answers: dict, norms: list[str], label, got, why: str, true: Trace,
+            guess: Trace, scene: Scene, other: str = "the stated facts give") -> dict:
     """One failure: the stated text next to the scene quantity the planner used (``other``:
     what the guessed steps are, in the text)."""
-    free_sentence = next((s for s in _sentences(answers.get("perception", ""))
-                          if _free_space(s) is not None), "")
+    free_sentence = next((s for s in sentences(answers.get("perception", ""))
+                          if free_space(s) is not None), "")
     if why.startswith("speed"):
         stated = _near_phrase(answers, scene)
         used = (f"nearest person {_fmt_m(true.near)} (group member within 2.5 m: "
@@ -274,7 +209,7 @@ def explain(rid: str, answers: dict, norms: list[str], label, got, why: str, tru
         opened = [d for d, ok in zip(MOVES, true.open_) if ok]
         g_opened = [d for d, ok in zip(MOVES, guess.open_) if ok]
         used = (f"open moves {opened} ({other} {g_opened}); safe {true.safe}; "
-                f"scores {{{', '.join(f'{d}: {true.rooms[d]}' for d in opened)}}}; "
+                f"scores {{{', '.join(f'{d}: {round(true.rooms[d], 3)}' for d in opened)}}}; "
                 f"half-width {scene.half_width} m")
     else:
         stated = answers.get("reasoning", "")

@@ -1,4 +1,4 @@
-"""The determinacy check of ``stated_facts.py``: do scenes that state the same facts get the
+"""The determinacy check of the stated-facts check (:mod:`.stated_facts`): do scenes that state the same facts get the
 same label?
 
 :func:`twins` draws scenes whose parsed stated facts equal a scene's (each thing moved within
@@ -10,21 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from collections import Counter, defaultdict
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT / "src") not in sys.path:
-    sys.path.insert(0, str(ROOT / "src"))
-
-from stated_decide import HALF_WIDTH, WALK_SPEED, cause, explain, planner_steps  # noqa: E402
-from stated_parse import parse, signature, stated_answers  # noqa: E402
-
-from socialnav_moe.data import conversations, planner  # noqa: E402
-from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene  # noqa: E402
+from socialnav_moe.checks.decide import HALF_WIDTH, WALK_SPEED, cause, explain, planner_steps
+from socialnav_moe.checks.parse import parse, signature, stated_answers
+from socialnav_moe.data import conversations, planner
+from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
 
 
 def _entity_scene(setting: str, hw: float, kind: str, thing) -> Scene:
@@ -77,7 +70,7 @@ def twins(scene: Scene, rng: np.random.Generator, want: int, tries: int = 400,
     """Up to ``want`` other scenes whose parsed stated facts equal ``scene``'s, with labels."""
     target, _ = _facts_of(scene, rng)
     key = signature(target)
-    entities = conversations._entities(scene)
+    entities = conversations.entities(scene)
     found = []
     for _ in range(tries):
         lo, hi = HALF_WIDTH[scene.setting]

@@ -1,4 +1,4 @@
-"""The features ``visibility.py --tower`` probes: what a VLM's projector reads from its tower.
+"""The features ``check-visibility --tower`` probes: what a VLM's projector reads from its tower.
 
 :func:`load` takes a ``pretrain-vision`` tower folder (``.../pretrain_vision/tower``) or a saved
 VLM folder (``.../align/model``, ``.../sft/model``: its vision tower) and returns the tower with
@@ -13,13 +13,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from socialnav_moe.errors import InputError
+
 VISION_OF = {"siglip_vision_model": "siglip", "clip_vision_model": "clip"}
 
 
 def _vision(model_type: str, path: Path) -> str:
     if model_type not in VISION_OF:
-        raise SystemExit(f"{path}: config.json model_type {model_type!r} is not a SigLIP/CLIP "
-                         "tower (expected a pretrain-vision tower or a LLaVA model folder)")
+        raise InputError(path, f"config.json model_type {model_type!r} is not a SigLIP/CLIP tower "
+                         "(expected a pretrain-vision tower or a LLaVA model folder)")
     return VISION_OF[model_type]
 
 
@@ -28,7 +30,7 @@ def load(path: str | Path):
     path = Path(path)
     cfg_file = path / "config.json"
     if not cfg_file.is_file():
-        raise SystemExit(f"{path}: no config.json (not a saved tower or model folder)")
+        raise InputError(path, "no config.json (not a saved tower or model folder)")
     cfg = json.loads(cfg_file.read_text(encoding="utf-8"))
     if cfg.get("model_type") == "llava":
         from socialnav_moe.model.weights import load as load_model  # strict: MoE layers, Phi's bias

@@ -1,18 +1,19 @@
-"""benchmarks/own_decision.py: the own-history action split into perception and decision errors."""
+"""check-own-decision: the own-history action split into perception and decision errors."""
 
 import json
 
 import pytest
-from conftest import benchmark_module
 
-HELPERS = ("description_facts", "stated_parse", "stated_decide")
+from socialnav_moe import cli
+from socialnav_moe.checks import own_decision
+from socialnav_moe.errors import InputError
 
 CLEAR = ("The robot is on a paved footpath in daylight. There are no people or obstacles nearby. "
-         "There is free space straight ahead.",
+         "There is room to move straight ahead.",
          "Nothing in the scene is expected to move.",
          "The path ahead is clear, so the robot can keep up its speed.")
 CROSSING = ("The robot is on an outdoor walkway at dusk. I see someone crossing from left to right "
-            "slightly to the left, about 2 meters away. The path ahead is open.",
+            "slightly to the left, about 2 meters away. The robot has room to move straight ahead.",
             "The person slightly to the left, about 2 m away, will cross the robot's path in "
             "about 1 second.",
             "A person is about to cross in front, so the robot should yield and let them pass.")
@@ -22,8 +23,7 @@ STOP = "The robot should stop."
 
 @pytest.fixture(scope="module")
 def od():
-    with benchmark_module("own_decision", HELPERS) as mod:
-        yield mod
+    return own_decision
 
 
 def _record(i: int, own: tuple[str, str, str], prediction: str, reference: str = FAST) -> dict:
@@ -58,8 +58,8 @@ def test_each_scene_gets_its_kind_and_the_shares_add_up(od, tmp_path):
     path = tmp_path / "predictions.jsonl"
     path.write_text("".join(json.dumps(r) + "\n" for r in RECORDS))
     out = tmp_path / "own.json"
-    res = od.main([str(path), "--split", "3", "--out", str(out)])
-    assert json.loads(out.read_text()) == res
+    assert cli.main(["check-own-decision", str(path), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
     rep = res["files"][str(path)]
     every = rep["slices"]["all"]
     assert every["n"] == 5 and every["unscored"] == 1
@@ -68,8 +68,7 @@ def test_each_scene_gets_its_kind_and_the_shares_add_up(od, tmp_path):
     assert every["follows_wrong_description"] == every["ignores_right_description"] == \
         every["neither"] == pytest.approx(1 / 5)
     assert sum(every[k] for k in od.KINDS) == pytest.approx(1.0)
-    assert rep["slices"]["chosen_on"]["n"] == 3 and rep["slices"]["unseen"]["n"] == 2
-    assert rep["slices"]["unseen"]["action_accuracy"] == pytest.approx(1 / 2)
+    assert list(rep["slices"]) == ["all"]
     assert list(rep["per_action"]) == ["move forward, fast"]
 
 
@@ -78,8 +77,9 @@ def test_predictions_without_a_description_are_refused(od, tmp_path):
     rec = {"id": "test-0000", "prediction": FAST, "reference": FAST,
            "turns": [{"kind": "action", "answer": FAST, "reference": FAST}]}
     path.write_text(json.dumps(rec) + "\n")
-    with pytest.raises(SystemExit, match="line 1"):
-        od.main([str(path), "--out", str(tmp_path / "x.json")])
+    with pytest.raises(InputError, match="line 1"):
+        od.main(cli.build_parser().parse_args(["check-own-decision", str(path), "--out", str(tmp_path / "x.json")]),
+                None)
     assert not (tmp_path / "x.json").exists()
 
 

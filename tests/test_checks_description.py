@@ -1,15 +1,18 @@
-"""benchmarks/description_facts.py: a model's own description scored fact by fact."""
+"""check-description: a model's own description scored fact by fact."""
 
 import json
 
 import pytest
-from conftest import benchmark_module
+
+from socialnav_moe import cli
+from socialnav_moe.checks import description
+from socialnav_moe.checks.parse import parse
+from socialnav_moe.errors import InputError
 
 
 @pytest.fixture(scope="module")
 def df():
-    with benchmark_module("description_facts", ("stated_parse",)) as mod:
-        yield mod
+    return description
 
 
 REF = ("The robot is on an outdoor walkway on a cloudy day. I see a pedestrian standing still "
@@ -45,7 +48,6 @@ def test_a_person_on_the_wrong_side_costs_that_fact_only(df):
 def test_naming_the_farther_person_first_is_another_person(df):
     near = "I see a pedestrian standing still facing the robot slightly to the left, about 2 meters away."
     far = "I see a pedestrian walking away from the robot on the right, about 6 meters away."
-    parse = df.parse
     ref = parse({"perception": f"{near} {far.replace('I see', 'I also see')}"})
     own = parse({"perception": f"{far} {near.replace('I see', 'I also see')}"})
     assert df.side_error(own, ref) == "another_person"
@@ -66,13 +68,15 @@ def test_cli_writes_json_and_refuses_single_turn_predictions(df, tmp_path, capsy
     good, bad = tmp_path / "p.jsonl", tmp_path / "single.jsonl"
     good.write_text(json.dumps(_record(WRONG_SIDE)) + "\n")
     out = tmp_path / "out.json"
-    res = df.main([str(good), "--out", str(out)])
-    assert json.loads(out.read_text()) == res
+    assert cli.main(["check-description", str(good), "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
     assert res["pooled"]["facts"]["person_side"] == {"accuracy": 0.0, "n": 1}
     assert res["files"][str(good)]["person_place_errors"]["mirrored"] == 1.0
     bad.write_text(json.dumps({"turns": [{"kind": "action", "answer": "a", "reference": "b"}]}) + "\n")
-    with pytest.raises(SystemExit, match=r"single.jsonl: line 1: no perception"):
-        df.main([str(bad), "--out", str(tmp_path / "x.json")])
+    with pytest.raises(InputError, match=r"single.jsonl:line 1: no perception"):
+        df.main(cli.build_parser().parse_args(["check-description", str(bad), "--out", str(tmp_path / "x.json")]),
+                None)
+    assert not (tmp_path / "x.json").exists()
 
 
 def test_a_move_left_out_of_the_free_space_costs_that_move_only(df):
@@ -83,6 +87,6 @@ def test_a_move_left_out_of_the_free_space_costs_that_move_only(df):
     assert wrong == {"room_turn_left", "free_space", "all_stated"}
     assert {f"room_{m}" for m in ("move_forward", "slight_left", "slight_right", "turn_left",
                                   "turn_right")} <= set(scores)
-    open_ahead = REF.replace("The robot has room to move straight ahead, make a slight left, make a "
-                             "slight right or turn left.", "The path ahead is open.")
-    assert not any(f.startswith("room_") for f in df.score([_record(open_ahead, ref=open_ahead)]))
+    unstated = REF.replace(" The robot has room to move straight ahead, make a slight left, make a "
+                           "slight right or turn left.", "")
+    assert not any(f.startswith("room_") for f in df.score([_record(unstated, ref=unstated)]))

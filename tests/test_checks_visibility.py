@@ -1,32 +1,29 @@
-"""benchmarks/visibility.py: the fact labels on hand-built scenes, and a tiny end-to-end run."""
+"""check-visibility: the fact labels on hand-built scenes, and a tiny end-to-end run."""
 
 import json
 
 import pytest
-from conftest import benchmark_module
+from conftest import CONFIG
 
+from socialnav_moe import cli
+from socialnav_moe.checks import tower as vt
+from socialnav_moe.checks import visibility as vis
+from socialnav_moe.checks import visibility_facts
 from socialnav_moe.data.scene_model import Obstacle, Pedestrian, Scene
-
-
-@pytest.fixture(scope="module")
-def vis():
-    """The probe script (``main``, ``make_split``)."""
-    with benchmark_module("visibility", ("visibility_facts", "visibility_tower")) as mod:
-        yield mod
+from socialnav_moe.errors import InputError
 
 
 @pytest.fixture(scope="module")
 def facts():
     """The fact labels (``labels``, ``FACTS``, ``PERSON_FACTS``)."""
-    with benchmark_module("visibility_facts") as mod:
-        yield mod
+    return visibility_facts
 
 
-@pytest.fixture(scope="module")
-def vt():
-    """The tower loader (``load``)."""
-    with benchmark_module("visibility_tower") as mod:
-        yield mod
+def run_check(out, *args) -> dict:
+    """``check-visibility`` on the smoke profile, through the CLI: its JSON."""
+    assert cli.main(["check-visibility", "--config", CONFIG, "--profile", "smoke", "--out", str(out),
+                     *map(str, args)]) == 0
+    return json.loads(out.read_text())
 
 
 def _scene(people=(), obstacles=(), half_width=2.5):
@@ -85,13 +82,10 @@ def test_open_moves_are_the_planners(facts):
     assert opened(_scene([Pedestrian(-0.9, 1.6, "toward")])) == ["move_forward", "slight_right", "turn_right"]
 
 
-def test_main_writes_json(vis, facts, tmp_path):
+def test_main_writes_json(facts, tmp_path):
     out = tmp_path / "vis.json"
-    args = ["--profile", "smoke", "--scenes", "48", "--heldout", "24", "--size", "32",
-            "--epochs", "1", "--batch-size", "16", "--out", str(out)]
-    res = vis.main(args)
-    data = json.loads(out.read_text())
-    assert data == json.loads(json.dumps(res))
+    args = ["--scenes", "48", "--heldout", "24", "--size", "32", "--epochs", "1", "--batch-size", "16"]
+    data = run_check(out, *args)
     assert (data["profile"], data["image_size"]) == ("smoke", 32)
     assert data["scenes"]["train"] == 48 and data["scenes"]["heldout"] == 24
     assert set(data["facts"]) == set(facts.FACTS)
@@ -99,16 +93,15 @@ def test_main_writes_json(vis, facts, tmp_path):
         assert 0 <= f["accuracy"] <= 1 and 0 <= f["majority"] <= 1
         assert f["classes"] == list(facts.FACTS[name][0])
         assert sum(f["heldout_counts"].values()) == 24
-        assert f["target_met"] == (f["accuracy"] >= 0.9)
-        assert f["visible"] == (f["target_met"] and f["beats_majority"])
+        assert f["beats_majority"] == ((1 - f["accuracy"]) <= 0.5 * (1 - f["majority"]) and f["majority"] < 1)
     assert "accuracy_by_depth" in data["facts"]["p1_facing"]
     assert isinstance(data["probe"], str) and data["seconds"]["total"] > 0
-    again = vis.main(args)                                            # deterministic
+    again = run_check(tmp_path / "again.json", *args)                 # deterministic
     assert {k: f["accuracy"] for k, f in again["facts"].items()} == \
         {k: f["accuracy"] for k, f in data["facts"].items()}
 
 
-def test_tower_features_are_what_the_projector_reads(vis, vt, stage_env):
+def test_tower_features_are_what_the_projector_reads(stage_env):
     """``--tower`` on a VLM folder probes the tensor LLaVA's projector is fed: projecting the
     features gives the model's own image features."""
     import torch
@@ -128,20 +121,18 @@ def test_tower_features_are_what_the_projector_reads(vis, vt, stage_env):
     torch.testing.assert_close(projected, torch.stack(list(own)))
 
 
-def test_tower_probe_writes_json(vis, facts, stage_env, tmp_path):
-    out = tmp_path / "tower.json"
+def test_tower_probe_writes_json(facts, stage_env, tmp_path):
     tower_dir = stage_env["root"] / "pv" / "tower"
-    args = ["--profile", "smoke", "--scenes", "32", "--heldout", "16", "--epochs", "1",
-            "--batch-size", "16", "--tower", str(tower_dir), "--out", str(out)]
-    data = vis.main(args)
+    args = ["--scenes", "32", "--heldout", "16", "--epochs", "1", "--batch-size", "16", "--tower", tower_dir]
+    data = run_check(tmp_path / "tower.json", *args)
     assert data["tower"] == str(tower_dir) and "hidden_states[-1]" in data["probe"]
     assert "512 values" in data["probe"]                       # 16 tokens x hidden 32
     assert set(data["facts"]) == set(facts.FACTS)
-    assert {k: f["accuracy"] for k, f in vis.main(args)["facts"].items()} == \
+    assert {k: f["accuracy"] for k, f in run_check(tmp_path / "again.json", *args)["facts"].items()} == \
         {k: f["accuracy"] for k, f in data["facts"].items()}
 
 
-def test_tower_probe_refuses_a_folder_without_a_tower(vt, tmp_path):
+def test_tower_probe_refuses_a_folder_without_a_tower(tmp_path):
     (tmp_path / "config.json").write_text('{"model_type": "phi"}')
-    with pytest.raises(SystemExit, match="config.json model_type 'phi' is not a SigLIP/CLIP"):
+    with pytest.raises(InputError, match="config.json model_type 'phi' is not a SigLIP/CLIP"):
         vt.load(tmp_path)

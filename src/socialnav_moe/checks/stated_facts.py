@@ -1,7 +1,7 @@
-"""Do the stated facts decide the label? (issue 14, item 1)
+"""``check-stated-facts``: do the stated facts decide the label?
 
-    OMP_NUM_THREADS=1 python benchmarks/stated_facts.py [--profile tiny] [--n-train N] [--n-test N]
-        [--big 4000] [--samples 40] [--out benchmarks/results/stated_facts.json]
+    python -m socialnav_moe check-stated-facts --out results/tiny/checks/stated_facts.json
+        [--n-train N] [--n-test N] [--big 4000] [--samples 40]
 
 Generates the profile's synthetic set in a temporary folder (``synth.generate``, no pretraining
 corpus) and asks whether the annotated action (``meta.action``) follows from what the answers of
@@ -15,12 +15,12 @@ explanation answers are never read. Four measurements:
    majority-class baseline. With ``--big N`` the same classifiers are also fitted on N generated
    training scenes (the same test scenes), which separates "the facts are not stated" from
    "265 scenes are too few".
-2. ``rules``: ``stated_parse.parse`` reads the templated answers back into facts (every person's
+2. ``rules``: ``parse.parse`` reads the templated answers back into facts (every person's
    side, distance, facing and motion, groups, obstacles, the free-space sentence, the forecasts,
-   the norms of the reasoning turn); ``stated_decide.decide`` rebuilds a scene from them (each
+   the norms of the reasoning turn); ``decide.decide`` rebuilds a scene from them (each
    entity at its stated bearing and distance, walking speeds from the forecast times, a typical
-   half-width) and runs the planner's own decision steps (``planner._lookahead``, ``_speeds``,
-   ``_directions``, ``_safe``, ``_direction_score``) on it, with the stated norms and the
+   half-width) and runs the planner's own decision (``planner.lookahead`` and ``planner.decide``)
+   on it, with the stated norms and the
    stated free space taking precedence. Because it calls the planner, a change of the planner's
    thresholds reaches it on rerun. Scored on the test scenes and on every generated scene, with
    failures per norm, the cause of each failure (the first decision step where the rebuilt scene
@@ -36,42 +36,31 @@ explanation answers are never read. Four measurements:
    most 0.9 m in x and y) and labelled by the planner. A scene is *decided* when all its twins
    get its label; ``ceiling`` is the mean share of the most common
    label (the best accuracy of a function of the stated facts under this local prior).
-4. ``mirror_matches_planner``: ``stated_decide.planner_steps`` (the decision steps as ``decide``
-   runs them) on the true scene equals ``planner.analyse``, so the mirror is not stale.
+4. ``mirror_matches_planner``: ``decide.planner_steps`` (the decision as ``decide`` runs it)
+   on the true scene equals ``planner.analyse``.
 
-Prints a summary, writes JSON. Deterministic (fixed seeds; OMP_NUM_THREADS=1 advised).
-
-This file holds the classifier and rules checks and the driver; three helper modules next to it
-hold the rest: ``stated_parse.py`` (reading the answers back into facts), ``stated_decide.py``
-(the scene rebuilt from the facts and the planner's decision steps on it, failure causes) and
-``stated_twins.py`` (the determinacy check).
+Prints a summary, writes JSON. Deterministic (fixed seeds). This module holds the classifier
+and rules checks and the driver; :mod:`.parse` reads the answers back into facts,
+:mod:`.decide` rebuilds the scene and runs the planner on it, :mod:`.twins` is the
+determinacy check.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
-import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT / "src") not in sys.path:
-    sys.path.insert(0, str(ROOT / "src"))
-if str(Path(__file__).resolve().parent) not in sys.path:   # the helper modules beside this file
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from stated_decide import cause, decide, explain, planner_steps, speed_breakpoints  # noqa: E402
-from stated_parse import OBSTACLE_SIZES, STATED_KINDS, parse, stated_answers  # noqa: E402
-from stated_twins import determinacy_check  # noqa: E402
-
-from socialnav_moe import config  # noqa: E402
-from socialnav_moe.data import planner, snei, synth  # noqa: E402
-from socialnav_moe.data.scene_model import Scene  # noqa: E402
-from socialnav_moe.settings import profile_settings  # noqa: E402
+from socialnav_moe.checks.decide import cause, decide, explain, planner_steps, speed_breakpoints
+from socialnav_moe.checks.parse import OBSTACLE_SIZES, STATED_KINDS, parse, stated_answers
+from socialnav_moe.checks.twins import determinacy_check
+from socialnav_moe.data import planner, snei, synth
+from socialnav_moe.data.scene_model import Scene
+from socialnav_moe.errors import InputError
+from socialnav_moe.io import write_json
+from socialnav_moe.settings import CheckSettings
 
 
 # ============================================================================= checks
@@ -196,21 +185,17 @@ def rules_check(records: list[dict], n_examples: int = 5, geometry: bool = True)
 
 # ============================================================================= driver
 def generate_records(data, n_train: int, n_test: int) -> tuple[list[dict], list[dict]]:
-    data = dataclasses.replace(data, n_train=n_train, n_test=n_test)
+    data = dataclasses.replace(data, n_train=n_train, n_test=n_test, n_val=0)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "data"
         synth.generate(data, out, None, workers=1)
         return (snei.read_records(out / "train.jsonl"), snei.read_records(out / "test.jsonl"))
 
 
-def run(profile: str = "tiny", n_train: int | None = None, n_test: int | None = None,
-        big: int | None = None, samples: int = 40, config_file: str | Path = ROOT / "config.yaml",
-        ) -> dict:
+def run(data, profile: str, n_train: int | None = None, n_test: int | None = None,
+        big: int | None = None, samples: int = 40) -> dict:
+    """Every check on the synthetic set of ``data`` (a profile's ``SyntheticData``)."""
     t0 = time.perf_counter()
-    cfg = config.load(config_file)
-    data = profile_settings(cfg, profile).data
-    if not hasattr(data, "n_train"):
-        raise SystemExit(f"profile {profile!r} has no synthetic data set")
     n_train = data.n_train if n_train is None else n_train
     n_test = data.n_test if n_test is None else n_test
     train, test = generate_records(data, n_train, n_test)
@@ -278,25 +263,15 @@ def summary(res: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="tiny")
-    ap.add_argument("--config", default=str(ROOT / "config.yaml"))
-    ap.add_argument("--n-train", type=int, default=None)
-    ap.add_argument("--n-test", type=int, default=None)
-    ap.add_argument("--big", type=int, nargs="?", const=4000, default=None,
-                    help="also fit the classifiers on this many training scenes (default 4000)")
-    ap.add_argument("--samples", type=int, default=40,
-                    help="twins per test scene in the determinacy check (0: skip)")
-    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/stated_facts.json"))
-    args = ap.parse_args(argv)
-    res = run(args.profile, args.n_train, args.n_test, args.big, args.samples, args.config)
+def main(args, ctx) -> int:
+    settings = ctx.settings
+    if not settings.synthetic:
+        raise InputError(ctx.config_file, f"profile {ctx.profile!r} has no synthetic data set "
+                         "(the check needs the scene state behind each record)",
+                         record=f"profiles.{ctx.profile}.data")
+    samples = (settings.checks or CheckSettings()).twin_samples if args.samples is None else args.samples
+    res = run(settings.data, ctx.profile, args.n_train, args.n_test, args.big, samples)
     print(summary(res))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    write_json(args.out, res)
     print(f"wrote {args.out}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

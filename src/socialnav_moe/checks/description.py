@@ -1,11 +1,10 @@
-"""Which facts a model's own description gets right (issue 14, item 2: where own-history
-accuracy is lost).
+"""``check-description``: which facts a model's own description gets right.
 
-    python benchmarks/description_facts.py PREDICTIONS.jsonl [...] [--out FILE]
+    python -m socialnav_moe check-description PREDICTIONS.jsonl [...] --out FILE
 
 Reads the ``predictions.jsonl`` of an evaluation (each record's ``turns``: the model's own
 ``answer`` and the annotated ``reference`` of every turn), parses the perception and prediction
-answers of both with ``stated_parse.parse`` and scores, per fact, the share of test scenes
+answers of both with :func:`.parse.parse` and scores, per fact, the share of test scenes
 where the model states what the annotation states:
 
 * scene: ``setting``, ``people`` and ``obstacles`` (how many are named), ``free_space`` (the
@@ -22,25 +21,21 @@ Where the nearest person's place is wrong, ``side_errors`` says how: ``mirrored`
 right or right for left), ``another_person`` (the place of a person the annotation names later:
 the wrong person named first), ``bearing`` (the band is off: ahead / slight / to the side).
 
-Set beside ``visibility.py --tower`` (what the tower's features carry), it tells whether a fact
-is lost in the tower or between the projector and the words. Writes
-``benchmarks/results/description_facts.json``: ``facts`` and ``person_place_errors`` per file
-and pooled over the files.
+Set beside ``check-visibility --tower`` (what the tower's features carry), it tells whether a fact
+is lost in the tower or between the projector and the words. Writes ``--out``: ``facts`` and
+``person_place_errors`` per file and pooled over the files.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections import Counter
 from pathlib import Path
 
-if str(Path(__file__).resolve().parent) not in sys.path:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-from stated_parse import MOVE_WORDS, STATED_KINDS, parse, signature  # noqa: E402
+from socialnav_moe.checks.parse import STATED_KINDS, parse, signature
+from socialnav_moe.data.scene_model import MOVES
+from socialnav_moe.errors import InputError
+from socialnav_moe.io import read_jsonl_lines, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "benchmarks" / "results" / "description_facts.json"
 PERSON_KEYS = ("bearing", "side", "distance", "walking", "facing", "crossing", "forecast")
 OBSTACLE_KEYS = ("bearing", "side", "distance", "what")
 
@@ -52,7 +47,7 @@ def turn_answers(record: dict, key: str) -> dict[str, str]:
 
 
 def compare(own: dict, ref: dict) -> dict[str, bool]:
-    """Fact -> agreement of two parsed descriptions (``stated_parse.parse``); a nearest-person
+    """Fact -> agreement of two parsed descriptions (:func:`.parse.parse`); a nearest-person
     or obstacle fact is left out where either description names none."""
     def people(f):
         return [e for e in f["entities"] if e["kind"] != "obstacle"]
@@ -66,9 +61,8 @@ def compare(own: dict, ref: dict) -> dict[str, bool]:
            "free_space": own["free"] == ref["free"],
            "norms": own["norms"] == ref["norms"],
            "all_stated": signature(own) == signature(ref)}
-    if set(ref["free"]) == set(MOVE_WORDS):       # the annotation names its moves one by one
-        out.update({f"room_{m.replace(' ', '_')}": own["free"].get(m) == ref["free"][m]
-                    for m in MOVE_WORDS})
+    if all(ref["free"][m] is not None for m in MOVES):   # the annotation states every move
+        out.update({f"room_{m.replace(' ', '_')}": own["free"][m] == ref["free"][m] for m in MOVES})
     if people(own) and people(ref):
         a, b = people(own)[0], people(ref)[0]
         out.update({f"person_{k}": a.get(k) == b.get(k) for k in PERSON_KEYS})
@@ -121,45 +115,26 @@ def _parsed(records: list[dict]):
 
 
 def read_predictions(path: Path) -> list[dict]:
-    """The records of a multi-turn evaluation's predictions.jsonl; a bad file exits with one line."""
-    from socialnav_moe.errors import InputError
-    from socialnav_moe.io import read_jsonl_lines
-
-    try:
-        lines = read_jsonl_lines(path)
-    except InputError as e:
-        raise SystemExit(str(e)) from None
+    """The records of a multi-turn evaluation's predictions.jsonl; a bad file is one error line."""
+    lines = read_jsonl_lines(path)
     for i, rec in lines:
         if not any(t.get("kind") in STATED_KINDS for t in rec.get("turns", [])):
-            raise SystemExit(f"{path}: line {i}: no perception/prediction/reasoning turn "
-                             "(a multi-turn evaluation's predictions.jsonl is needed)")
+            raise InputError(path, "no perception/prediction/reasoning turn (a multi-turn "
+                             "evaluation's predictions.jsonl is needed)", record=f"line {i}")
     return [rec for _, rec in lines]
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
-    ap.add_argument("--out", default=str(OUT))
-    args = ap.parse_args(argv)
+def main(args, ctx) -> int:
     files = {p: read_predictions(Path(p)) for p in args.predictions}
     pooled = [r for recs in files.values() for r in recs]
     result = {"files": {p: {"facts": score(recs), "person_place_errors": place_errors(recs)}
                         for p, recs in files.items()},
-              "pooled": {"facts": score(pooled), "person_place_errors": place_errors(pooled)},
-              "command": "python benchmarks/description_facts.py " + " ".join(
-                  argv if argv is not None else sys.argv[1:])}
-    from socialnav_moe.io import write_json
-
-    out = Path(args.out)
-    write_json(out, result)
+              "pooled": {"facts": score(pooled), "person_place_errors": place_errors(pooled)}}
+    write_json(args.out, result)
     print(f"{'fact':20s} {'own = annotated':>15s} {'n':>5s}   (pooled over {len(files)} file(s))")
     for fact, v in result["pooled"]["facts"].items():
         print(f"{fact:20s} {v['accuracy']:15.3f} {v['n']:5d}")
     print("nearest person's place wrong: " + ", ".join(
         f"{k} {x:.3f}" for k, x in result["pooled"]["person_place_errors"].items() if x is not None))
-    print(f"-> {out}")
-    return result
-
-
-if __name__ == "__main__":
-    main()
+    print(f"-> {args.out}")
+    return 0

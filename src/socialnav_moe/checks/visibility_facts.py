@@ -1,5 +1,5 @@
-"""The facts the planner reads, as labels of a scene's state (benchmarks/visibility.py probes
-them from the pixels). :data:`FACTS` maps a name to its classes and a label function; each
+"""The facts the planner reads, as labels of a scene's state (:mod:`.visibility` probes them
+from the pixels). :data:`FACTS` maps a name to its classes and a label function; each
 function's docstring names the planner (or dialogue) code it mirrors. Per-person facts use a
 fixed slot scheme: ``p1`` is the nearest person, ``p2`` the second nearest; a slot without a
 person is class ``none``."""
@@ -8,11 +8,20 @@ from __future__ import annotations
 
 import functools
 
-import numpy as np
-
 from socialnav_moe.data import planner
 from socialnav_moe.data.conversations import bearing
-from socialnav_moe.data.planner import _ahead
+from socialnav_moe.data.planner import (
+    CROWD_DEPTH_M,
+    CROWD_HALF_M,
+    CROWD_MIN,
+    LANE_HALF_M,
+    NEAR_FAST_M,
+    OBSTACLE_GAP_M,
+    PASS_LANE_HALF_M,
+    SLOW_ONLY_M,
+    SLOW_PREFERRED_M,
+    ahead,
+)
 from socialnav_moe.data.scene_model import (
     FACINGS,
     LOOKAHEAD_S,
@@ -24,12 +33,13 @@ from socialnav_moe.data.scene_model import (
 )
 
 NONE = "none"
+NEAR_BANDS = (f"<{SLOW_ONLY_M:g}", f"<{SLOW_PREFERRED_M:g}", f"<{NEAR_FAST_M:g}", f"{NEAR_FAST_M:g}+")
 
 
 # ----------------------------------------------------------------------------- facts
 def people_by_distance(scene: Scene) -> list[Pedestrian]:
-    """Pedestrians nearest first, by ``Pedestrian.distance`` (the planner's ``near``,
-    planner._speeds); ties broken by (x, y) so that the slots are well defined."""
+    """Pedestrians nearest first, by ``Pedestrian.distance`` (the planner's ``nearest_ahead``);
+    ties broken by (x, y) so that the slots are well defined."""
     return sorted(scene.pedestrians, key=lambda p: (p.distance, p.x, p.y))
 
 
@@ -43,18 +53,17 @@ def person_side(p: Pedestrian) -> str:
     """left / centre / right as the dialogue places the person: ``conversations.bearing``
     ("directly ahead" within 8 degrees is centre; "slightly to the" and "on the" side collapse
     to the side). The sign of x is also what the planner's crossing test reads
-    (planner._crossing: ``p.x * p.velocity[0] < 0``, heading into the lane)."""
+    (the planner's crossing test: ``p.x * p.velocity[0] < 0``, heading into the lane)."""
     b = bearing(p.x, p.y)
     return "centre" if b == "directly ahead" else ("left" if "left" in b else "right")
 
 
 def person_lane(p: Pedestrian) -> str:
-    """in / edge / out of the robot's lane, by the planner's two lane widths: ``in`` is
-    ``abs(p.x) < 0.6`` (planner._crossing, "in the robot's lane"), ``edge`` is within
-    ``abs(p.x) < 1.0`` (planner._oncoming: ``_ahead(p, 7.0, 1.0)``, the pass-on-the-right lane),
-    ``out`` beyond."""
+    """in / edge / out of the robot's lane, by the planner's two lane widths: ``in`` is within
+    ``LANE_HALF_M`` (the crossing test's "in the robot's lane"), ``edge`` within
+    ``PASS_LANE_HALF_M`` (the oncoming test, the pass-on-the-right lane), ``out`` beyond."""
     ax = abs(p.x)
-    return "in" if ax < 0.6 else "edge" if ax < 1.0 else "out"
+    return "in" if ax < LANE_HALF_M else "edge" if ax < PASS_LANE_HALF_M else "out"
 
 
 def person_distance(p: Pedestrian) -> str:
@@ -64,50 +73,52 @@ def person_distance(p: Pedestrian) -> str:
 
 
 def person_facing(p: Pedestrian) -> str:
-    """toward / away / left / right: ``Pedestrian.facing`` (planner._oncoming reads
-    ``facing == "toward"``, planner._crossing ``facing in ("left", "right")`` and, through
+    """toward / away / left / right: ``Pedestrian.facing`` (the planner's oncoming test
+    reads ``facing == "toward"``, its crossing test ``facing in ("left", "right")`` and, through
     ``velocity``, which way; conversations.motion)."""
     return p.facing
 
 
 def person_walking(p: Pedestrian) -> str:
-    """yes / no: ``Pedestrian.walking`` (speed > 0), read by planner._oncoming and
-    planner._crossing (``p.walking and ...``) and by every rollout (scene_model.clearances moves
+    """yes / no: ``Pedestrian.walking`` (speed > 0), read by the planner's oncoming and
+    crossing tests (``p.walking and ...``) and by every rollout (scene_model.clearances moves
     people at their velocity)."""
     return "yes" if p.walking else "no"
 
 
 def person_group(p: Pedestrian, scene: Scene) -> str:
     """yes / no: a member of a conversational group of two or more, ``Scene.groups()``
-    (planner._speeds ``groups_near``, planner._norms ``group_no_cut``, clearances' group cut)."""
+    (``planner.groups_near``, ``planner.social_norms``'s ``group_no_cut``, clearances' group cut)."""
     return "yes" if p.group in scene.groups() else "no"
 
 
 def obstacle_in_lane(scene: Scene) -> str:
-    """yes / no: the planner's obstacle_avoid test, ``look.obstacles[0] < 0.3``
-    (planner._norms), i.e. the "move forward" rollout at moderate speed over LOOKAHEAD_S
-    passes within 0.3 m of an obstacle (planner._lookahead's ``look.obstacles >= 0.3``)."""
+    """yes / no: the planner's obstacle_avoid test (``planner.social_norms``): the "move forward"
+    rollout at moderate speed over LOOKAHEAD_S passes within OBSTACLE_GAP_M of an obstacle."""
     c = clearances(scene, [("move forward", "moderate")], LOOKAHEAD_S)
-    return "yes" if c.obstacles[0] < 0.3 else "no"
+    return "yes" if c.obstacles[0] < OBSTACLE_GAP_M else "no"
 
 
 def people_ahead(scene: Scene) -> str:
-    """0 / 1 / 2 / 3+: ``sum(_ahead(p, 5.5, 2.5))`` (planner._norms slow_near_crowd fires at 3)."""
-    n = sum(_ahead(p, 5.5, 2.5) for p in scene.pedestrians)
-    return str(n) if n < 3 else "3+"
+    """0 / 1 / 2 / 3+: the people within the planner's crowd box (``slow_near_crowd`` fires at
+    CROWD_MIN)."""
+    n = sum(ahead(p, CROWD_DEPTH_M, CROWD_HALF_M) for p in scene.pedestrians)
+    return str(n) if n < CROWD_MIN else f"{CROWD_MIN}+"
 
 
 def nearest_band(scene: Scene) -> str:
-    """The planner's speed bands of ``near = min(p.distance for p.y > 0)`` (planner._speeds):
-    <1.8 (slow only), <2.5 (slow preferred), <NEAR_FAST_M (slow or moderate), beyond (moderate or fast;
-    also nobody, ``near = inf``)."""
-    near = min((p.distance for p in scene.pedestrians if p.y > 0), default=np.inf)
-    fast = planner.NEAR_FAST_M
-    return "<1.8" if near < 1.8 else "<2.5" if near < 2.5 else f"<{fast:g}" if near < fast else f"{fast:g}+"
+    """The planner's speed bands of ``planner.nearest_ahead`` (``planner.speeds``): below
+    SLOW_ONLY_M (slow only), SLOW_PREFERRED_M (slow preferred), NEAR_FAST_M (slow or moderate),
+    beyond (moderate or fast; also nobody)."""
+    near = planner.nearest_ahead(scene)
+    for band in NEAR_BANDS[:-1]:
+        if near < float(band[1:]):
+            return band
+    return NEAR_BANDS[-1]
 
 
 def narrow(scene: Scene) -> str:
-    """yes / no: the walls rule a fast turn out, ``c.walls >= 0`` in planner._safe over SAFETY_S
+    """yes / no: the walls rule a fast turn out, ``c.walls >= 0`` in ``planner.safe_actions`` over SAFETY_S
     (the corridor or walkway half-width; moderate turns always fit, half_width >= 1.8)."""
     return "yes" if clearances(scene, [("turn left", "fast")], SAFETY_S).walls[0] < 0 else "no"
 
@@ -136,8 +147,8 @@ PERSON_FACTS = {
 }
 SCENE_FACTS = {
     "obstacle_in_lane": (("yes", "no"), obstacle_in_lane),
-    "people_ahead": (("0", "1", "2", "3+"), people_ahead),
-    "nearest_band": (("<1.8", "<2.5", f"<{planner.NEAR_FAST_M:g}", f"{planner.NEAR_FAST_M:g}+"), nearest_band),
+    "people_ahead": ((*map(str, range(CROWD_MIN)), f"{CROWD_MIN}+"), people_ahead),
+    "nearest_band": (NEAR_BANDS, nearest_band),
     "narrow": (("yes", "no"), narrow),
     **{f"open_{m.replace(' ', '_')}": (("yes", "no"), move_open(m)) for m in MOVES},
 }

@@ -1,7 +1,7 @@
-"""A results-free copy of the workflow, and the smoke targets a copy is run on.
+"""The workflow's own files in a checkout, and a results-free copy of them.
 
-Shared by ``gpu_bench.py`` (the smoke chain on a GPU machine) and the workflow tests
-(``tests/conftest.py``), so that a benchmark does not import the test suite.
+The workflow tests and ``benchmarks/gpu_bench.py`` run the DAG in such a copy, so that no
+run touches the checkout's ``results/``.
 """
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+# The smoke targets that run every stage once (Table I's chain and the dataset report).
 SMOKE_TARGETS = ["table1", "reports/smoke/tables/dataset_stats.csv"]
 # What a copy of the workflow needs: the rules, the config, the rules' conda environment file
 # (Snakemake records it with each job) and the profiles.

@@ -1,34 +1,17 @@
-"""benchmarks/stated_facts.py and its helpers stated_parse.py / stated_decide.py: the parser and
-the planner mirror on a hand-written dialogue, and the JSON of a tiny run."""
+"""check-stated-facts and its helpers (checks.parse, checks.decide): the parser and the planner
+on a hand-written dialogue, and the JSON of a tiny run."""
 
-import importlib
 import json
-from pathlib import Path
 
+import numpy as np
 import pytest
-from conftest import benchmark_module
+from conftest import CONFIG
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "config.yaml"
-
-
-HELPERS = ("stated_parse", "stated_decide", "stated_twins")
-
-
-@pytest.fixture(scope="module")
-def sf():
-    with benchmark_module("stated_facts", HELPERS) as mod:   # it imports the helpers
-        yield mod
-
-
-@pytest.fixture(scope="module")
-def sp(sf):
-    return importlib.import_module("stated_parse")
-
-
-@pytest.fixture(scope="module")
-def sd(sf):
-    return importlib.import_module("stated_decide")
+from socialnav_moe import cli
+from socialnav_moe.checks import decide as sd
+from socialnav_moe.checks import parse as sp
+from socialnav_moe.data import planner, synth
+from socialnav_moe.data.scene_model import MOVES
 
 
 def _record(perception, prediction, reasoning, action="The robot should stop.",
@@ -45,13 +28,13 @@ def _record(perception, prediction, reasoning, action="The robot should stop.",
                                     "explanation"]}}
 
 
-def test_parser_reads_a_hand_written_dialogue(sp, sd):
+def test_parser_reads_a_hand_written_dialogue():
     rec = _record(
         "The robot is in a hallway with dim lighting. I see a pedestrian approaching the robot "
         "directly ahead, roughly 5 meters away. I also see a conversational group of three on "
         "the left, about 3 meters away. I can also see a cart slightly to the right, around 2 "
         "meters from the robot. I also see someone standing with their back to the robot on "
-        "the right, about 6 meters away. There is free space on the left and on the right.",
+        "the right, about 6 meters away. The robot has room to make a slight left or turn right.",
         "The person directly ahead, about 5 m away, will keep approaching and meet the robot in "
         "about 2 seconds. The group on the left, about 3 m away, is expected to remain standing "
         "together. The person on the right, about 6 m away, is likely to stay where they are.",
@@ -63,7 +46,8 @@ def test_parser_reads_a_hand_written_dialogue(sp, sd):
     facts = sp.parse(answers)
     assert facts["setting"] == "corridor"
     assert facts["norms"] == ["proxemics", "pass_right"]
-    assert facts["free"] == {"left": True, "ahead": False, "right": True}
+    assert facts["free"] == {"move forward": False, "slight left": True, "turn left": False,
+                             "slight right": False, "turn right": True}
     person, group, cart, standing = facts["entities"]
     assert person == {"kind": "person", "walking": True, "facing": "toward", "crossing": False,
                       "bearing": "ahead", "side": None, "distance": 5.0, "forecast": "meet",
@@ -78,33 +62,47 @@ def test_parser_reads_a_hand_written_dialogue(sp, sd):
     assert len(scene.pedestrians) == 5 and len(scene.obstacles) == 1
 
 
-def test_decisions_that_the_statement_fixes(sp, sd):
+def test_decisions_that_the_statement_fixes():
     crossing = sp.parse(sp.stated_answers(_record(
         "The robot is on an outdoor walkway at dusk. I see someone crossing from left to right "
-        "slightly to the left, about 2 meters away. The path ahead is open.",
+        "slightly to the left, about 2 meters away.",
         "The person slightly to the left, about 2 m away, will cross the robot's path in about "
         "1 second.",
         "A person is about to cross in front, so the robot should yield and let them pass.")))
-    assert crossing["entities"][0]["crossing"] and crossing["free"]["left"] is None
+    assert crossing["entities"][0]["crossing"] and crossing["free"] == dict.fromkeys(MOVES)  # unstated
     assert sd.decide(crossing)[0] == ("stop", "slow")
     clear = sp.parse(sp.stated_answers(_record(
         "The robot is on a paved footpath in daylight. There are no people or obstacles nearby. "
-        "There is free space straight ahead.",
+        "There is room to move straight ahead.",
         "Nothing in the scene is expected to move.",
         "The path ahead is clear, so the robot can keep up its speed.")))
     assert clear["entities"] == [] and clear["norms"] == ["clear_path"]
     assert sd.decide(clear)[0] == ("move forward", "fast")
     assert sd.decide(clear, geometry=False)[0] == ("move forward", "fast")
     # a free-space sentence naming moves gives one flag per move
-    moves = sp._free_space("There is room to make a slight left or turn right.")
+    moves = sp.free_space("There is room to make a slight left or turn right.")
     assert moves == {"move forward": False, "slight left": True, "turn left": False,
                      "slight right": False, "turn right": True}
 
 
-def test_tiny_run_writes_the_json(sf, tmp_path):
+@pytest.mark.parametrize("stream", [synth.FINETUNE, synth.PRETRAIN])
+def test_the_stated_decision_on_the_true_scene_is_the_planners(stream):
+    """planner_steps with nothing overridden is the planner's own trace, and the free space the
+    dialogue states is what the planner found open."""
+    from socialnav_moe.data import conversations
+
+    for i in range(60):
+        scene = synth.draw_scene(7, stream, i, set())[0]
+        assert sd.planner_steps(scene) == planner.trace(scene)
+        text = conversations.perception(scene, np.random.default_rng(i))
+        free = sp.parse({"perception": text})["free"]
+        assert [m for m in MOVES if free[m]] == planner.open_moves(scene)
+
+
+def test_tiny_run_writes_the_json(tmp_path):
     out = tmp_path / "stated_facts.json"
-    assert sf.main(["--config", str(CONFIG), "--profile", "smoke", "--n-train", "24",
-                    "--n-test", "8", "--samples", "3", "--out", str(out)]) == 0
+    assert cli.main(["check-stated-facts", "--config", CONFIG, "--profile", "smoke", "--n-train", "24",
+                     "--n-test", "8", "--samples", "3", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["profile"] == "smoke" and res["sizes"] == {"train": 24, "test": 8}
     assert res["stated_turns"] == ["perception", "prediction", "reasoning"]

@@ -1,4 +1,5 @@
-"""Reading the templated answers back into facts, for ``stated_facts.py``.
+"""Reading the templated answers back into facts (the stated-facts, description and
+own-decision checks).
 
 :func:`parse` turns the perception, prediction and reasoning answers of a dialogue into
 ``{"setting", "entities", "free", "norms"}``; :func:`stated_answers` picks those answers out of
@@ -10,15 +11,9 @@ from __future__ import annotations
 
 import json
 import re
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT / "src") not in sys.path:
-    sys.path.insert(0, str(ROOT / "src"))
-
-from socialnav_moe.data import conversations, snei  # noqa: E402
-from socialnav_moe.data.scene_model import NORMS, OBSTACLE_KINDS  # noqa: E402
+from socialnav_moe.data import conversations, snei
+from socialnav_moe.data.scene_model import MOVES, NORMS, OBSTACLE_KINDS
 
 STATED_KINDS = ("perception", "prediction", "reasoning")
 # Where a bearing word puts a thing (degrees off the heading; mean of each band in the sampler).
@@ -33,7 +28,7 @@ _BEARING_RE = re.compile(r"(directly ahead|slightly to the (left|right)|on the (
 _SENT_RE = re.compile(r"(?<=[.!?])\s+")
 
 
-def _sentences(text: str) -> list[str]:
+def sentences(text: str) -> list[str]:
     return [s.strip() for s in _SENT_RE.split(text.strip()) if s.strip()]
 
 
@@ -86,29 +81,12 @@ def parse_entity(phrase: str) -> dict | None:
     return {"kind": "person", **_motion(head), **where}
 
 
-MOVE_WORDS = {"move forward": r"move forward|straight ahead", "slight left": r"slight left",
-              "turn left": r"turn left|left turn", "slight right": r"slight right",
-              "turn right": r"turn right|right turn"}
-
-
-def _free_space(sentence: str) -> dict | None:
-    """{"left", "ahead", "right"}: True / False, None where the sentence leaves it open.
-
-    A sentence that names moves ("There is room to make a slight left or to turn right.")
-    gives one flag per move (MOVES) instead; the current templates name sides only.
-    """
-    s = sentence.lower()
-    if not re.search(r"free space|open space|path ahead is open|enough free space|room to", s):
-        return None
-    if re.search(r"little free space|no direction", s):
-        return {"left": False, "ahead": False, "right": False}
-    if re.search(r"slight|turn|room to", s):
-        return {m: bool(re.search(pat, s)) for m, pat in MOVE_WORDS.items()}
-    sides = {"left": "on the left" in s, "ahead": "ahead" in s, "right": "on the right" in s}
-    if sides == {"left": False, "ahead": True, "right": False}:
-        # "The path ahead is open." is said both when only ahead and when all three are free
-        return {"left": None, "ahead": True, "right": None}
-    return sides
+def free_space(sentence: str) -> dict[str, bool] | None:
+    """One flag per move (MOVES): the open moves the free-space sentence states
+    (``conversations.stated_open_moves``, the generator's own reader), None where the sentence
+    is not a free-space sentence."""
+    moves = conversations.stated_open_moves(sentence)
+    return None if moves is None else {m: m in moves for m in MOVES}
 
 
 def _forecast(sentence: str) -> dict:
@@ -145,7 +123,7 @@ def parse_norms(text: str) -> list[str]:
     """The norms the reasoning answer names (template sentences first, then keywords), in
     NORMS order."""
     found = set()
-    for sentence in _sentences(text):
+    for sentence in sentences(text):
         hit = [n for n, options in conversations.NORM_SENTENCES.items() if sentence in options]
         found.update(hit or [n for n, pat in NORM_PATTERNS.items()
                              if re.search(pat, sentence, re.IGNORECASE)])
@@ -163,23 +141,23 @@ def parse(answers: dict[str, str]) -> dict:
     setting = ("corridor" if re.search(r"corridor|hallway|indoor", low) else
                "walkway" if re.search(r"walkway|footpath|outdoor", low) else None)
     entities, free = [], None
-    for sentence in _sentences(perception):
+    for sentence in sentences(perception):
         body = re.sub(r"^i (?:can )?(?:also )?see\s+", "", sentence.rstrip("."), flags=re.I)
         if body != sentence.rstrip("."):
             e = parse_entity(body)
             if e is not None:
                 entities.append(e)
                 continue
-        free = _free_space(sentence) or free
+        free = free_space(sentence) or free
     forecasts = []
-    for sentence in _sentences(answers.get("prediction", "")):
+    for sentence in sentences(answers.get("prediction", "")):
         if re.match(r"the (person|group)\b", sentence, re.I):
             forecasts.append(_forecast(sentence))
     movers = [e for e in entities if e["kind"] != "obstacle"]
     for e, f in zip(movers, forecasts):
         e.update(f)
     return {"setting": setting, "entities": entities,
-            "free": free or {"left": None, "ahead": None, "right": None},
+            "free": free or dict.fromkeys(MOVES),
             "norms": parse_norms(answers.get("reasoning", ""))}
 
 

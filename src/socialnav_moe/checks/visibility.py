@@ -1,11 +1,10 @@
-"""Visibility probe (issue 14, item 1): can a small model read the planner's facts from pixels?
+"""``check-visibility``: can a small model read the planner's facts from the pixels?
 
-    python benchmarks/visibility.py [--profile tiny] [--scenes 4000] [--heldout 1000]
-                                    [--size PX] [--epochs 15] [--tower DIR] [--out FILE]
+    python -m socialnav_moe check-visibility --out results/tiny/checks/visibility.json
+        [--scenes 4000] [--heldout 1000] [--size PX] [--epochs 15] [--tower DIR]
 
-Claim under test: "a small probe trained on corpus scenes recovers, on held-out scenes, every
-fact the planner reads with at least 0.9 accuracy each". This script measures it; it changes
-nothing in the renderer.
+A small probe is trained on corpus scenes and asked, on held-out scenes, for every fact the
+planner reads. It measures the renderer; it changes nothing in it.
 
 Scenes. The train scenes are the first ``--scenes`` scenes of the profile's pretraining corpus
 (``synth.draw_scene(seed, PRETRAIN, i, taken)``, stream 1), the held-out scenes the first
@@ -14,7 +13,7 @@ further ones drawn the same way). ``taken`` holds the held-out scenes, so no tra
 a held-out one. Each is rendered with ``draw.render(scene, size)``, ``size`` the profile's
 ``data.image_size`` (64 for tiny) unless ``--size`` is given.
 
-Facts (``visibility_facts.py``). :data:`FACTS` maps a name to its classes and a label function of the scene state; each
+Facts (:mod:`.visibility_facts`). :data:`FACTS` maps a name to its classes and a label function of the scene state; each
 function's docstring names the planner (or dialogue) code it mirrors. Per-person facts use a
 fixed slot scheme: ``p1`` is the nearest person (``Pedestrian.distance``, the quantity of the
 planner's ``near``), ``p2`` the second nearest; a slot without a person is class ``none``.
@@ -26,57 +25,35 @@ Adam, a fixed number of epochs, one CPU thread, seeded (numpy and torch): the sa
 the same numbers.
 
 ``--tower DIR`` asks the same of a trained model: the probe is then an MLP (256 units, a head
-per fact) on the token features the VLM's projector reads from that tower (``visibility_tower``:
+per fact) on the token features the VLM's projector reads from that tower (:mod:`.tower`:
 a ``pretrain-vision`` tower folder, or a VLM folder such as ``.../align/model``, whose tower Step I
 may have trained). A fact the tower's features carry but the model's own description gets wrong
-(``description_facts.py``) is lost between the projector and the words, not in the tower.
+(``check-description``) is lost between the projector and the words, not in the tower.
 
-Output (``--out``, default ``benchmarks/results/visibility.json``): per fact the held-out
-accuracy, the majority baseline (the train set's most frequent class, scored on held-out),
-balanced accuracy, per-class recall and held-out counts, the train accuracy, and two flags:
-``target_met`` (accuracy >= 0.9, the issue's test) and ``beats_majority`` (the probe's error is
-at most half the majority baseline's error, so a fact that is 95 % one class is not called
-visible by its 0.95). ``visible`` is both. Slot facts also carry the accuracy by the slot
+Output (``--out``): per fact the held-out accuracy, the majority baseline (the train set's most
+frequent class, scored on held-out), balanced accuracy, per-class recall and held-out counts,
+the train accuracy, and ``beats_majority`` (the probe's error is at most half the majority
+baseline's error, so a fact that is 95 % one class is not called read by its 0.95). Slot facts also carry the accuracy by the slot
 person's depth (y), where the renderer's pixel sizes shrink as 1/y.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import sys
 import time
-from pathlib import Path
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
+from socialnav_moe.checks.visibility_facts import FACTS, labels, slot
+from socialnav_moe.data import draw, synth
+from socialnav_moe.data.scene_model import Scene
+from socialnav_moe.errors import InputError
+from socialnav_moe.io import write_json
+from socialnav_moe.settings import CheckSettings
 
-from socialnav_moe.data import draw, synth  # noqa: E402
-from socialnav_moe.data.scene_model import Scene  # noqa: E402
-
-if str(Path(__file__).resolve().parent) not in sys.path:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-from visibility_facts import FACTS, labels, slot  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "benchmarks" / "results" / "visibility.json"
-TARGET = 0.9
 DEPTH_BINS = ((0.0, 3.0), (3.0, 5.0), (5.0, 99.0))   # slot person's y (m), for the breakdown
 
 
 # ----------------------------------------------------------------------------- data
-def profile_data(profile: str) -> tuple[int, int]:
-    """(image_size, seed) of ``profiles.<profile>.data`` in config.yaml."""
-    from socialnav_moe import config
-
-    data = config.load(ROOT / "config.yaml")["profiles"][profile]["data"]
-    if "image_size" not in data:
-        sys.exit(f"profile {profile!r} has no data.image_size (not synthetic)")
-    return int(data["image_size"]), int(data["seed"])
-
-
 def make_split(seed: int, n_train: int, n_heldout: int, size: int):
     """Scenes, images (N, 3, H, W) uint8 and label indices (N, F) of train and held-out."""
     held = [synth.draw_scene(seed, synth.FINETUNE, i, set())[0] for i in range(n_heldout)]
@@ -191,8 +168,7 @@ def probe_inputs(x_tr: np.ndarray, x_he: np.ndarray, size: int, tower_dir: str |
     if tower_dir is None:
         torch.manual_seed(seed)
         return _net(size, n_classes), pixel_inputs(x_tr), pixel_inputs(x_he), PROBE
-    from visibility_tower import load, standardise
-
+    from socialnav_moe.checks.tower import load, standardise
     from socialnav_moe.train.vision.tower import tower_features
 
     tower, vision, layer = load(tower_dir)
@@ -224,10 +200,8 @@ def score(y_train: np.ndarray, y_held: np.ndarray, p_held: np.ndarray, p_train: 
             "classes": list(classes),
             "heldout_counts": {classes[c]: int((yh == c).sum()) for c in range(len(classes))},
             "recall": recall,
-            "target_met": bool(acc >= TARGET),
             "beats_majority": bool((1 - acc) <= 0.5 * (1 - maj)) if maj < 1 else False,
         }
-        entry["visible"] = entry["target_met"] and entry["beats_majority"]
         if name[:2] in ("p1", "p2"):
             k = int(name[1]) - 1
             ys = np.array([(slot(s, k).y if slot(s, k) else np.nan) for s in held])
@@ -262,72 +236,51 @@ def renderer_sizes(size: int) -> dict:
 
 
 # ----------------------------------------------------------------------------- main
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--profile", default="tiny")
-    ap.add_argument("--scenes", type=int, default=4000, help="train scenes (pretraining corpus)")
-    ap.add_argument("--heldout", type=int, default=1000, help="held-out scenes (fine-tuning stream)")
-    ap.add_argument("--size", type=int, default=None, help="image size (default: the profile's)")
-    ap.add_argument("--epochs", type=int, default=15)
-    ap.add_argument("--batch-size", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=3e-3)
-    ap.add_argument("--seed", type=int, default=0, help="probe seed (scenes: the profile's)")
-    ap.add_argument("--tower", default=None, metavar="DIR",
-                    help="probe the token features a VLM's projector reads from this tower (a "
-                         "pretrain-vision tower folder or a VLM model folder), not the pixels")
-    ap.add_argument("--out", default=str(OUT))
-    args = ap.parse_args(argv)
-
+def main(args, ctx) -> int:
     import torch
 
+    data = ctx.settings.data
+    if not ctx.settings.synthetic:
+        raise InputError(ctx.config_file, f"profile {ctx.profile!r} has no synthetic data set "
+                         "(the probe's labels are the scene state)", record=f"profiles.{ctx.profile}.data")
+    checks = ctx.settings.checks or CheckSettings()
+    scenes = args.scenes or checks.visibility_scenes
+    heldout = args.heldout or checks.visibility_heldout
+    epochs = args.epochs or checks.visibility_epochs
+    size = args.size or data.image_size
+    if size % 8:
+        raise InputError("--size", f"must be a multiple of 8, got {size}")
     torch.set_num_threads(1)
     np.random.seed(args.seed)
     t0 = time.perf_counter()
-    size, data_seed = profile_data(args.profile)
-    size = args.size or size
-    if size % 8:
-        sys.exit(f"--size must be a multiple of 8, got {size}")
-    (_, x_tr, y_tr), (held, x_he, y_he) = make_split(data_seed, args.scenes, args.heldout, size)
+    (_, x_tr, y_tr), (held, x_he, y_he) = make_split(data.seed, scenes, heldout, size)
     net, in_tr, in_he, probe = probe_inputs(x_tr, x_he, size, args.tower, args.seed)
     t_data = time.perf_counter() - t0
-    net = train_probe(net, in_tr, y_tr, args.epochs, args.batch_size, args.lr, args.seed)
+    print(f"check-visibility: {scenes} train / {heldout} held-out scenes at {size} px, {epochs} epochs",
+          flush=True)
+    net = train_probe(net, in_tr, y_tr, epochs, args.batch_size, args.lr, args.seed)
     t_train = time.perf_counter() - t0 - t_data
     facts = score(y_tr, y_he, predict(net, in_he), predict(net, in_tr), held)
     seconds = time.perf_counter() - t0
     result = {
-        "profile": args.profile, "image_size": size, "data_seed": data_seed,
-        "scenes": {"train": args.scenes, "heldout": args.heldout,
+        "profile": ctx.profile, "image_size": size, "data_seed": data.seed,
+        "scenes": {"train": scenes, "heldout": heldout,
                    "train_source": "pretraining corpus, synth stream 1, indices 0..N-1",
-                   "heldout_source": "fine-tuning stream 0, indices 0..N-1 (tiny: 0-264 train, "
-                                     "265-324 test, then further scenes)"},
-        "target": TARGET,
-        "probe": probe.format(lr=args.lr, batch=args.batch_size, epochs=args.epochs,
-                              seed=args.seed),
+                   "heldout_source": "fine-tuning stream 0, indices 0..N-1 (the train and test "
+                                     "scenes, then further ones drawn the same way)"},
+        "probe": probe.format(lr=args.lr, batch=args.batch_size, epochs=epochs, seed=args.seed),
         "tower": args.tower,
         "facts": facts,
-        "all_target_met": all(f["target_met"] for f in facts.values()),
-        "all_visible": all(f["visible"] for f in facts.values()),
         "renderer_px": renderer_sizes(size),
-        "seconds": {"data": round(t_data, 1), "train": round(t_train, 1),
-                    "total": round(seconds, 1)},
+        "seconds": {"data": round(t_data, 1), "train": round(t_train, 1), "total": round(seconds, 1)},
         "threads": torch.get_num_threads(),
-        "command": "python benchmarks/visibility.py " + " ".join(argv if argv is not None
-                                                                 else sys.argv[1:]),
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    print(f"visibility: {args.profile} {size}px, {args.scenes} train / {args.heldout} held-out "
-          f"scenes, {seconds:.0f} s")
-    print(f"{'fact':22s} {'acc':>6s} {'major':>6s} {'bal':>6s} {'train':>6s}  target  visible")
+    write_json(args.out, result)
+    print(f"{'fact':22s} {'acc':>6s} {'major':>6s} {'bal':>6s} {'train':>6s}  beats majority")
     for name, f in facts.items():
         bal = f["balanced_accuracy"]
         print(f"{name:22s} {f['accuracy']:6.3f} {f['majority']:6.3f} "
               f"{bal if bal is not None else float('nan'):6.3f} {f['train_accuracy'] or 0:6.3f}"
-              f"  {'yes' if f['target_met'] else 'no':6s}  {'yes' if f['visible'] else 'no'}")
-    print(f"-> {out}")
-    return result
-
-
-if __name__ == "__main__":
-    main()
+              f"  {'yes' if f['beats_majority'] else 'no'}")
+    print(f"-> {args.out} ({seconds:.0f} s)")
+    return 0
