@@ -43,8 +43,9 @@ def ssr_bench(profile: str, data: str, config_file: str, groups: int = 20, g: in
     from socialnav_moe.scoring.bertscore import get_scorer
 
     cfg = config.load(config_file)
-    m = profile_settings(cfg, profile).metrics
-    records = load_split(data, "train", cfg)
+    ps = profile_settings(cfg, profile)
+    m = ps.metrics
+    records = load_split(data, "train", ps.action_regex)
     answers = [snei.action_turn(r)[1] for r in records]
     need = (groups + 3) * (g + 1)
     answers = (answers * (need // len(answers) + 1))[:need]

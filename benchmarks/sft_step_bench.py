@@ -151,13 +151,13 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     cfg = config.load("config.yaml")
     model, processor = load(args.model)
-    settings = profile_settings(cfg, args.profile).stage("sft")
+    profile = profile_settings(cfg, args.profile)
+    settings, records = profile.stage("sft"), load_split(args.data, "train", profile.action_regex)
     if args.breakdown:
         result = {"model": args.model, "threads": args.threads,
-                  **breakdown(model, processor, load_split(args.data, "train", cfg), args.data,
-                              settings, args.breakdown, args.repeats)}
+                  **breakdown(model, processor, records, args.data, settings, args.breakdown, args.repeats)}
         return _write(result, args.out)
-    seconds, tokens = step_paths(model, processor, load_split(args.data, "train", cfg)[: args.batch],
+    seconds, tokens = step_paths(model, processor, records[: args.batch],
                                  args.data, settings, args.repeats)
     result = {"model": args.model, "batch": tokens[0], "tokens": tokens,
               "threads": args.threads, "seconds_per_step": seconds}

@@ -16,6 +16,7 @@ from socialnav_moe import cli, config
 from socialnav_moe.data import snei
 from socialnav_moe.data.records import load_image, load_split, strip_image_token  # noqa: E402
 from socialnav_moe.evaluate import baselines as B
+from socialnav_moe.settings import profile_settings
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 KEY = "sk-test-0123456789-secret"
@@ -157,14 +158,14 @@ def test_api_error_is_one_error_line_without_the_key(server, data, tmp_path, mon
 
 
 def test_baselines_come_from_the_config():
-    cfg = config.load(CONFIG)
-    s = B.baseline_settings(cfg, "gpt-4o")
+    known = profile_settings(config.load(CONFIG), "smoke").baselines
+    s = B.baseline_settings(known, "gpt-4o")
     assert (s.model, s.api_key_env, s.params_total) == ("gpt-4o", "OPENAI_API_KEY", 2.0e11)
-    assert B.baseline_settings(cfg, "gpt-4o", model="gpt-4o-mini").model == "gpt-4o-mini"
+    assert B.baseline_settings(known, "gpt-4o", model="gpt-4o-mini").model == "gpt-4o-mini"
     from socialnav_moe.errors import InputError
 
     with pytest.raises(InputError, match="no baseline named"):
-        B.baseline_settings(cfg, "nope")
+        B.baseline_settings(known, "nope")
 
 
 def test_the_key_reaches_no_mlflow_run_log_or_artifact(server, data, tmp_path, monkeypatch, capsys):

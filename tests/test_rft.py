@@ -14,9 +14,10 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("trl")
 
 from socialnav_moe import config  # noqa: E402
+from socialnav_moe.context import load_context  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
 from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
-from socialnav_moe.settings import MetricSettings, StageSettings, load_context, profile_settings  # noqa: E402
+from socialnav_moe.settings import MetricSettings, StageSettings, profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rft.adapters import RewardAdapter  # noqa: E402
 from socialnav_moe.train.rft.base import rft_prompts, select_prompts  # noqa: E402
@@ -88,7 +89,7 @@ def env(tmp_path_factory, cfg):
     settings = profile_settings(cfg, "smoke")
     data = root / "data"
     synth.generate(settings.data, data, None, workers=1)
-    records = load_split(data, "train", cfg)
+    records = load_split(data, "train", settings.action_regex)
     return {"root": root, "data": data, "records": records, "settings": settings}
 
 

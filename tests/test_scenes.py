@@ -140,7 +140,9 @@ def test_nearer_person_covers_more_pixels():
 # ----------------------------------------------------------------------------- dialogue
 @pytest.fixture(scope="module")
 def action_regex():
-    return config.action_question_regex(config.load("config.yaml"))
+    from socialnav_moe.settings import profile_settings
+
+    return profile_settings(config.load("config.yaml"), "smoke").action_regex
 
 
 def test_only_action_questions_match_the_config_regex(action_regex):

@@ -9,6 +9,7 @@ import yaml
 
 from socialnav_moe import cli, config
 from socialnav_moe import settings as S
+from socialnav_moe.context import load_context
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config.yaml"
@@ -57,19 +58,19 @@ def test_settings_are_frozen():
 
 
 def test_context_resolves_config_and_profile_once(tmp_path, monkeypatch):
-    ctx = S.load_context(str(CONFIG), "smoke")
-    assert (ctx.profile, ctx.settings.name, ctx.cfg["profile"]) == ("smoke", "smoke", "tiny")
-    assert S.load_context(str(CONFIG), None).profile == "tiny"      # the config's profile
+    ctx = load_context(str(CONFIG), "smoke")
+    assert (ctx.profile, ctx.settings.name, ctx.study.profile) == ("smoke", "smoke", "smoke")
+    assert load_context(str(CONFIG), None).profile == "tiny"      # the config's profile
     monkeypatch.chdir(tmp_path)
-    empty = S.load_context(None, None, required=False)
-    assert empty.cfg is None and empty.settings is None and empty.profile is None
+    empty = load_context(None, None, required=False)
+    assert empty.study is None and empty.settings is None and empty.profile is None
     with pytest.raises(config.ConfigError, match="cannot read config"):
-        S.load_context(None, None, required=True)
+        load_context(None, None, required=True)
     bad = tmp_path / "bad.yaml"
     cfg = yaml.safe_load(CONFIG.read_text())
     bad.write_text(yaml.safe_dump(cfg))
     with pytest.raises(config.ConfigError, match="no profile 'huge'"):
-        S.load_context(str(bad), "huge")
+        load_context(str(bad), "huge")
 
 
 def test_a_training_stage_without_a_config_is_one_error_line(tmp_path, monkeypatch, capsys):

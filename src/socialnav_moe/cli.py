@@ -3,8 +3,8 @@
 Each Snakemake rule calls exactly one of these. Arguments are declared here, in shared groups;
 the handler (``module:function``) is imported only when its subcommand runs, so that ``--help``
 and light stages never pay for torch, transformers or trl. The config and the profile are
-resolved here once (:func:`socialnav_moe.settings.load_context`) and the handler is called as
-``handler(args, ctx)`` with that :class:`~socialnav_moe.settings.Context`.
+resolved here once (:func:`socialnav_moe.context.load_context`) and the handler is called as
+``handler(args, ctx)`` with that :class:`~socialnav_moe.context.Context`.
 """
 
 from __future__ import annotations
@@ -14,22 +14,29 @@ import importlib
 import sys
 from typing import Callable
 
+from socialnav_moe.checks import args as check_args
 from socialnav_moe.errors import InputError
 
 Adder = Callable[[argparse.ArgumentParser], None]
 COMMANDS: dict[str, tuple[str, str, Adder]] = {}
 TRACKED: set[str] = set()  # subcommands the dispatcher wraps in one MLflow run
+# What each stage's handler reads of the config: dotted paths (the workflow fills in the job's
+# wildcards and ``{table_rows}``); a rule passes them as its params (common.smk: stage_params).
+READS: dict[str, tuple[str, ...]] = {}
+_P, _AQ = "profiles.{profile}", "action_question"  # the job's profile; the action-question phrases
 CONFIG: dict[str, str] = {}  # subcommand -> "required" | "optional" (absent: takes no config)
 
 
-def command(name: str, handler: str, help: str, track: bool = False, config: str | None = "required"):
+def command(name: str, handler: str, help: str, track: bool = False, config: str | None = "required",
+            reads: tuple[str, ...] = ()):
     """Register a subcommand: ``handler`` is ``'module:function'``, called ``handler(args, ctx)``.
 
     ``config``: ``"required"`` (``--config``, default ./config.yaml, must exist), ``"optional"``
     (./config.yaml if present, else the defaults of :mod:`socialnav_moe.settings`) or None (no
     config; ``ctx`` is None). ``track=True``: the handler logs nothing itself, so the dispatcher
     records the job as one MLflow run (rule = the subcommand, params = its arguments); the
-    training, evaluation and report stages open their own runs with their metrics.
+    training, evaluation and report stages open their own runs with their metrics. ``reads``:
+    the config the handler reads (:data:`READS`).
     """
     def deco(add: Adder) -> Adder:
         def add_all(p: argparse.ArgumentParser) -> None:
@@ -37,6 +44,7 @@ def command(name: str, handler: str, help: str, track: bool = False, config: str
                 _profile_args(p, config == "required")
             add(p)
         COMMANDS[name] = (handler, help, add_all)
+        READS[name] = tuple(reads)
         if config is not None:
             CONFIG[name] = config
         if track:
@@ -97,14 +105,16 @@ def _vision_frozen_arg(p):
 
 
 @command("synth", "socialnav_moe.data.synth:main",
-         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True)
+         "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True,
+         reads=(f"{_P}.data",))
 def _synth(p):
     _out(p, "dataset folder: train.jsonl, test.jsonl, images/")
     p.add_argument("--pretrain-out", default=None, help="pretraining corpus folder (smoke/tiny)")
 
 
 @command("import-snei", "socialnav_moe.data.snei_import:import_main",
-         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True)
+         "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True,
+         reads=(f"{_P}.data", _AQ))
 def _import(p):
     _out(p, "dataset folder to write")
     p.add_argument("--annotations", default=None, help="override the config's annotation file")
@@ -119,14 +129,16 @@ def _validate(p):
 
 
 @command("augment", "socialnav_moe.data.augment:main",
-         "photometric weather and lighting augmentation of the training set", track=True)
+         "photometric weather and lighting augmentation of the training set", track=True,
+         reads=(f"{_P}.augment",))
 def _augment(p):
     p.add_argument("--src", required=True, help="original dataset folder")
     _out(p, "augmented dataset folder to write")
 
 
 @command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
-         "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)")
+         "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)",
+         reads=(f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ))
 def _pretrain_vision(p):
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
@@ -135,7 +147,8 @@ def _pretrain_vision(p):
 
 
 @command("tokenizer", "socialnav_moe.train.tokenizer_stage:main",
-         "train the smoke/tiny byte-level BPE tokenizer on the training dialogues and captions")
+         "train the smoke/tiny byte-level BPE tokenizer on the training dialogues and captions",
+         reads=(f"{_P}.model.text.vocab_size",))
 def _tokenizer(p):
     p.add_argument("--data", required=True, help="dataset folder (its train.jsonl is read)")
     p.add_argument("--corpus", default=None, help="pretraining corpus folder (captions.jsonl)")
@@ -143,7 +156,8 @@ def _tokenizer(p):
 
 
 @command("pretrain-lm", "socialnav_moe.train.lm_pretrain:main",
-         "smoke/tiny: pretrain one language model architecture on the corpus dialogues (text only)")
+         "smoke/tiny: pretrain one language model architecture on the corpus dialogues (text only)",
+         reads=(f"{_P}.train.pretrain_lm", f"{_P}.model.text"))
 def _pretrain_lm(p):
     p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
     p.add_argument("--tokenizer", required=True, help="tokenizer folder")
@@ -154,7 +168,8 @@ def _pretrain_lm(p):
 
 
 @command("probe-lm", "socialnav_moe.evaluate.lm_probe:main",
-         "smoke/tiny: a pretrained language model's action answers from the annotated earlier answers (text only)")
+         "smoke/tiny: a pretrained language model's action answers from the annotated earlier answers (text only)",
+         reads=(_AQ,))
 def _probe_lm(p):
     p.add_argument("--lm", required=True, help="pretrain-lm output folder")
     p.add_argument("--tokenizer", required=True, help="tokenizer folder")
@@ -164,7 +179,8 @@ def _probe_lm(p):
 
 
 @command("align", "socialnav_moe.train.align:main",
-         "Step I: image-text alignment by captioning (vision frozen, projector trained)")
+         "Step I: image-text alignment by captioning (vision frozen, projector trained)",
+         reads=(f"{_P}.train.align", f"{_P}.model"))
 def _align(p):
     p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
@@ -178,14 +194,16 @@ def _align(p):
 
 
 @command("sft", "socialnav_moe.train.sft:main",
-         "Step II: supervised fine-tuning on the dialogues (assistant-only loss)")
+         "Step II: supervised fine-tuning on the dialogues (assistant-only loss)",
+         reads=(f"{_P}.train.sft", _AQ))
 def _sft(p):
     _training_args(p, "align output")
     _vision_frozen_arg(p)
 
 
 @command("rft", "socialnav_moe.train.rft.stage:main",
-         "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward")
+         "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward",
+         reads=(f"{_P}.train.rft", f"{_P}.metrics", _AQ))
 def _rft(p):
     _training_args(p, "SFT output", "output folder: model/ and rft.json")
     from socialnav_moe.config import REWARDS, RFT_METHODS
@@ -197,7 +215,8 @@ def _rft(p):
 
 
 @command("moeft", "socialnav_moe.train.moeft:main",
-         "MoE fine-tuning: upcycle alternating FFNs into E experts, train experts + routers")
+         "MoE fine-tuning: upcycle alternating FFNs into E experts, train experts + routers",
+         reads=(f"{_P}.train.moeft", _AQ))
 def _moeft(p):
     _training_args(p, "RFT or SFT output")
     p.add_argument("--experts", type=int, required=True, help="experts per MoE layer")
@@ -213,50 +232,34 @@ def _sizes(p):
 
 @command("check-visibility", "socialnav_moe.checks.visibility:main",
          "data check: a small probe reads each fact the planner reads from the pixels (or from a "
-         "trained tower's features) of held-out scenes", track=True)
+         "trained tower's features) of held-out scenes", track=True,
+         reads=(f"{_P}.checks", f"{_P}.data"))
 def _check_visibility(p):
     _out(p, "JSON file to write")
-    p.add_argument("--scenes", type=int, default=None, help="probe training scenes (default: the profile's checks)")
-    p.add_argument("--heldout", type=int, default=None, help="held-out scenes (default: the profile's checks)")
-    p.add_argument("--epochs", type=int, default=None, help="probe epochs (default: the profile's checks)")
-    p.add_argument("--size", type=int, default=None, help="image size (default: the profile's)")
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=3e-3)
-    _seed_arg(p, 0)
-    p.add_argument("--tower", default=None, metavar="DIR",
-                   help="probe the token features a VLM's projector reads from this tower (a "
-                        "pretrain-vision tower folder or a VLM model folder), not the pixels")
+    check_args.visibility(p)
 
 
 @command("check-stated-facts", "socialnav_moe.checks.stated_facts:main",
          "data check: does the annotated action follow from the facts the earlier answers state?",
-         track=True)
+         track=True, reads=(f"{_P}.checks", f"{_P}.data"))
 def _check_stated(p):
     _out(p, "JSON file to write")
-    p.add_argument("--n-train", type=int, default=None, help="training scenes (default: the profile's)")
-    p.add_argument("--n-test", type=int, default=None, help="test scenes (default: the profile's)")
-    p.add_argument("--big", type=int, nargs="?", const=4000, default=None,
-                   help="also fit the classifiers on this many training scenes (default 4000)")
-    p.add_argument("--samples", type=int, default=None,
-                   help="twins per test scene of the determinacy check (0: skip; default: the profile's)")
-
-
-def _predictions_arg(p):
-    p.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
-    _out(p, "JSON file to write")
+    check_args.stated_facts(p)
 
 
 @command("check-description", "socialnav_moe.checks.description:main",
          "diagnosis: which facts a model's own description states as the annotation does", config=None)
 def _check_description(p):
-    _predictions_arg(p)
+    check_args.predictions(p)
+    _out(p, "JSON file to write")
 
 
 @command("check-own-decision", "socialnav_moe.checks.own_decision:main",
          "diagnosis: is a wrong action the one the model's own description implies, or a decision "
          "error?", config=None)
 def _check_own_decision(p):
-    _predictions_arg(p)
+    check_args.predictions(p)
+    _out(p, "JSON file to write")
 
 
 @command("act", "socialnav_moe.evaluate.navigator:main",
@@ -318,7 +321,8 @@ def _score(p):
 
 @command("evaluate", "socialnav_moe.evaluate.score:evaluate_main",
          "predict then score in one process: OUT/predictions.jsonl and OUT/metrics.json "
-         "(logged to MLflow when --config or --profile is given)", config="optional")
+         "(logged to MLflow when --config or --profile is given)", config="optional",
+         reads=(f"{_P}.eval", f"{_P}.metrics", _AQ))
 def _evaluate(p):
     _predict_args(p)
     _run_args(p)
@@ -339,7 +343,8 @@ def _baseline(p):
 
 
 @command("report-data", "socialnav_moe.report.dataset:main",
-         "dataset report: example-scenes figure, augmentation figure, statistics table", track=True)
+         "dataset report: example-scenes figure, augmentation figure, statistics table", track=True,
+         reads=(f"{_P}.augment.seed",))
 def _report_data(p):
     p.add_argument("--original", required=True, help="original dataset folder")
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
@@ -349,7 +354,8 @@ def _report_data(p):
 
 
 @command("report", "socialnav_moe.report.assemble:main",
-         "the paper's tables (paper vs reproduced), its claims checked, figures and index.html")
+         "the paper's tables (paper vs reproduced), its claims checked, figures and index.html",
+         reads=(f"{_P}.seeds", f"{_P}.table_seeds", "final", "{table_rows}"))
 def _report(p):
     _out(p, "report folder (reports/<profile>)")
     p.add_argument("--tables", nargs="+", default=None, metavar="TABLE",
@@ -377,8 +383,8 @@ def _tracked(args, ctx, handler):
 
 
 def context(args):
-    """The subcommand's :class:`~socialnav_moe.settings.Context` (None: it takes no config)."""
-    from socialnav_moe.settings import load_context
+    """The subcommand's :class:`~socialnav_moe.context.Context` (None: it takes no config)."""
+    from socialnav_moe.context import load_context
 
     kind = CONFIG.get(args.command)
     if kind is None:

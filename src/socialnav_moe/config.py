@@ -238,10 +238,10 @@ def run_dir(profile: str, recipe: Recipe, seed: int) -> Path:
 BLANK_IMAGES = "blank_images"
 
 
-_ACTION_DEFAULT = [r"what should the robot do( next)?"]
+ACTION_QUESTION = (r"what should the robot do( next)?",)  # the config's `action_question` default
 
 
-def action_question_regex(cfg: dict | None) -> re.Pattern:
-    """One case-insensitive pattern from the config's ``action_question`` phrases."""
-    phrases = (cfg or {}).get("action_question") or _ACTION_DEFAULT
-    return re.compile("|".join(f"(?:{p})" for p in phrases), re.IGNORECASE)
+@lru_cache(maxsize=8)
+def action_question_regex(phrases: tuple[str, ...] = ACTION_QUESTION) -> re.Pattern:
+    """One case-insensitive pattern from the ``action_question`` phrases."""
+    return re.compile("|".join(f"(?:{p})" for p in phrases or ACTION_QUESTION), re.IGNORECASE)

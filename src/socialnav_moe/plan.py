@@ -14,6 +14,7 @@ from typing import Iterable
 from socialnav_moe import config
 from socialnav_moe.config import Recipe
 from socialnav_moe.errors import InputError
+from socialnav_moe.settings import profile_settings
 
 METRICS = "metrics.json"
 PREDICTIONS = "predictions.jsonl"
@@ -30,20 +31,18 @@ class Study:
     recipe, each table's recipes (``config.table_recipes``) and seeds (``table_seeds``: the
     first N of the profile's), and where a run lives."""
 
-    cfg: dict
     profile: str
     seeds: tuple[int, ...]
     final: Recipe
     tables: dict[str, list[Recipe]]
+    recipes: list[Recipe]           # every recipe of the tables, once (config.all_recipes)
     table_seeds: dict[str, tuple[int, ...]] = dataclasses.field(default_factory=dict)
     pretrains_lm: bool = False      # smoke/tiny: the language models are pretrained here (probe-lm)
 
     @classmethod
     def of(cls, cfg: dict, profile: str) -> "Study":
-        from socialnav_moe.settings import profile_settings
-
         ps, tables = profile_settings(cfg, profile), config.table_recipes(cfg)
-        return cls(cfg, profile, ps.seeds, config.final_recipe(cfg), tables,
+        return cls(profile, ps.seeds, config.final_recipe(cfg), tables, config.all_recipes(cfg),
                    {t: ps.seeds_for(t) for t in tables}, ps.pretrain_lm is not None)
 
     def seeds_of(self, table: str) -> tuple[int, ...]:
@@ -157,7 +156,7 @@ def stage_metric_paths(study: Study, *, optional: bool = True) -> dict[str, list
 
 
 
-def own_table_keys(cfg: dict) -> list[str]:
-    """The tables of our own the report writes for the config's recipes (the RFT table only
-    where a recipe has RFT)."""
-    return [LEARNING_TABLE] + ([RFT_EFFECT_TABLE] if any(r.rft != "none" for r in config.all_recipes(cfg)) else [])
+def own_table_keys(recipes: Iterable[Recipe]) -> list[str]:
+    """The tables of our own the report writes for these recipes (the RFT table only where a
+    recipe has RFT)."""
+    return [LEARNING_TABLE] + ([RFT_EFFECT_TABLE] if any(r.rft != "none" for r in recipes) else [])

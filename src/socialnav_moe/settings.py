@@ -18,7 +18,10 @@ As litgpt's ``TrainArgs`` and TRL's configs: a stage reads ``settings.sft.lr``, 
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Any, Mapping
+
+from socialnav_moe import config as C
 
 
 def _build(cls, block: Mapping[str, Any] | None):
@@ -311,6 +314,14 @@ class ProfileSettings:
     table_seeds: Mapping[str, int] = dataclasses.field(default_factory=dict)
     resources: Mapping[str, JobResources] = dataclasses.field(default_factory=dict)
     checks: CheckSettings | None = None  # the dataset report's data checks (synthetic sets only)
+    # The top level of the config, the same for every profile:
+    action_question: tuple[str, ...] = C.ACTION_QUESTION  # phrases that find the action turn
+    baselines: Mapping[str, "BaselineSettings"] = dataclasses.field(default_factory=dict)
+
+    @property
+    def action_regex(self) -> re.Pattern:
+        """The action question as one pattern (records without turn kinds)."""
+        return C.action_question_regex(self.action_question)
 
     def job(self, group: str) -> JobResources:
         """The resources of one job of ``group`` (:data:`JOB_GROUPS`; unlisted: one thread)."""
@@ -356,37 +367,7 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
 def profile_settings(cfg: Mapping, profile: str | None = None) -> ProfileSettings:
     """The typed settings of ``profile`` (default: the config's ``profile``) of a validated config."""
     name = profile or cfg["profile"]
-    return from_profile_block(name, cfg["profiles"][name])
-
-
-@dataclasses.dataclass(frozen=True)
-class Context:
-    """What the CLI resolves once for a subcommand: the config file, the validated config, the
-    profile and its typed settings. ``cfg``, ``profile`` and ``settings`` are None where an
-    optional config was not found (the stage then uses the defaults of this module);
-    ``explicit``: ``--config`` or ``--profile`` was given on the command line."""
-
-    config_file: str | None
-    cfg: dict | None
-    profile: str | None
-    settings: ProfileSettings | None
-    explicit: bool = False
-
-
-def load_context(config_file: str | None, profile: str | None, *, required: bool = True,
-                 explicit: bool = False) -> Context:
-    """The :class:`Context` of ``config_file`` (default: ./config.yaml) and ``profile`` (default:
-    the config's). Without a config file: an error if ``required``, else an empty context."""
-    from pathlib import Path
-
-    from socialnav_moe import config
-
-    path = config_file or "config.yaml"
-    if config_file is None and not required and not Path(path).is_file():
-        return Context(None, None, profile, None, explicit)
-    cfg = config.load(path)
-    name = profile or cfg["profile"]
-    if name not in cfg["profiles"]:
-        raise config.ConfigError(path, f"no profile {name!r} (one of {', '.join(cfg['profiles'])})",
-                                 record="profile")
-    return Context(str(path), cfg, name, profile_settings(cfg, name), explicit)
+    return dataclasses.replace(
+        from_profile_block(name, cfg["profiles"][name]),
+        action_question=tuple(cfg.get("action_question") or C.ACTION_QUESTION),
+        baselines={b["name"]: BaselineSettings(**b) for b in cfg.get("baselines") or []})

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 from socialnav_moe import plan as P
+from socialnav_moe.cli import READS
 from socialnav_moe.settings import JOB_GROUPS
 
 # The MLflow store every job logs its run to (created once by rule mlflow_store, before any job).
@@ -77,39 +78,15 @@ wildcard_constraints:
     profile="smoke|tiny|paper",
 
 
-# The config each stage reads (the handler of its subcommand, cli.py): dotted paths, the job's
-# wildcards filled in, or a function of the wildcards giving one. Each rule that runs a stage
-# passes its stage's as `params: settings=stage_params(stage)`, so that Snakemake's params trigger
-# reruns a job whose settings changed (and, through its new output, what depends on it) and no
-# other: a setting of another profile, stage or table is not in its params.
-_P = "profiles.{profile}"  # the job's profile
-_AQ = "action_question"  # the phrases that find the action turn of records without turn kinds
-
-
+# The config each stage reads is declared once, with its subcommand (cli.py's `reads`): dotted
+# paths with the job's profile and wildcards. Each rule that runs a stage passes its stage's as
+# `params: settings=stage_params(stage)`, so that Snakemake's params trigger reruns a job whose
+# settings changed (and, through its new output, what depends on it) and no other: a setting of
+# another profile, stage or table is not in its params.
 def _table_rows(w):
-    """A table's ablation rows; the claims table reads every table."""
-    return "ablations" if w.table == "claims" else f"ablations.{w.table}"
-
-
-STAGE_SETTINGS = {
-    "synth": [f"{_P}.data"],  # image_size, sizes, seed, annotator
-    "import-snei": [f"{_P}.data", _AQ],
-    "augment": [f"{_P}.augment"],
-    "tokenizer": [f"{_P}.model.text.vocab_size"],
-    "pretrain-vision": [f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ],  # _AQ: its linear probe
-    "pretrain-lm": [f"{_P}.train.pretrain_lm", f"{_P}.model.text"],
-    "align": [f"{_P}.train.align", f"{_P}.model"],  # model sizes (smoke/tiny) or checkpoints (paper)
-    "sft": [f"{_P}.train.sft", _AQ],
-    "rft": [f"{_P}.train.rft", f"{_P}.metrics", _AQ],  # metrics: the SSR reward's scorer
-    "moeft": [f"{_P}.train.moeft", _AQ],
-    "evaluate": [f"{_P}.eval", f"{_P}.metrics", _AQ],  # BERTScore falls back to the SSR scorer
-    "probe-lm": [_AQ],  # the action turn of records without turn kinds
-    "check-visibility": [f"{_P}.checks", f"{_P}.data"],
-    "check-stated-facts": [f"{_P}.checks", f"{_P}.data"],
-    "report-data": [f"{_P}.augment.seed"],  # the augmentation figure
-    "report-table": [f"{_P}.seeds", f"{_P}.table_seeds", "final", _table_rows],  # `report --tables T`
-    "report": [f"{_P}.seeds", f"{_P}.table_seeds", "final", "ablations"],
-}
+    """A table's ablation rows; the claims table and the whole report read every table."""
+    table = dict(w.items()).get("table")
+    return "ablations" if table in (None, "claims") else f"ablations.{table}"
 
 
 def config_value(path):
@@ -123,8 +100,8 @@ def config_value(path):
 def stage_params(stage):
     """A function of the wildcards: the settings ``stage`` reads, as canonical (sorted) JSON."""
     def settings_json(wildcards):
-        paths = [p(wildcards) if callable(p) else p.format(**dict(wildcards.items()))
-                 for p in STAGE_SETTINGS[stage]]
+        fill = {**dict(wildcards.items()), "table_rows": _table_rows(wildcards)}
+        paths = [p.format(**fill) for p in READS[stage]]
         return json.dumps({p: config_value(p) for p in paths}, sort_keys=True,
                           separators=(",", ":"))
     return settings_json
@@ -208,12 +185,21 @@ def rft_args(w):
     return f"--method {method}" + (f" --reward {reward}" if reward else "")
 
 
+_STUDIES = {}
+
+
+def study(profile):
+    """The profile's plan (plan.Study: recipes, seeds, where a run lives), built once."""
+    if profile not in _STUDIES:
+        _STUDIES[profile] = P.Study.of(config, profile)
+    return _STUDIES[profile]
+
+
 def model_targets(profile, rft_methods=None):
     """The MoEFT model folder of every recipe and each seed it runs with (optionally only some
     RFT methods)."""
-    study = P.Study.of(config, profile)
-    return [f"{C.run_dir(profile, r, s)}/model" for r in C.all_recipes(config)
-            for s in study.recipe_seeds(r)
+    plan = study(profile)
+    return [f"{plan.run(r, s)}/model" for r in plan.recipes for s in plan.recipe_seeds(r)
             if rft_methods is None or r.rft_method in rft_methods]
 
 
@@ -233,15 +219,15 @@ def eval_recipe(kind):
 def stage_metrics(profile):
     """metrics.json of the final recipe's SFT-only (every seed) and alignment-only models, and
     of its models fed blank images (every seed): the report's list of them."""
-    rows = P.stage_metric_paths(P.Study.of(config, profile), optional=False).values()
+    rows = P.stage_metric_paths(study(profile), optional=False).values()
     return [str(p) for paths in rows for p in paths]
 
 
 def metrics_targets(profile):
     """metrics.json of every recipe and each seed it runs with (``table_seeds``), and
     :func:`stage_metrics`."""
-    study = P.Study.of(config, profile)
-    runs = [C.run_dir(profile, r, s) for r in C.all_recipes(config) for s in study.recipe_seeds(r)]
+    plan = study(profile)
+    runs = [plan.run(r, s) for r in plan.recipes for s in plan.recipe_seeds(r)]
     return [f"{r}/metrics.json" for r in runs] + stage_metrics(profile)
 
 
@@ -252,7 +238,7 @@ def table_files(profile, table):
 
 def page_files(profile):
     """The page, its figures and the tables of our own (report.effects) that only the page writes."""
-    own = [f for t in P.own_table_keys(config) for f in table_files(profile, t)]
+    own = [f for t in P.own_table_keys(C.all_recipes(config)) for f in table_files(profile, t)]
     return [f"reports/{profile}/index.html"] + [f"reports/{profile}/figures/{f}.png"
                                                 for f in P.figure_names(C.final_recipe(config))] + own
 
@@ -262,5 +248,5 @@ def report_inputs(wildcards, tables=None):
     out, data = f"reports/{wildcards.profile}", f"results/{wildcards.profile}/data/original"
     # a file inside the data folder (a directory output) is required as that folder
     paths = [data if str(p).startswith(f"{data}/") else str(p)
-             for p in P.required_inputs(P.Study.of(config, wildcards.profile), out, tables)]
+             for p in P.required_inputs(study(wildcards.profile), out, tables)]
     return list(dict.fromkeys(paths))

@@ -41,7 +41,7 @@ rule report_table:
         store=ancient(STORE),
     output: [f"{REPORT}/tables/{{table}}.{ext}" for ext in TABLE_FORMATS],
     wildcard_constraints: table="|".join(TABLES),
-    params: settings=stage_params("report-table"),
+    params: settings=stage_params("report"),
     log: "results/{profile}/logs/report_table-{table}.log",
     threads: job_threads("report")
     resources: **job_resources("report")

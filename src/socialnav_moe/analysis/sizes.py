@@ -32,7 +32,6 @@ from pathlib import Path
 
 import yaml
 
-from socialnav_moe import config as C
 from socialnav_moe.errors import InputError
 
 BYTES_WEIGHT, BYTES_GRAD, BYTES_ADAM = 4, 4, 8
@@ -136,9 +135,9 @@ def gpu_hours(lm_params: int, tower_params: int, n_image: int, stages, a: dict =
     return {k: round(v / 3600, 2) for k, v in out.items()}
 
 
-def architectures(cfg: dict) -> list[Arch]:
-    """Every distinct architecture of the config's recipes, the final recipe's first."""
-    recipes = [C.final_recipe(cfg), *C.all_recipes(cfg)]
+def architectures(study) -> list[Arch]:
+    """Every distinct architecture of the study's recipes (a ``plan.Study``), the final recipe's first."""
+    recipes = [study.final, *study.recipes]
     archs = [Arch(r.slm, r.vision, r.vision_frozen, r.experts, r.top_k) for r in recipes]
     return list(dict.fromkeys(archs))
 
@@ -178,7 +177,7 @@ def main(args, ctx) -> int:
         raise InputError(ctx.config_file, f"profile {ctx.profile!r} names no checkpoints "
                          "(sizes reads the paper profile's model.checkpoints)",
                          record=f"profiles.{ctx.profile}.model")
-    rows = [sizes(a, checkpoints) for a in architectures(ctx.cfg)]
+    rows = [sizes(a, checkpoints) for a in architectures(ctx.study)]
     print(f"{'slm':9s} {'vision':7s} {'tower':7s} {'E/k':5s} {'total':>7s} {'active':>7s}   "
           "GB (estimate: weights + grads + AdamW; no activations) align / sft / rft / moeft")
     for r in rows:

@@ -7,9 +7,10 @@ A dataset folder holds ``<split>.jsonl`` (validated by :mod:`socialnav_moe.data.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
-from socialnav_moe import config, imaging
+from socialnav_moe import imaging
 from socialnav_moe.data import snei
 from socialnav_moe.data.snei import IMAGE_TOKEN
 
@@ -24,11 +25,11 @@ def load_image(images_dir: str | Path, rel: str):
     return imaging.open_rgb(Path(images_dir) / rel)
 
 
-def load_split(data_dir: str | Path, split: str = "train", cfg: dict | None = None) -> list[dict]:
-    """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``)."""
+def load_split(data_dir: str | Path, split: str = "train", action_re: re.Pattern | None = None) -> list[dict]:
+    """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``); ``action_re``
+    finds the action turn of records without turn kinds (the settings' ``action_regex``)."""
     data_dir = Path(data_dir)
-    return snei.load_dataset(data_dir / f"{split}.jsonl", data_dir / "images",
-                             config.action_question_regex(cfg))
+    return snei.load_dataset(data_dir / f"{split}.jsonl", data_dir / "images", action_re)
 
 
 def action_prompt(record: dict, turns: str = "multi") -> list[dict]:

@@ -119,7 +119,7 @@ def validate_records(records: list, file: str | Path, images_dir: str | Path,
     """
     file = str(file)
     if action_re is None:
-        action_re = config.action_question_regex(None)
+        action_re = config.action_question_regex()
     images_dir = Path(images_dir)
     if not images_dir.is_dir():
         raise InputError(images_dir, "image folder not found" if not images_dir.exists()
@@ -253,7 +253,7 @@ def action_pair_index(record: dict, action_re: re.Pattern | None = None) -> int:
     kinds = (record.get("meta") or {}).get("turn_kinds")
     if kinds is not None:
         return kinds.index(ACTION)
-    idx = find_action_pair(record["conversations"], action_re or config.action_question_regex(None))
+    idx = find_action_pair(record["conversations"], action_re or config.action_question_regex())
     if idx is None:
         raise ValueError(f"record {record.get('id')!r} has no action turn")
     return idx
@@ -290,6 +290,6 @@ def copy_images(records: Iterable[dict], src_images: str | Path, dst_images: str
 # ----------------------------------------------------------------------------- CLI
 def validate_main(args, ctx) -> int:
     """``validate-data FILE --images DIR [--config CFG]``: prints ``ok: N records``."""
-    records = load_dataset(args.file, args.images, config.action_question_regex(ctx.cfg))
+    records = load_dataset(args.file, args.images, ctx.action_regex)
     print(f"ok: {len(records)} records")
     return 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 import random
 from pathlib import Path
 
-from socialnav_moe import config, io
+from socialnav_moe import io
 from socialnav_moe.errors import InputError
 
 
@@ -51,14 +51,14 @@ def import_main(args, ctx) -> int:
     """``import-snei --config --profile --out [--annotations A] [--images I]``."""
     from socialnav_moe.data.snei import copy_images, load_dataset, write_records
 
-    cfg, profile, data = ctx.cfg, ctx.profile, ctx.settings.data
+    profile, data = ctx.profile, ctx.settings.data
     if data.source != "snei":
         raise InputError(ctx.config_file, f"profile {profile!r} has no data.snei settings "
                          f"(data.source is {data.source!r})", record=f"profiles.{profile}.data")
     settings = data.snei
     annotations = Path(args.annotations or settings.annotations)
     images = Path(args.images or settings.images)
-    records = load_dataset(annotations, images, config.action_question_regex(cfg))
+    records = load_dataset(annotations, images, ctx.action_regex)
     for rec in records:
         rec["meta"].setdefault("source_id", rec["id"])
         rec["meta"].setdefault("source", "snei")

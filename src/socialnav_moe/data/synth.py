@@ -33,10 +33,11 @@ import numpy as np
 from PIL import Image
 
 from socialnav_moe import io
+from socialnav_moe.context import Context
 from socialnav_moe.data import conversations, draw, scenes
 from socialnav_moe.data.planner import analyse, annotate
 from socialnav_moe.data.scene_model import Scene
-from socialnav_moe.settings import Context, SyntheticData
+from socialnav_moe.settings import SyntheticData
 
 FINETUNE, PRETRAIN, VAL = 0, 1, 2      # spawn-key streams
 CHUNK = 2500                   # pretraining scenes per worker task

@@ -15,23 +15,26 @@ from the environment variable ``api_key_env`` only, and never logged or written.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import os
 import sys
 import time
 from pathlib import Path
+from typing import Mapping
 
 from socialnav_moe.errors import InputError
 from socialnav_moe.settings import BaselineSettings
 
 
-def baseline_settings(cfg: dict | None, name: str | None, **overrides) -> BaselineSettings:
-    """The ``baselines`` entry called ``name`` with the non-None ``overrides`` applied."""
-    entries = {b["name"]: b for b in (cfg or {}).get("baselines") or []}
+def baseline_settings(entries: Mapping[str, BaselineSettings], name: str | None, **overrides) -> BaselineSettings:
+    """The ``baselines`` entry called ``name`` (``entries``: the settings' ``baselines``) with the
+    non-None ``overrides`` applied."""
     if name is not None and name not in entries and not overrides.get("base_url"):
         raise InputError("config", f"no baseline named {name!r} (known: {sorted(entries)})",
                          record="baselines")
-    out = {**entries.get(name, {}), "name": name, **{k: v for k, v in overrides.items() if v is not None}}
+    known = dataclasses.asdict(entries[name]) if name in entries else {}
+    out = {**known, "name": name, **{k: v for k, v in overrides.items() if v is not None}}
     for key in ("base_url", "model", "api_key_env"):
         if not out.get(key):
             raise InputError("config", f"baseline {name!r} has no {key!r}", record="baselines")
@@ -120,13 +123,13 @@ def system_info(settings: BaselineSettings, turns: str, blank_images: bool) -> d
 
 
 def run(settings: BaselineSettings, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
-        blank_images: bool = False, limit: int | None = None, cfg: dict | None = None,
+        blank_images: bool = False, limit: int | None = None, action_re=None,
         client=None) -> list[dict]:
     """Prediction rows of the split's records (the first ``limit``) from the API model."""
     from socialnav_moe.data.records import load_split
     from socialnav_moe.evaluate.predict import load_images
 
-    records = load_split(data_dir, split, cfg)[:limit]
+    records = load_split(data_dir, split, action_re)[:limit]
     client = client or make_client(settings)
     images = load_images(records, Path(data_dir) / "images", blank_images)
     info = system_info(settings, turns, blank_images)
@@ -138,11 +141,12 @@ def main(args, ctx) -> int:
     """``baseline``: an API model's predictions.jsonl on a split."""
     from socialnav_moe.io import write_jsonl
 
-    cfg = ctx.cfg
-    settings = baseline_settings(cfg, args.name, base_url=args.base_url, model=args.api_model,
+    known = ctx.settings.baselines if ctx.settings else {}
+    settings = baseline_settings(known, args.name, base_url=args.base_url, model=args.api_model,
                                  api_key_env=args.api_key_env, max_tokens=args.max_tokens)
     rows = run(settings, args.data, split=args.split, turns=args.turns,
-               blank_images=args.blank_images, limit=args.limit, cfg=cfg)
+               blank_images=args.blank_images, limit=args.limit,
+               action_re=ctx.action_regex)
     write_jsonl(args.out, rows)
     mean = sum(r["seconds"] for r in rows) / len(rows)
     print(f"baseline {settings.name}: {len(rows)} records, action-turn FPS "

@@ -56,7 +56,7 @@ def main(args, ctx) -> int:
     from socialnav_moe.data.records import load_split
     from socialnav_moe.train.lm_pretrain import load_lm
 
-    records = load_split(args.data, args.split, ctx.cfg)
+    records = load_split(args.data, args.split, ctx.action_regex)
     tokenizer = AutoTokenizer.from_pretrained(str(args.tokenizer))
     lm = load_lm(args.lm).eval()
     t0 = time.perf_counter()

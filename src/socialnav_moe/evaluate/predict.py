@@ -200,7 +200,7 @@ def frame_latency(model, processor, records: list[dict], images_dir: str | Path,
 
 def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", turns: str = "multi",
         blank_images: bool = False, use_cache: bool = True, batch_size: int = 60,
-        max_new_tokens: int = 64, history_max_new_tokens: int = 128, cfg: dict | None = None,
+        max_new_tokens: int = 64, history_max_new_tokens: int = 128, action_re=None,
         fps_frames: int = 8) -> list[dict]:
     """Load the model and the split, predict every record; each row carries ``system``: the
     model, its parameter counts (total, active), the settings, the hardware and the per-frame
@@ -211,7 +211,7 @@ def run(model_dir: str | Path, data_dir: str | Path, *, split: str = "test", tur
     from socialnav_moe.model.moe import expert_divergences, param_counts
     from socialnav_moe.model.weights import load
 
-    records = load_split(data_dir, split, cfg)
+    records = load_split(data_dir, split, action_re)
     model, processor = load(model_dir)
     if torch.cuda.is_available():
         model.to("cuda")
@@ -252,7 +252,8 @@ def main(args, ctx) -> int:
 
     set_threads()
     quiet()
-    rows = run(args.model, args.data, cfg=ctx.cfg, **predict_args(args))
+    rows = run(args.model, args.data, action_re=ctx.action_regex,
+               **predict_args(args))
     write_jsonl(args.out, rows)
     batched = len(rows) / max(sum(r["seconds"] for r in rows), 1e-9)
     frame = (rows[0]["system"]["frame_latency"] or {}).get("fps") if rows else None

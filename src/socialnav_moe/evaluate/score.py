@@ -35,6 +35,7 @@ import math
 import sys
 from pathlib import Path
 
+from socialnav_moe.context import Context
 from socialnav_moe.errors import InputError
 from socialnav_moe.evaluate.scene_scores import (
     SAFETY,
@@ -45,7 +46,7 @@ from socialnav_moe.evaluate.scene_scores import (
     synthetic,
     truth_action,
 )
-from socialnav_moe.settings import Context, EvalSettings
+from socialnav_moe.settings import EvalSettings
 
 REQUIRED_KEYS = ("bertscore_p", "bertscore_r", "bertscore_f1", "sbert_cos", "sms", "params_total",
                  "params_active", "fps", "fps_batched", "action_accuracy", "direction_accuracy", "speed_accuracy",
@@ -337,7 +338,7 @@ def evaluate_main(args, ctx: Context) -> int:
     quiet()
     profile, settings = ctx.profile, eval_settings(ctx)
     timer.mark("start")
-    rows = predict.run(args.model, args.data, cfg=ctx.cfg, **predict.predict_args(args))
+    rows = predict.run(args.model, args.data, action_re=ctx.action_regex, **predict.predict_args(args))
     timer.mark("predict")
     metrics = score_rows(rows, settings, recipe=args.recipe, seed=args.seed, profile=profile)
     timer.mark("score")

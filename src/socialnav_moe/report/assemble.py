@@ -160,7 +160,7 @@ def main(args, ctx) -> int:
     matplotlib.use("Agg")
     from socialnav_moe import tracking
 
-    study = Study.of(ctx.cfg, ctx.profile)
+    study = ctx.study
     profile, out = study.profile, Path(args.out)
     wanted = [t for spec in (args.tables or []) for t in spec.split(",") if t]
     plan.selected_tables(study, wanted)  # unknown names fail here

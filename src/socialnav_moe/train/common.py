@@ -4,7 +4,7 @@
   timer, torch threads, no progress bars, the config and profile, the seed), returning a
   :class:`StageJob` that opens the stage's MLflow run and trains and saves the model in it
   (:meth:`StageJob.fit_and_save`; :meth:`StageJob.train_and_save` for the SFT-style stages).
-  A handler's ``ctx`` is always the CLI's :class:`~socialnav_moe.settings.Context`.
+  A handler's ``ctx`` is always the CLI's :class:`~socialnav_moe.context.Context`.
 * **Training** (:func:`train`): the rows of :mod:`socialnav_moe.train.rows` through the trainer
   of :mod:`socialnav_moe.train.trainer`; :func:`run_trainer` runs any TRL trainer (SFT, GRPO,
   DPO) in a scratch folder.
@@ -24,8 +24,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from socialnav_moe.context import Context
 from socialnav_moe.proc import Stopwatch, Timer, quiet, set_threads
-from socialnav_moe.settings import Context, ProfileSettings, StageSettings
+from socialnav_moe.settings import ProfileSettings, StageSettings
 from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rows import row_length, to_dataset
 from socialnav_moe.train.trainer import trainer_class, training_args
@@ -210,7 +211,6 @@ class StageJob:
     """One training stage's job: what its handler set up before its own work (:func:`start_job`)."""
 
     stage: str       # the stage's name: MLflow rule, timing label, ``train.<stage>`` block
-    cfg: dict        # the loaded config
     profile: str     # ``--profile``, else the config's ``profile``
     settings: ProfileSettings
     seed: int
@@ -280,4 +280,4 @@ def start_job(args, ctx: Context, stage: str, timer: Timer | None = None) -> Sta
     timer = Timer() if timer is None else timer
     threads = set_threads()
     quiet()
-    return StageJob(stage, ctx.cfg, ctx.profile, ctx.settings, args.seed, threads, timer)
+    return StageJob(stage, ctx.profile, ctx.settings, args.seed, threads, timer)

@@ -51,7 +51,7 @@ def main(args, ctx) -> int:
     set_trainable(model)
     counts = {**common.trainable_counts(model), **{f"params_{k}": v for k, v in param_counts(model).items()}}
     job.timer.mark("start")
-    records = load_split(args.data, "train", job.cfg)
+    records = load_split(args.data, "train", job.settings.action_regex)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     job.timer.mark("data")
     params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,

@@ -41,7 +41,7 @@ def main(args, ctx) -> int:
     set_trainable(model, frozen)
     counts = common.trainable_counts(model)
     job.timer.mark("start")
-    records = load_split(args.data, "train", job.cfg)
+    records = load_split(args.data, "train", job.settings.action_regex)
     rows = dialogue_rows(records, f"{args.data}/images", args.turns)
     job.timer.mark("data")
     params = {"recipe": args.recipe, "stage": dataclasses.asdict(stage), "turns": args.turns,

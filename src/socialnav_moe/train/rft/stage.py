@@ -88,7 +88,7 @@ def main(args, ctx) -> int:
 
     # the timer also keeps the process CPU seconds of every phase
     job = common.start_job(args, ctx, "rft", timer=PhaseTimer())
-    timer, cfg, seed = job.timer, job.cfg, job.seed
+    timer, seed, action_re = job.timer, job.seed, job.settings.action_regex
     reward_arg = getattr(args, "reward", None)
     try:  # the one check of a method and its reward (config.parse_rft)
         method, reward_name = parse_rft({"method": args.method, "reward": None if reward_arg in ("none", "") else reward_arg})
@@ -106,11 +106,11 @@ def main(args, ctx) -> int:
     counts = common.trainable_counts(model)
     timer.mark("start")
 
-    records = load_split(args.data, "train", cfg)
+    records = load_split(args.data, "train", action_re)
     images = Path(args.data) / "images"
     rows = select_prompts(rft_prompts(records, args.turns, images), settings.max_prompts, seed)
     # the reward before and after is measured on held-out prompts: the test split's action turns
-    eval_rows = select_prompts(rft_prompts(load_split(args.data, "test", cfg), args.turns, images),
+    eval_rows = select_prompts(rft_prompts(load_split(args.data, "test", action_re), args.turns, images),
                                settings.eval_prompts, seed)
     timer.mark("data")
 

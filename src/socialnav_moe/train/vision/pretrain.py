@@ -218,7 +218,6 @@ def log_losses(ml, losses, every: int = 1) -> None:
 
 
 def main(args, ctx) -> int:
-    cfg = ctx.cfg
     vcfg, pv = ctx.settings.model.vision, ctx.settings.pretrain_vision
     if vcfg is None or pv is None:
         raise InputError(ctx.config_file, "pretrain-vision needs model.vision and pretrain_vision "
@@ -226,8 +225,8 @@ def main(args, ctx) -> int:
                          record=f"profiles.{ctx.profile}")
     size = vcfg.image_size
     corpus = load_corpus(args.corpus, size)
-    train = load_probe_split(args.data, "train", size, cfg)
-    test = load_probe_split(args.data, "test", size, cfg)
+    train = load_probe_split(args.data, "train", size, ctx.action_regex)
+    test = load_probe_split(args.data, "test", size, ctx.action_regex)
     result = pretrain(args.vision, vcfg, pv, corpus.images, corpus.captions)
     random_tower = build_tower(args.vision, vcfg, pv.seed).eval()
     t0 = time.perf_counter()

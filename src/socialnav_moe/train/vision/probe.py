@@ -11,6 +11,7 @@ optionally also fitted on many more labelled corpus scenes (:func:`corpus_probe_
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from pathlib import Path
 from typing import NamedTuple, Sequence
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from socialnav_moe import config, imaging
+from socialnav_moe import imaging
 from socialnav_moe.data.scene_model import DIRECTIONS, SPEEDS
 from socialnav_moe.errors import InputError
 from socialnav_moe.train.vision.corpus import Corpus
@@ -210,7 +211,7 @@ def corpus_probe_splits(corpus: Corpus, n_train: int = 4000, n_heldout: int = 10
 
 
 def load_probe_split(data_dir: str | Path, split: str, image_size: int,
-                     cfg: dict | None = None) -> ProbeSplit:
+                     action_re: re.Pattern | None = None) -> ProbeSplit:
     """Images and annotated actions of ``<data_dir>/<split>.jsonl`` (read and validated by
     ``data.snei.load_dataset``); images are resized (bicubic) if not ``image_size`` square."""
     from PIL import Image
@@ -219,7 +220,7 @@ def load_probe_split(data_dir: str | Path, split: str, image_size: int,
 
     data_dir = Path(data_dir)
     jsonl, images_dir = data_dir / f"{split}.jsonl", data_dir / "images"
-    records = snei.load_dataset(jsonl, images_dir, config.action_question_regex(cfg))
+    records = snei.load_dataset(jsonl, images_dir, action_re)
     if not records:
         raise InputError(jsonl, "no records")
     imgs, action, direction, acceptable = [], [], [], []
