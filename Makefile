@@ -5,7 +5,7 @@ STAMP   := .venv/.installed
 CORES   ?= 2
 PROFILE ?= tiny
 
-.PHONY: test reports venv clean-results
+.PHONY: test reports foundation venv clean-results
 
 venv: $(STAMP)
 
@@ -24,6 +24,12 @@ test: $(STAMP)
 
 reports: $(STAMP)
 	.venv/bin/snakemake --cores $(CORES) --config profile=$(PROFILE) -- reports/all
+
+# Rebuild the profile's foundation from scratch (tokenizer, towers, language models, Step I models,
+# data checks) and ship it into foundation/$(PROFILE)/ with its manifest (commit the folder).
+foundation: $(STAMP)
+	.venv/bin/snakemake --cores $(CORES) --forceall --config profile=$(PROFILE) shipped_foundation=false \
+		-- foundation/$(PROFILE)/manifest.json
 
 clean-results:
 	rm -rf results/$(PROFILE) reports/$(PROFILE)

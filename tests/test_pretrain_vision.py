@@ -10,8 +10,9 @@ import torch
 import yaml
 from PIL import Image
 
+from socialnav_moe.context import load_context  # noqa: E402
 from socialnav_moe.errors import InputError
-from socialnav_moe.settings import PretrainVisionSettings, VisionSizes, load_context  # noqa: E402
+from socialnav_moe.settings import PretrainVisionSettings, VisionSizes  # noqa: E402
 from socialnav_moe.train.vision import losses as L
 from socialnav_moe.train.vision import pretrain as pv
 from socialnav_moe.train.vision.probe import PROBE_L2_GRID, fit_logistic, linear_probe  # noqa: E402
@@ -230,7 +231,8 @@ def test_main_writes_tower_probe_and_loss(tmp_path):
     ctx = load_context(args.config, args.profile)
     assert pv.main(args, ctx) == 0
     probe = json.loads((out / "probe.json").read_text())
-    for key in ("vision", "steps", "seconds", "final_loss", "probe_action_accuracy",
+    assert not set(pv.TIMINGS) & set(probe)          # timings are logged, not saved: rebuilds are byte-identical
+    for key in ("vision", "steps", "final_loss", "probe_action_accuracy",
                 "probe_direction_accuracy", "random_tower_probe_action_accuracy",
                 "random_tower_probe_direction_accuracy", "constant_answer_accuracy"):
         assert key in probe

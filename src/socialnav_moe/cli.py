@@ -1,11 +1,7 @@
-"""``python -m socialnav_moe <stage> ...``: one subcommand per pipeline stage.
-
-Each Snakemake rule calls exactly one of these. Arguments are declared here, in shared groups;
-the handler (``module:function``) is imported only when its subcommand runs, so that ``--help``
-and light stages never pay for torch, transformers or trl. The config and the profile are
-resolved here once (:func:`socialnav_moe.context.load_context`) and the handler is called as
-``handler(args, ctx)`` with that :class:`~socialnav_moe.context.Context`.
-"""
+"""``python -m socialnav_moe <stage> ...``: one subcommand per pipeline stage; each Snakemake rule
+calls one. The handler (``module:function``) is imported only when its subcommand runs, so that
+``--help`` and light stages never pay for torch; it is called as ``handler(args, ctx)`` with the
+:class:`~socialnav_moe.context.Context` resolved here once."""
 
 from __future__ import annotations
 
@@ -28,7 +24,7 @@ CONFIG: dict[str, str] = {}  # subcommand -> "required" | "optional" (absent: ta
 
 
 def command(name: str, handler: str, help: str, track: bool = False, config: str | None = "required",
-            reads: tuple[str, ...] = ()):
+            reads: tuple[str, ...] = (), shippable: bool = False):
     """Register a subcommand: ``handler`` is ``'module:function'``, called ``handler(args, ctx)``.
 
     ``config``: ``"required"`` (``--config``, default ./config.yaml, must exist), ``"optional"``
@@ -36,12 +32,15 @@ def command(name: str, handler: str, help: str, track: bool = False, config: str
     config; ``ctx`` is None). ``track=True``: the handler logs nothing itself, so the dispatcher
     records the job as one MLflow run (rule = the subcommand, params = its arguments); the
     training, evaluation and report stages open their own runs with their metrics. ``reads``:
-    the config the handler reads (:data:`READS`).
+    the config the handler reads (:data:`READS`). ``shippable``: ``--shipped ARTIFACT`` copies the
+    output from the shipped foundation (:mod:`socialnav_moe.shipped`) instead of running.
     """
     def deco(add: Adder) -> Adder:
         def add_all(p: argparse.ArgumentParser) -> None:
             if config is not None:
                 _profile_args(p, config == "required")
+            if shippable:
+                p.add_argument("--shipped", default=None, metavar="ARTIFACT", help="copy the output from here")
             add(p)
         COMMANDS[name] = (handler, help, add_all)
         READS[name] = tuple(reads)
@@ -138,7 +137,7 @@ def _augment(p):
 
 @command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
          "pretrain a tiny vision tower on the pretraining corpus (SigLIP sigmoid / CLIP InfoNCE)",
-         reads=(f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ))
+         reads=(f"{_P}.pretrain_vision", f"{_P}.model.vision", _AQ), shippable=True)
 def _pretrain_vision(p):
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
@@ -148,7 +147,7 @@ def _pretrain_vision(p):
 
 @command("tokenizer", "socialnav_moe.train.tokenizer_stage:main",
          "train the smoke/tiny byte-level BPE tokenizer on the training dialogues and captions",
-         reads=(f"{_P}.model.text.vocab_size",))
+         reads=(f"{_P}.model.text.vocab_size",), shippable=True)
 def _tokenizer(p):
     p.add_argument("--data", required=True, help="dataset folder (its train.jsonl is read)")
     p.add_argument("--corpus", default=None, help="pretraining corpus folder (captions.jsonl)")
@@ -157,7 +156,7 @@ def _tokenizer(p):
 
 @command("pretrain-lm", "socialnav_moe.train.lm_pretrain:main",
          "smoke/tiny: pretrain one language model architecture on the corpus dialogues (text only)",
-         reads=(f"{_P}.train.pretrain_lm", f"{_P}.model.text"))
+         reads=(f"{_P}.train.pretrain_lm", f"{_P}.model.text"), shippable=True)
 def _pretrain_lm(p):
     p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
     p.add_argument("--tokenizer", required=True, help="tokenizer folder")
@@ -180,7 +179,7 @@ def _probe_lm(p):
 
 @command("align", "socialnav_moe.train.align:main",
          "Step I: image-text alignment by captioning (vision frozen, projector trained)",
-         reads=(f"{_P}.train.align", f"{_P}.model"))
+         reads=(f"{_P}.train.align", f"{_P}.model"), shippable=True)
 def _align(p):
     p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
@@ -230,36 +229,19 @@ def _sizes(p):
     p.add_argument("--out", default=None, help="also write the figures as JSON")
 
 
-@command("check-visibility", "socialnav_moe.checks.visibility:main",
-         "data check: a small probe reads each fact the planner reads from the pixels (or from a "
-         "trained tower's features) of held-out scenes", track=True,
-         reads=(f"{_P}.checks", f"{_P}.data"))
-def _check_visibility(p):
-    _out(p, "JSON file to write")
-    check_args.visibility(p)
-
-
-@command("check-stated-facts", "socialnav_moe.checks.stated_facts:main",
-         "data check: does the annotated action follow from the facts the earlier answers state?",
-         track=True, reads=(f"{_P}.checks", f"{_P}.data"))
-def _check_stated(p):
-    _out(p, "JSON file to write")
-    check_args.stated_facts(p)
-
-
-@command("check-description", "socialnav_moe.checks.description:main",
-         "diagnosis: which facts a model's own description states as the annotation does", config=None)
-def _check_description(p):
-    check_args.predictions(p)
-    _out(p, "JSON file to write")
-
-
-@command("check-own-decision", "socialnav_moe.checks.own_decision:main",
-         "diagnosis: is a wrong action the one the model's own description implies, or a decision "
-         "error?", config=None)
-def _check_own_decision(p):
-    check_args.predictions(p)
-    _out(p, "JSON file to write")
+command("check-visibility", "socialnav_moe.checks.visibility:main",
+        "data check: a small probe reads each fact the planner reads from the pixels (or from a trained "
+        "tower's features) of held-out scenes", track=True, reads=(f"{_P}.checks", f"{_P}.data"),
+        shippable=True)(check_args.visibility)
+command("check-stated-facts", "socialnav_moe.checks.stated_facts:main",
+        "data check: does the annotated action follow from the facts the earlier answers state?",
+        track=True, reads=(f"{_P}.checks", f"{_P}.data"), shippable=True)(check_args.stated_facts)
+command("check-description", "socialnav_moe.checks.description:main",
+        "diagnosis: which facts a model's own description states as the annotation does",
+        config=None)(check_args.predictions)
+command("check-own-decision", "socialnav_moe.checks.own_decision:main",
+        "diagnosis: is a wrong action the one the model's own description implies, or a decision error?",
+        config=None)(check_args.predictions)
 
 
 @command("act", "socialnav_moe.evaluate.navigator:main",
@@ -366,6 +348,14 @@ def _report(p):
                         " {seed} and {profile} expand); repeatable")
 
 
+@command("ship-foundation", "socialnav_moe.shipped:pack_main",
+         "copy a profile's built foundation into foundation/<profile>/ with its manifest")
+def _ship(p):
+    p.add_argument("--results", required=True, help="results/<profile>")
+    p.add_argument("--artifacts", required=True, help='JSON: {name: {"rule", "settings"}} (the workflow\'s)')
+    _out(p, "foundation/<profile>")
+
+
 @command("report-summary", "socialnav_moe.report.summary:main",
          "the results at a glance, OUT/summary.md, from OUT/tables and the DAG's record")
 def _report_summary(p):
@@ -410,7 +400,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ctx = context(args)
         handler = getattr(importlib.import_module(module), func)
-        if args.command in TRACKED:
+        if getattr(args, "shipped", None):
+            from socialnav_moe.shipped import unpack_main as handler
+        if args.command in TRACKED or getattr(args, "shipped", None):
             result = _tracked(args, ctx, handler)
         else:
             result = handler(args, ctx)

@@ -238,6 +238,11 @@ def run_dir(profile: str, recipe: Recipe, seed: int) -> Path:
 BLANK_IMAGES = "blank_images"
 
 
+def shipped_foundation(cfg: dict) -> bool:
+    """Whether the workflow takes the shipped foundation where it matches (default: yes)."""
+    return str(cfg.get("shipped_foundation", True)).lower() != "false"
+
+
 ACTION_QUESTION = (r"what should the robot do( next)?",)  # the config's `action_question` default
 
 

@@ -8,6 +8,9 @@ additionalProperties: false
 required: [profile, profiles, final, ablations]
 properties:
   profile: {enum: [smoke, tiny, paper]}
+  # take the committed foundation (foundation/<profile>/) where its manifest matches the settings;
+  # false: build every foundation stage here (`make foundation` rebuilds and ships it)
+  shipped_foundation: {enum: [true, false, "true", "false"]}   # `--config shipped_foundation=false` is a string
   action_question:
     type: array
     minItems: 1

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 from socialnav_moe import plan as P
+from socialnav_moe import shipped
 from socialnav_moe.cli import READS
 from socialnav_moe.settings import JOB_GROUPS
 
@@ -166,6 +167,89 @@ def foundation_args(wildcards, input):
         lm = f" --lm {input.lm}" if pretrained_lm(wildcards) else ""
         return f"--corpus {input.corpus} --tower {input.tower} --tokenizer {input.tokenizer}{lm}"
     return f"--corpus {input.corpus}"
+
+
+# ----------------------------------------------------------------------------- the shipped foundation
+# The rules whose outputs foundation/<profile>/ ships (socialnav_moe.shipped): each one's
+# subcommand, its output under results/<profile>/, and the rules upstream of it (whose settings
+# it depends on too).
+SHIPPABLE = {
+    "tokenizer": ("tokenizer", "tokenizer", ("synth", "augment")),
+    "pretrain_vision": ("pretrain-vision", "{vision}/pretrain_vision", ("synth",)),
+    "pretrain_lm": ("pretrain-lm", "{slm}/pretrain_lm", ("synth", "augment", "tokenizer")),
+    "align": ("align", "{slm}-{vision}/align/model",
+              ("synth", "augment", "tokenizer", "pretrain_vision", "pretrain_lm")),
+    "check_visibility": ("check-visibility", "checks/visibility.json", ()),
+    "check_stated_facts": ("check-stated-facts", "checks/stated_facts.json", ()),
+}
+STAGE_OF = {"synth": "synth", "augment": "augment", **{r: s for r, (s, _, _) in SHIPPABLE.items()}}
+
+
+class Wildcards(dict):
+    """Wildcard values as a rule's function sees them (``w.profile``, ``w.items()``)."""
+    __getattr__ = dict.__getitem__
+
+
+def artifact_settings(rule, w):
+    """The settings an artifact of ``rule`` is built from: its own rule's params and those of
+    every rule upstream of it, as the manifest stores them."""
+    chain = (*SHIPPABLE[rule][2], rule)
+    return shipped.canonical({r: json.loads(stage_params(STAGE_OF[r])(w)) for r in chain})
+
+
+_MANIFESTS, _REPORTED = {}, set()
+
+
+def shipped_artifact(rule, w):
+    """The shipped copy of this job's output that matches its settings (None: build it; a
+    manifest that exists but does not match says why, once)."""
+    if not C.shipped_foundation(config) or not synthetic(w):
+        return None
+    root = shipped.folder(w.profile)
+    if root not in _MANIFESTS:
+        _MANIFESTS[root] = shipped.load_manifest(root)
+    name = SHIPPABLE[rule][1].format(**dict(w.items()))
+    why = shipped.problem(root, _MANIFESTS[root], name, artifact_settings(rule, w))
+    if why is None:
+        return root / name
+    if _MANIFESTS[root] is not None and (root, name) not in _REPORTED:
+        _REPORTED.add((root, name))
+        print(f"shipped foundation: {root / name} not used, built instead: {why}", file=sys.stderr)
+    return None
+
+
+def shipped_input(rule):
+    """The shipped artifact's files as inputs of the job that copies it (none: it builds)."""
+    def files(w):
+        art = shipped_artifact(rule, w)
+        return [] if art is None else [str(f) for f in shipped.files(art)]
+    return files
+
+
+def shipped_arg(rule):
+    """``--shipped <artifact>`` where the job copies its output from the shipped foundation."""
+    def arg(w):
+        art = shipped_artifact(rule, w)
+        return "" if art is None else f" --shipped {art}"
+    return arg
+
+
+def foundation_artifacts(w):
+    """Every shipped artifact of the profile: the towers, language models and Step I models of
+    every recipe, the tokenizer and the data checks ({results name: {rule, settings}})."""
+    recipes = C.all_recipes(config)
+    jobs = [("tokenizer", {})]
+    jobs += [("pretrain_vision", {"vision": v}) for v in dict.fromkeys(r.vision for r in recipes)]
+    if settings(w.profile).pretrain_lm is not None:
+        jobs += [("pretrain_lm", {"slm": s}) for s in dict.fromkeys(r.slm for r in recipes)]
+    jobs += [("align", {"slm": s, "vision": v}) for s, v in dict.fromkeys((r.slm, r.vision) for r in recipes)]
+    if settings(w.profile).checks:
+        jobs += [("check_visibility", {}), ("check_stated_facts", {})]
+    out = {}
+    for rule, wc in jobs:
+        wc = Wildcards(profile=w.profile, **wc)
+        out[SHIPPABLE[rule][1].format(**wc)] = {"rule": rule, "settings": artifact_settings(rule, wc)}
+    return out
 
 
 def recipe_slug(w):

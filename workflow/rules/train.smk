@@ -30,13 +30,16 @@ rule tokenizer:
         data=f"{DATA}/augmented",
         corpus=f"{DATA}/pretrain",
         store=ancient(STORE),
+        shipped=shipped_input("tokenizer"),
     output: directory("results/{profile}/tokenizer"),
-    params: settings=stage_params("tokenizer"),
+    params:
+        settings=stage_params("tokenizer"),
+        shipped=shipped_arg("tokenizer"),
     log: "results/{profile}/logs/tokenizer.log",
     threads: job_threads("tokenizer")
     resources: **job_resources("tokenizer")
     conda: ENV
-    shell: cli("tokenizer") + " --data {input.data} --corpus {input.corpus} --out {output} 2> {log}"
+    shell: cli("tokenizer") + " --data {input.data} --corpus {input.corpus}{params.shipped} --out {output} 2> {log}"
 
 
 rule pretrain_vision:
@@ -44,14 +47,17 @@ rule pretrain_vision:
         corpus=f"{DATA}/pretrain",
         data=f"{DATA}/original",
         store=ancient(STORE),
+        shipped=shipped_input("pretrain_vision"),
     output: directory("results/{profile}/{vision}/pretrain_vision"),
-    params: settings=stage_params("pretrain-vision"),
+    params:
+        settings=stage_params("pretrain-vision"),
+        shipped=shipped_arg("pretrain_vision"),
     log: "results/{profile}/logs/pretrain_vision-{vision}.log",
     threads: job_threads("pretrain_vision")
     resources: **job_resources("pretrain_vision")
     conda: ENV
     shell: cli("pretrain-vision") + " --vision {wildcards.vision} --corpus {input.corpus}"
-           " --data {input.data} --out {output} 2> {log}"
+           " --data {input.data}{params.shipped} --out {output} 2> {log}"
 
 
 rule pretrain_lm:
@@ -59,30 +65,47 @@ rule pretrain_lm:
         corpus=f"{DATA}/pretrain",
         tokenizer="results/{profile}/tokenizer",
         store=ancient(STORE),
+        shipped=shipped_input("pretrain_lm"),
     output: directory("results/{profile}/{slm}/pretrain_lm"),
-    params: settings=stage_params("pretrain-lm"),
+    params:
+        settings=stage_params("pretrain-lm"),
+        shipped=shipped_arg("pretrain_lm"),
     log: "results/{profile}/logs/pretrain_lm-{slm}.log",
     threads: job_threads("pretrain_lm")
     resources: **job_resources("pretrain_lm")
     conda: ENV
     shell: cli("pretrain-lm") + " --slm {wildcards.slm} --tokenizer {input.tokenizer}"
-           " --corpus {input.corpus} --out {output} 2> {log}"
+           " --corpus {input.corpus}{params.shipped} --out {output} 2> {log}"
 
 
 rule align:
     input:
         unpack(foundation_inputs),
         store=ancient(STORE),
+        shipped=shipped_input("align"),
     output: directory("results/{profile}/{slm}-{vision}/align/model"),
     params:
         foundation=foundation_args,
         settings=stage_params("align"),
+        shipped=shipped_arg("align"),
     log: "results/{profile}/logs/align-{slm}-{vision}.log",
     threads: job_threads("align")
     resources: **job_resources("align")
     conda: ENV
     shell: cli("align") + " --slm {wildcards.slm} --vision {wildcards.vision} {params.foundation}"
-           " --out {output} 2> {log}"
+           "{params.shipped} --out {output} 2> {log}"
+
+
+# The foundation as it ships (foundation/<profile>/: every artifact above and the data checks,
+# with a manifest). `make foundation` rebuilds it from scratch and ships it.
+rule ship_foundation:
+    input: lambda w: [f"results/{w.profile}/{name}" for name in foundation_artifacts(w)],
+    output: "foundation/{profile}/manifest.json",
+    params: artifacts=lambda w: json.dumps(foundation_artifacts(w), sort_keys=True),
+    log: "results/{profile}/logs/ship_foundation.log",
+    conda: ENV
+    shell: cli("ship-foundation", "report") + " --results results/{wildcards.profile}"
+           " --artifacts {params.artifacts:q} --out foundation/{wildcards.profile} 2> {log}"
 
 
 rule sft:

@@ -4,7 +4,12 @@
 from __future__ import annotations
 
 
+def _out(p) -> None:
+    p.add_argument("--out", required=True, help="JSON file to write")
+
+
 def visibility(p) -> None:
+    _out(p)
     p.add_argument("--scenes", type=int, default=None, help="probe training scenes (default: the profile's checks)")
     p.add_argument("--heldout", type=int, default=None, help="held-out scenes (default: the profile's checks)")
     p.add_argument("--epochs", type=int, default=None, help="probe epochs (default: the profile's checks)")
@@ -18,6 +23,7 @@ def visibility(p) -> None:
 
 
 def stated_facts(p) -> None:
+    _out(p)
     p.add_argument("--n-train", type=int, default=None, help="training scenes (default: the profile's)")
     p.add_argument("--n-test", type=int, default=None, help="test scenes (default: the profile's)")
     p.add_argument("--big", type=int, nargs="?", const=4000, default=None,
@@ -28,3 +34,4 @@ def stated_facts(p) -> None:
 
 def predictions(p) -> None:
     p.add_argument("predictions", nargs="+", help="predictions.jsonl of multi-turn evaluations")
+    _out(p)

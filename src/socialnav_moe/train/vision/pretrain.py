@@ -22,7 +22,8 @@ and the constant majority answer.
 
 Outputs of ``main`` (one folder, written atomically): ``tower/`` (the tower only), ``loss.csv``
 (step, loss) and ``probe.json``: the training metrics (``final_loss`` = mean loss of the last 5%
-of steps; ``seconds`` wall and ``cpu_seconds`` of the training loop), the headline probe
+of steps; the timings, ``seconds`` wall and ``cpu_seconds`` of the training loop and
+``probe_seconds``, go to MLflow and the log only, so that a rebuild is byte-identical), the headline probe
 accuracies (``probe_*``, ``random_tower_probe_*``, ``constant_answer_accuracy`` = the train
 majority action on test), ``*_acceptable_rate`` (share of test predictions among the scene's
 acceptable actions), ``corpus_probe_*`` (the same probe fitted on 4,000 labelled corpus scenes,
@@ -185,11 +186,15 @@ def pretrain(vision: str, vcfg: VisionSizes, pv: PretrainVisionSettings, images:
     return PretrainResult(tower.eval(), metrics, losses)
 
 # ----------------------------------------------------------------------------- CLI
+TIMINGS = ("seconds", "cpu_seconds", "probe_seconds")   # logged, not written into probe.json
+
+
 def write_outputs(out: str | Path, result: PretrainResult, probe: dict) -> dict:
     """Write ``tower/``, ``probe.json`` and ``loss.csv`` into ``out`` atomically."""
     report = {**result.metrics, **probe,
               "image_mean": list(IMAGE_MEAN_STD[result.metrics["vision"]][0]),
               "image_std": list(IMAGE_MEAN_STD[result.metrics["vision"]][1])}
+    saved = {k: v for k, v in report.items() if k not in TIMINGS}
     from transformers.utils import logging as hf_logging
 
     hf_logging.disable_progress_bar()  # no "Writing model shards" bar in the stage's log
@@ -197,7 +202,7 @@ def write_outputs(out: str | Path, result: PretrainResult, probe: dict) -> dict:
         result.tower.save_pretrained(str(tmp / "tower"))
         if not (tmp / "tower" / "model.safetensors").is_file():
             raise RuntimeError("save_pretrained wrote no model.safetensors")
-        (tmp / "probe.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n",
+        (tmp / "probe.json").write_text(json.dumps(saved, indent=2, sort_keys=True) + "\n",
                                         encoding="utf-8")
         with open(tmp / "loss.csv", "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
