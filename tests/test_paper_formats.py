@@ -3,9 +3,9 @@
 ``tests/paper_formats.py`` writes the stand-ins. Here: they are in the formats they claim; every
 architecture's tokenizer gets the project's chat template unless its own marks the answers;
 the report's figures take the annotated action as evaluation does; and the paper profile's DAG
-runs on them, the final recipe and Table V (both towers) through every stage to the tables and
-the page, with Step I's real inputs in the DAG. ``PAPER_DAG=full`` runs every table instead
-(CI runs it after the suite).
+runs on them, the final recipe (Table I) through every stage to the tables and the page and the
+CLIP tower through Step I, with Step I's real inputs in the DAG. ``PAPER_DAG=full`` runs every
+table instead (CI runs it after the suite).
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from conftest import run_snakemake
 from socialnav_moe.checkout import copy_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
-SUITE_TABLES = ["table1_efficiency", "table5_vision"]  # the final recipe; both towers
+SUITE_TABLES = ["table1_efficiency"]  # the final recipe
+CLIP_STEP_I = "results/paper/phi-clip/align/model"  # the other tower's processor and feature layer
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +110,10 @@ def paper_run(stand_ins, tmp_path_factory):
     """The paper profile's DAG in a copy of the workflow on the stand-ins: ``(tree, process)``."""
     tree = tmp_path_factory.mktemp("paper-dag")
     copy_workflow(ROOT, tree)
-    tables = None if os.environ.get("PAPER_DAG") == "full" else SUITE_TABLES
-    (tree / "config.yaml").write_text(yaml.safe_dump(PF.paper_config(stand_ins, tables), sort_keys=False),
-                                      encoding="utf-8")
-    return tree, run_snakemake("--cores", "2", "--", "reports/all", cwd=tree, timeout=3000)
+    full = os.environ.get("PAPER_DAG") == "full"
+    (tree / "config.yaml").write_text(yaml.safe_dump(PF.paper_config(stand_ins, None if full else SUITE_TABLES),
+                                                     sort_keys=False), encoding="utf-8")
+    return tree, run_snakemake("--cores", "2", "--", "reports/all", CLIP_STEP_I, cwd=tree, timeout=3000)
 
 
 def test_the_paper_profile_runs_through_every_stage_to_its_tables_and_page(paper_run):
@@ -131,7 +132,7 @@ def test_the_paper_profile_runs_through_every_stage_to_its_tables_and_page(paper
 
 
 def _to_run(tree: Path) -> dict[str, int]:
-    res = run_snakemake("-n", "--cores", "2", "--", "reports/all", cwd=tree)
+    res = run_snakemake("-n", "--cores", "2", "--", "reports/all", CLIP_STEP_I, cwd=tree)
     assert res.returncode == 0, res.stderr[-3000:]
     if "Nothing to be done" in res.stdout + res.stderr:
         return {}

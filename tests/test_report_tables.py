@@ -197,6 +197,9 @@ def test_table_seeds_run_a_table_with_the_first_n_seeds(tmp_path):
     assert study.seeds_of("table4_topk") == (0,) and study.seeds_of("table1_efficiency") == (0, 1, 2)
     assert study.recipe_seeds(only_t4) == (0,) and study.recipe_seeds(only_t7) == (0, 1)
     assert study.recipe_seeds(final) == (0, 1, 2)            # the final recipe runs every seed
+    # the RFT figure's other arm runs at least the first seed where no table lists it
+    only_t1 = plan.Study.of({**cfg, "ablations": {"table1_efficiency": cfg["ablations"]["table1_efficiency"]}}, "tiny")
+    assert plan.no_rft(final) not in only_t1.recipes and only_t1.recipe_seeds(plan.no_rft(final)) == (0,)
     paths = plan.required_inputs(study, tmp_path, ["table4_topk"])
     assert paths == [study.run(r, s) / plan.METRICS for r in study.tables["table4_topk"]
                      for s in study.recipe_seeds(r)]

@@ -51,8 +51,11 @@ class Study:
 
     def recipe_seeds(self, recipe: Recipe) -> tuple[int, ...]:
         """The seeds a recipe runs with: every seed of every table that lists it (the final
-        recipe: all the profile's seeds), in the profile's order."""
+        recipe: all the profile's seeds; its no-RFT sibling, the RFT figure's other arm: at least
+        the first), in the profile's order."""
         wanted = set(self.seeds) if recipe == self.final else set()
+        if recipe == no_rft(self.final):       # the RFT figure's other arm, where no table lists it
+            wanted.add(self.seeds[0])
         for table, recipes in self.tables.items():
             if recipe in recipes:
                 wanted |= set(self.seeds_of(table))
