@@ -102,9 +102,9 @@ def test_the_stated_decision_on_the_true_scene_is_the_planners(stream):
 def test_tiny_run_writes_the_json(tmp_path):
     out = tmp_path / "stated_facts.json"
     assert cli.main(["check-stated-facts", "--config", CONFIG, "--profile", "smoke", "--n-train", "24",
-                     "--n-test", "8", "--samples", "3", "--out", str(out)]) == 0
+                     "--n-val", "8", "--samples", "3", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
-    assert res["profile"] == "smoke" and res["sizes"] == {"train": 24, "test": 8}
+    assert res["profile"] == "smoke" and res["sizes"] == {"train": 24, "val": 8}
     assert res["stated_turns"] == ["perception", "prediction", "reasoning"]
     assert res["planner_speed_breakpoints_m"]["no_caution"]       # thresholds found
     block = res["classifier"]["train_24"]
@@ -112,7 +112,7 @@ def test_tiny_run_writes_the_json(tmp_path):
         assert set(block[name]) >= {"exact", "direction", "speed"}
         assert all(0.0 <= block[name][k] <= 1.0 for k in ("exact", "direction", "speed"))
     for key in ("rules", "rules_stated_only"):
-        for split, n in (("test", 8), ("train", 24)):
+        for split, n in (("val", 8), ("train", 24)):
             b = res[key][split]
             assert b["n"] == n and 0.0 <= b["exact"] <= 1.0
             assert b["norms_parsed_exactly"] == 1.0 and b["mirror_matches_planner"] == 1.0

@@ -14,8 +14,8 @@ def _vis(profile="tiny"):
 
 
 def _stated(profile="tiny", determinacy=True):
-    doc = {"profile": profile, "sizes": {"test": 500, "train": 265},
-           "rules_stated_only": {"test": {"exact": 0.962}, "train": {"exact": 0.981}},
+    doc = {"profile": profile, "sizes": {"val": 200, "train": 265},
+           "rules_stated_only": {"val": {"exact": 0.962}, "train": {"exact": 0.981}},
            "classifier": {"train_265": {"facts_tree": {"exact": 0.89}, "bow_logreg": {"exact": 0.752},
                                         "majority": {"exact": 0.3}}}}
     if determinacy:
@@ -36,7 +36,7 @@ def test_visibility_rows_carry_the_checks_own_verdict(tmp_path):
 
 def test_stated_rows_name_the_sizes_and_leave_out_a_skipped_ceiling(tmp_path):
     rows = DC.stated_rows(_stated(), tmp_path / "stated_facts.json")
-    assert rows[0] == ("planner's rules on the stated facts, 500 test scenes", 0.962)
+    assert rows[0] == ("planner's rules on the stated facts, 200 validation scenes", 0.962)
     assert [a for _, a in rows] == [0.962, 0.981, 0.968, 0.89, 0.752, 0.3]
     assert all("265" in n for n, _ in rows[3:])
     assert len(DC.stated_rows(_stated(determinacy=False), tmp_path / "s.json")) == 5

@@ -190,7 +190,7 @@ class RFTSettings:
     epsilon_high_gspo: float | None = None  # an asymmetric upper bound (the GSPO paper's runs: 4e-4)
     kl_bias_correction: bool = False    # TRL's importance-weighted k3 instead of eq. 5's plain k3
     max_prompts: int | None = None      # a fixed subset of the training prompts
-    eval_prompts: int | None = None     # held-out (test) prompts of the before/after reward (None: all)
+    eval_prompts: int | None = None     # held-out (validation) prompts of the before/after reward (None: all)
     eval_samples: int = 4               # sampled answers per prompt, before/after
     weight_decay: float = 0.0
     dpo_beta: float = 0.1               # DPO's own default; the paper gives none

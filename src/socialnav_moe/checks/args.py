@@ -25,11 +25,11 @@ def visibility(p) -> None:
 def stated_facts(p) -> None:
     _out(p)
     p.add_argument("--n-train", type=int, default=None, help="training scenes (default: the profile's)")
-    p.add_argument("--n-test", type=int, default=None, help="test scenes (default: the profile's)")
+    p.add_argument("--n-val", type=int, default=None, help="validation scenes (default: the profile's)")
     p.add_argument("--big", type=int, nargs="?", const=4000, default=None,
                    help="also fit the classifiers on this many training scenes (default 4000)")
     p.add_argument("--samples", type=int, default=None,
-                   help="twins per test scene of the determinacy check (0: skip; default: the profile's)")
+                   help="twins per validation scene of the determinacy check (0: skip; default: the profile's)")
 
 
 def predictions(p) -> None:

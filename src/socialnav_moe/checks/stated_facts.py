@@ -1,20 +1,20 @@
 """``check-stated-facts``: do the stated facts decide the label?
 
     python -m socialnav_moe check-stated-facts --out results/tiny/checks/stated_facts.json
-        [--n-train N] [--n-test N] [--big 4000] [--samples 40]
+        [--n-train N] [--n-val N] [--big 4000] [--samples 40]
 
 Generates the profile's synthetic set in a temporary folder (``synth.generate``, no pretraining
 corpus) and asks whether the annotated action (``meta.action``) follows from what the answers of
 the turns *before* the action turn (perception, prediction, reasoning) state. The action and
 explanation answers are never read. Four measurements:
 
-1. ``classifier``: transparent classifiers fitted on the training records, scored on the test
-   records: word 1-3-gram counts (single characters kept, so "4" and "m" count) + logistic
-   regression (C by 5-fold CV on train) and + a decision tree, and a decision tree on the parsed
-   facts (below); exact (direction, speed), direction-only and speed-only accuracy, and the
-   majority-class baseline. With ``--big N`` the same classifiers are also fitted on N generated
-   training scenes (the same test scenes), which separates "the facts are not stated" from
-   "265 scenes are too few".
+1. ``classifier``: transparent classifiers fitted on the training records, scored on the
+   validation records (the test scenes are the report's): word 1-3-gram counts (single
+   characters kept, so "4" and "m" count) + logistic regression (C by 5-fold CV on train) and +
+   a decision tree, and a decision tree on the parsed facts (below); exact (direction, speed),
+   direction-only and speed-only accuracy, and the majority-class baseline. With ``--big N``
+   the same classifiers are also fitted on N generated training scenes (the same validation
+   scenes), which separates "the facts are not stated" from "265 scenes are too few".
 2. ``rules``: ``parse.parse`` reads the templated answers back into facts (every person's
    side, distance, facing and motion, groups, obstacles, the free-space sentence, the forecasts,
    the norms of the reasoning turn); ``decide.decide`` rebuilds a scene from them (each
@@ -22,13 +22,13 @@ explanation answers are never read. Four measurements:
    half-width) and runs the planner's own decision (``planner.lookahead`` and ``planner.decide``)
    on it, with the stated norms and the
    stated free space taking precedence. Because it calls the planner, a change of the planner's
-   thresholds reaches it on rerun. Scored on the test scenes and on every generated scene, with
+   thresholds reaches it on rerun. Scored on the validation scenes and on every generated scene, with
    failures per norm, the cause of each failure (the first decision step where the rebuilt scene
    and the true scene part) and examples that put the stated text next to the quantity the
    planner used. ``rules_stated_only``: the same with only what is stated: every open move gets
    the same room in the planner's score and the 2-s safety check (clearances the dialogue does
    not give) is skipped; the rebuilt geometry only splits a stated side into slight / turn.
-3. ``determinacy``: an upper bound for any decider that reads the answers. For each test scene,
+3. ``determinacy``: an upper bound for any decider that reads the answers. For each validation scene,
    scenes that state *exactly the same facts* are drawn (each entity moved within the region
    where its bearing, rounded distance and forecast stay the same, walking speeds and the
    half-width redrawn, the whole dialogue regenerated and parsed, kept only when the parsed facts
@@ -107,7 +107,7 @@ def fact_features(facts: dict) -> dict[str, float]:
     return f
 
 
-def classifier_check(train: list[dict], test: list[dict]) -> dict:
+def classifier_check(train: list[dict], held: list[dict]) -> dict:
     """Bag-of-words (1-3 grams) LR and tree, a tree on parsed facts, the majority class."""
     from sklearn.feature_extraction import DictVectorizer
     from sklearn.feature_extraction.text import CountVectorizer
@@ -119,28 +119,28 @@ def classifier_check(train: list[dict], test: list[dict]) -> dict:
         return " ".join(stated_answers(r).values())
 
     ytr = ["|".join(_label(r)) for r in train]
-    gold = [_label(r) for r in test]
+    gold = [_label(r) for r in held]
     out = {}
 
     def score(pred):
         return _scores([tuple(p.split("|")) for p in pred], gold)
 
     major = Counter(ytr).most_common(1)[0][0]
-    out["majority"] = {"label": major.split("|"), **score([major] * len(test))}
+    out["majority"] = {"label": major.split("|"), **score([major] * len(held))}
     vec = CountVectorizer(ngram_range=(1, 3), token_pattern=r"(?u)\b\w+\b", lowercase=True)
-    xtr, xte = vec.fit_transform(map(text, train)), vec.transform(map(text, test))
+    xtr, xte = vec.fit_transform(map(text, train)), vec.transform(map(text, held))
     if len(set(ytr)) > 1:
         cv = KFold(min(5, len(train)), shuffle=True, random_state=0)
         lr = GridSearchCV(LogisticRegression(max_iter=5000), {"C": [0.1, 1.0, 10.0]}, cv=cv,
                           error_score=0.0).fit(xtr, ytr)
         out["bow_logreg"] = {"C": lr.best_params_["C"], **score(lr.predict(xte))}
     else:
-        out["bow_logreg"] = {"C": None, **score([major] * len(test))}
+        out["bow_logreg"] = {"C": None, **score([major] * len(held))}
     tree = DecisionTreeClassifier(random_state=0).fit(xtr, ytr)
     out["bow_tree"] = {"leaves": int(tree.get_n_leaves()), **score(tree.predict(xte))}
     dv = DictVectorizer(sparse=False)
     ftr = dv.fit_transform([fact_features(parse(stated_answers(r))) for r in train])
-    fte = dv.transform([fact_features(parse(stated_answers(r))) for r in test])
+    fte = dv.transform([fact_features(parse(stated_answers(r))) for r in held])
     ftree = DecisionTreeClassifier(random_state=0, min_samples_leaf=2).fit(ftr, ytr)
     out["facts_tree"] = {"leaves": int(ftree.get_n_leaves()), **score(ftree.predict(fte))}
     out["n_features_bow"] = int(xtr.shape[1])
@@ -184,52 +184,48 @@ def rules_check(records: list[dict], n_examples: int = 5, geometry: bool = True)
 
 
 # ============================================================================= driver
-def generate_records(data, n_train: int, n_test: int) -> tuple[list[dict], list[dict]]:
-    data = dataclasses.replace(data, n_train=n_train, n_test=n_test, n_val=0)
+def generate_records(data, n_train: int, n_val: int) -> tuple[list[dict], list[dict]]:
+    """The profile's first ``n_train`` training and ``n_val`` validation records (no test scene)."""
+    data = dataclasses.replace(data, n_train=n_train, n_test=0, n_val=n_val)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "data"
         synth.generate(data, out, None, workers=1)
-        return (snei.read_records(out / "train.jsonl"), snei.read_records(out / "test.jsonl"))
+        return (snei.read_records(out / "train.jsonl"), (snei.read_records(out / "val.jsonl") if n_val else []))
 
 
-def run(data, profile: str, n_train: int | None = None, n_test: int | None = None,
+def run(data, profile: str, n_train: int | None = None, n_val: int | None = None,
         big: int | None = None, samples: int = 40) -> dict:
     """Every check on the synthetic set of ``data`` (a profile's ``SyntheticData``)."""
     t0 = time.perf_counter()
     n_train = data.n_train if n_train is None else n_train
-    n_test = data.n_test if n_test is None else n_test
-    train, test = generate_records(data, n_train, n_test)
+    n_val = data.n_val if n_val is None else n_val
+    train, val = generate_records(data, n_train, n_val)
     seconds = {"generate": round(time.perf_counter() - t0, 2)}
     result = {"profile": profile, "seed": data.seed, "annotator": data.annotator,
-              "sizes": {"train": len(train), "test": len(test)},
+              "sizes": {"train": len(train), "val": len(val)},
               "stated_turns": list(STATED_KINDS),
               "planner_speed_breakpoints_m": speed_breakpoints(),
-              "label_counts_test": dict(Counter("|".join(_label(r)) for r in test).most_common())}
+              "label_counts_val": dict(Counter("|".join(_label(r)) for r in val).most_common())}
     t = time.perf_counter()
-    result["classifier"] = {f"train_{len(train)}": classifier_check(train, test)}
+    result["classifier"] = {f"train_{len(train)}": classifier_check(train, val)}
     seconds["classifier"] = round(time.perf_counter() - t, 2)
     t = time.perf_counter()
-    result["rules"] = {"test": rules_check(test), "train": rules_check(train)}
-    result["rules_stated_only"] = {"test": rules_check(test, geometry=False),
+    result["rules"] = {"val": rules_check(val), "train": rules_check(train)}
+    result["rules_stated_only"] = {"val": rules_check(val, geometry=False),
                                    "train": rules_check(train, geometry=False)}
     seconds["rules"] = round(time.perf_counter() - t, 2)
     if big:
         t = time.perf_counter()
-        # Scene i depends on (seed, i) only: indices n_train..n_train+n_test are the test scenes.
-        extra = max(big - n_train, 0)
-        all_train, _ = generate_records(data, n_train + n_test + extra, 0)
-        same = all_train[n_train:n_train + n_test]
-        assert [r["conversations"] for r in same] == [r["conversations"] for r in test], \
-            "big set does not reproduce the test scenes"
-        big_train = all_train[:n_train] + all_train[n_train + n_test:]
+        # Scene i depends on (seed, i) only: the first n_train of them are the training scenes.
+        big_train, _ = generate_records(data, max(big, n_train), 0)
         result["sizes"]["big_train"] = len(big_train)
-        result["classifier"][f"train_{len(big_train)}"] = classifier_check(big_train, test)
+        result["classifier"][f"train_{len(big_train)}"] = classifier_check(big_train, val)
         result["rules"]["big_train"] = rules_check(big_train)
         result["rules_stated_only"]["big_train"] = rules_check(big_train, geometry=False)
         seconds["big"] = round(time.perf_counter() - t, 2)
     if samples > 0:
         t = time.perf_counter()
-        result["determinacy"] = determinacy_check(test, samples)
+        result["determinacy"] = determinacy_check(val, samples)
         seconds["determinacy"] = round(time.perf_counter() - t, 2)
     seconds["total"] = round(time.perf_counter() - t0, 2)
     result["seconds"] = seconds
@@ -238,7 +234,7 @@ def run(data, profile: str, n_train: int | None = None, n_test: int | None = Non
 
 def summary(res: dict) -> str:
     lines = [f"stated facts -> action, profile {res['profile']} "
-             f"(train {res['sizes']['train']}, test {res['sizes']['test']}"
+             f"(train {res['sizes']['train']}, val {res['sizes']['val']}"
              + (f", big train {res['sizes']['big_train']}" if "big_train" in res["sizes"] else "")
              + f"); planner speed breakpoints {res['planner_speed_breakpoints_m']}"]
     for size, block in res["classifier"].items():
@@ -270,7 +266,7 @@ def main(args, ctx) -> int:
                          "(the check needs the scene state behind each record)",
                          record=f"profiles.{ctx.profile}.data")
     samples = (settings.checks or CheckSettings()).twin_samples if args.samples is None else args.samples
-    res = run(settings.data, ctx.profile, args.n_train, args.n_test, args.big, samples)
+    res = run(settings.data, ctx.profile, args.n_train, args.n_val, args.big, samples)
     print(summary(res))
     write_json(args.out, res)
     print(f"wrote {args.out}")

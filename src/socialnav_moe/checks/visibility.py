@@ -8,10 +8,10 @@ planner reads. It measures the renderer; it changes nothing in it.
 
 Scenes. The train scenes are the first ``--scenes`` scenes of the profile's pretraining corpus
 (``synth.draw_scene(seed, PRETRAIN, i, taken)``, stream 1), the held-out scenes the first
-``--heldout`` scenes of the fine-tuning stream (stream 0: the profile's train/test scenes, then
-further ones drawn the same way). ``taken`` holds the held-out scenes, so no train scene equals
-a held-out one. Each is rendered with ``draw.render(scene, size)``, ``size`` the profile's
-``data.image_size`` (64 for tiny) unless ``--size`` is given.
+``--heldout`` scenes of the validation stream (stream 2: the profile's validation scenes, then
+further ones drawn the same way; never a test scene, which are the report's). ``taken``
+holds the held-out scenes, so no train scene equals a held-out one. Each is rendered with
+``draw.render(scene, size)``, ``size`` the profile's ``data.image_size`` (64 for tiny) unless ``--size`` is given.
 
 Facts (:mod:`.visibility_facts`). :data:`FACTS` maps a name to its classes and a label function of the scene state; each
 function's docstring names the planner (or dialogue) code it mirrors. Per-person facts use a
@@ -56,7 +56,7 @@ DEPTH_BINS = ((0.0, 3.0), (3.0, 5.0), (5.0, 99.0))   # slot person's y (m), for 
 # ----------------------------------------------------------------------------- data
 def make_split(seed: int, n_train: int, n_heldout: int, size: int):
     """Scenes, images (N, 3, H, W) uint8 and label indices (N, F) of train and held-out."""
-    held = [synth.draw_scene(seed, synth.FINETUNE, i, set())[0] for i in range(n_heldout)]
+    held = [synth.draw_scene(seed, synth.VAL, i, set())[0] for i in range(n_heldout)]
     taken = {synth.scene_key(s) for s in held}
     train = [synth.draw_scene(seed, synth.PRETRAIN, i, taken)[0] for i in range(n_train)]
     return [_encode(scenes, size) for scenes in (train, held)]
@@ -266,8 +266,8 @@ def main(args, ctx) -> int:
         "profile": ctx.profile, "image_size": size, "data_seed": data.seed,
         "scenes": {"train": scenes, "heldout": heldout,
                    "train_source": "pretraining corpus, synth stream 1, indices 0..N-1",
-                   "heldout_source": "fine-tuning stream 0, indices 0..N-1 (the train and test "
-                                     "scenes, then further ones drawn the same way)"},
+                   "heldout_source": "validation stream 2, indices 0..N-1 (the validation scenes, "
+                                     "then further ones drawn the same way)"},
         "probe": probe.format(lr=args.lr, batch=args.batch_size, epochs=epochs, seed=args.seed),
         "tower": args.tower,
         "facts": facts,

@@ -25,6 +25,13 @@ def load_image(images_dir: str | Path, rel: str):
     return imaging.open_rgb(Path(images_dir) / rel)
 
 
+def held_out_split(data_dir: str | Path) -> str:
+    """The split a stage measures itself on: ``val`` where the data set has one (smoke/tiny), so
+    that only the final evaluation reads the test scenes; ``test`` for a set with none (real
+    SNEI's train/test split)."""
+    return "val" if (Path(data_dir) / "val.jsonl").is_file() else "test"
+
+
 def load_split(data_dir: str | Path, split: str = "train", action_re: re.Pattern | None = None) -> list[dict]:
     """Validated records of ``DATA/<split>.jsonl`` (images under ``DATA/images``); ``action_re``
     finds the action turn of records without turn kinds (the settings' ``action_regex``)."""

@@ -36,8 +36,8 @@ def stated_rows(doc: dict, path: Path) -> list[tuple[str, float]]:
     """(reader, exact-action accuracy) per reader of the stated answers."""
     sizes = _get(doc, path, "sizes")
     train = f"train_{_get(sizes, path, 'train')}"
-    rows = [(f"planner's rules on the stated facts, {_get(sizes, path, 'test')} test scenes",
-             float(_get(doc, path, "rules_stated_only", "test", "exact"))),
+    rows = [(f"planner's rules on the stated facts, {_get(sizes, path, 'val')} validation scenes",
+             float(_get(doc, path, "rules_stated_only", "val", "exact"))),
             (f"same, {_get(sizes, path, 'train')} training scenes",
              float(_get(doc, path, "rules_stated_only", "train", "exact")))]
     if "determinacy" in doc:

@@ -40,7 +40,8 @@ them). ``rft.json``: method, reward, steps, the wall and CPU time split (start-u
 generation, reward, other rollout forwards, update, trainer set-up, the before/after
 evaluation, save; also per step), the number of prompts, the DPO pairs built and skipped,
 the per-step log, the share of groups with a reward spread (:func:`reward_spread_share`), and
-the **mean reward before and after** on held-out prompts (the action turns of the test split,
+the **mean reward before and after** on held-out prompts (the action turns of the validation
+split, the test split's only for a data set without one (real SNEI),
 ``eval_prompts`` of them, all when unset; never trained on): greedy answers scored by all three
 rewards, and ``eval_samples`` sampled answers per prompt (training temperature, fixed seed)
 scored by the run's reward (DPO: SSR). One MLflow run (rule ``rft``) with the settings
@@ -62,7 +63,7 @@ import sys
 from pathlib import Path
 
 from socialnav_moe.config import parse_rft
-from socialnav_moe.data.records import load_split
+from socialnav_moe.data.records import held_out_split, load_split
 from socialnav_moe.proc import PhaseTimer, accelerator, is_main_process
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import METHODS, rft_prompts, select_prompts
@@ -109,15 +110,16 @@ def main(args, ctx) -> int:
     records = load_split(args.data, "train", action_re)
     images = Path(args.data) / "images"
     rows = select_prompts(rft_prompts(records, args.turns, images), settings.max_prompts, seed)
-    # the reward before and after is measured on held-out prompts: the test split's action turns
-    eval_rows = select_prompts(rft_prompts(load_split(args.data, "test", action_re), args.turns, images),
-                               settings.eval_prompts, seed)
+    # the reward before and after is measured on held-out prompts: the validation split's action
+    # turns (a set without one: the test split's)
+    held_out = load_split(args.data, held_out_split(args.data), action_re)
+    eval_rows = select_prompts(rft_prompts(held_out, args.turns, images), settings.eval_prompts, seed)
     timer.mark("data")
 
     scorer_kw = {"ssr_model": metrics.ssr_model, "ssr_layers": metrics.ssr_layers}
     # the held-out evaluation's rewards; training gets its own adapter, so that no held-out text
     # enters its SSR cache (a cached embedding is the wrapped scorer's up to float noise, and
-    # that noise would make the training depend on the test split)
+    # that noise would make the training depend on the held-out split)
     rewards = {name: RewardAdapter(name, **scorer_kw) for name in ("hard", "char", "ssr")}
     rewards["ssr"].score(["warm up"], ["warm up"])  # load the SSR scorer outside the timed phases
     reward = RewardAdapter(reward_name or "ssr", **scorer_kw)

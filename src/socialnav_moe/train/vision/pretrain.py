@@ -16,18 +16,18 @@ The projection heads and the caption encoder are training scaffolding: only the 
 
 The tower is then judged by a linear probe (:mod:`socialnav_moe.train.vision.probe`): multinomial
 logistic regression on its frozen pooled features of the fine-tuning train images, predicting
-the annotated action (direction x speed, 18-way, and direction, 6-way), scored on the test
-images, beside the same probe on the same architecture at its random initialisation (same seed)
-and the constant majority answer.
+the annotated action (direction x speed, 18-way, and direction, 6-way), scored on the
+validation images (the test images are the report's), beside the same probe on the same
+architecture at its random initialisation (same seed) and the constant majority answer.
 
 Outputs of ``main`` (one folder, written atomically): ``tower/`` (the tower only), ``loss.csv``
 (step, loss) and ``probe.json``: the training metrics (``final_loss`` = mean loss of the last 5%
 of steps; the timings, ``seconds`` wall and ``cpu_seconds`` of the training loop and
 ``probe_seconds``, go to MLflow and the log only, so that a rebuild is byte-identical), the headline probe
 accuracies (``probe_*``, ``random_tower_probe_*``, ``constant_answer_accuracy`` = the train
-majority action on test), ``*_acceptable_rate`` (share of test predictions among the scene's
+majority action on validation), ``*_acceptable_rate`` (share of validation predictions among the scene's
 acceptable actions), ``corpus_probe_*`` (the same probe fitted on 4,000 labelled corpus scenes,
-scored on the test images and, ``*_heldout_*``, on 1,000 held-out corpus scenes),
+scored on the validation images and, ``*_heldout_*``, on 1,000 held-out corpus scenes),
 ``by_features`` (every feature kind) and the image normalisation.
 
 The caption encoder (:mod:`socialnav_moe.train.vision.caption_encoder`) reads only the scene captions
@@ -56,6 +56,7 @@ import torch
 from torch import nn
 
 from socialnav_moe import io
+from socialnav_moe.data.records import held_out_split
 from socialnav_moe.errors import InputError
 from socialnav_moe.settings import PretrainVisionSettings, VisionSizes
 from socialnav_moe.train.vision.caption_encoder import CaptionEncoder, build_vocab, encode_captions
@@ -231,7 +232,7 @@ def main(args, ctx) -> int:
     size = vcfg.image_size
     corpus = load_corpus(args.corpus, size)
     train = load_probe_split(args.data, "train", size, ctx.action_regex)
-    test = load_probe_split(args.data, "test", size, ctx.action_regex)
+    test = load_probe_split(args.data, held_out_split(args.data), size, ctx.action_regex)  # val: not the report's
     result = pretrain(args.vision, vcfg, pv, corpus.images, corpus.captions)
     random_tower = build_tower(args.vision, vcfg, pv.seed).eval()
     t0 = time.perf_counter()

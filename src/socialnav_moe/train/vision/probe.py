@@ -2,7 +2,7 @@
 
 Multinomial logistic regression on the tower's frozen pooled features of the fine-tuning train
 images, predicting the annotated action (direction x speed, 18-way, and direction, 6-way),
-scored on the test images, beside the same probe on the same architecture at its random
+scored on held-out images (the validation split), beside the same probe on the same architecture at its random
 initialisation (same seed) and the constant majority answer (:func:`probe_report`);
 optionally also fitted on many more labelled corpus scenes (:func:`corpus_probe_splits`).
 
