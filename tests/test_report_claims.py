@@ -79,12 +79,13 @@ def test_one_seed_is_inconclusive_and_grid_shows_numbers():
     assert res.verdict == C.INCONCLUSIVE and "one seed" in res.outcomes[0].why
     grid = C.claims_grid([res, C.evaluate(CLAIMS["phi_best_slm"], _tables(sms))])
     row = grid.rows[0]
-    assert row[0] == "rft_helps" and row[-1] == C.INCONCLUSIVE and row[-2].startswith(C.INCONCLUSIVE)
+    v = grid.headers.index("verdict")
+    assert row[0] == "rft_helps" and row[-1] == C.INCONCLUSIVE and row[v].startswith(C.INCONCLUSIVE)
     assert row[3] == "0.551 vs 0.523 (+5.4%)"                 # the paper's numbers, from its table
     assert row[4] == "0.600 (CI n/a) vs 0.500 (CI n/a)" and row[5] == "—"
     phi = [r for r in grid.rows if r[0] == "phi_best_slm"]
     assert len(phi) == 2 and phi[0][1] and not phi[1][1]      # one row per comparison, the claim's text once
-    assert all(r[-1] == C.INCONCLUSIVE and "row not in the table" in r[-2] for r in phi)
+    assert all(r[-1] == C.INCONCLUSIVE and "row not in the table" in r[v] for r in phi)
     assert "SMS" in grid.caption and r"\toprule" in grid.latex()
 
 
@@ -153,3 +154,70 @@ def test_the_forest_plot_has_a_row_per_comparison_with_its_interval(tmp_path):
     out = tmp_path / "claims.png"
     forest.forest_figure(out, [paired, unpaired])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _scene_runs(means: dict, seeds, n=60, spread=0.0, rng_seed=0):
+    """Per-scene scores of crafted runs: (rft, turns) -> {seed: {scene: value}}; each seed of each
+    model shifted by its own seed effect of SD ``spread`` (training variance)."""
+    import random
+
+    rng = random.Random(rng_seed)
+    base = {f"t{i}": rng.random() * 0.2 for i in range(n)}
+    out = {}
+    for key, m in means.items():
+        out[key] = {}
+        for s in seeds:
+            eff = rng.gauss(0, spread)
+            out[key][s] = {k: m + v + eff for k, v in base.items()}
+    return out
+
+
+def _with_scenes(sms: dict, seeds, spread):
+    runs = _scene_runs(sms, seeds, spread=spread)
+
+    def scenes(recipe, metric):
+        return runs.get((recipe.rft, recipe.turns))
+    return _tables(sms, seeds=len(seeds)), scenes
+
+
+def test_training_variance_makes_a_scene_only_verdict_inconclusive_and_halves_are_checked():
+    sms = {("none", "multi"): 0.50, ("none", "single"): 0.49, ("gspo-ssr", "multi"): 0.515, ("gspo-ssr", "single"): 0.45}
+    seeds = (0, 1, 2, 3, 4)
+    tables, scenes = _with_scenes(sms, seeds, spread=0.0)
+    alone = C.evaluate(CLAIMS["rft_helps"], tables, scenes=scenes)
+    assert alone.verdict == C.AGREES                      # the scenes alone: a clear +0.015
+    big = {"sms": stats_tv(0.05), "action": stats_tv(0.05)}
+    widened = C.evaluate(CLAIMS["rft_helps"], tables, scenes=scenes, tv=big)
+    o = widened.outcomes[0]
+    assert widened.verdict == C.INCONCLUSIVE and o.paired["sms"].method == "bootstrap+seeds"
+    assert o.halves is not None and o.stable is not None
+    grid = C.claims_grid([widened], tv=big)
+    row = grid.rows[0]
+    assert row[grid.headers.index("seeds")] == "5" and "/" in row[grid.headers.index("seed halves")]
+    assert "1 comparisons, so at 95% about 0.1 could be decided by chance" in grid.caption
+    assert "training variance" in grid.caption and "s = 0.0500" in grid.caption
+
+
+def stats_tv(sd):
+    from socialnav_moe.report.stats import TrainingVariance
+
+    return TrainingVariance(sd ** 2, 8, 2)
+
+
+def test_a_decided_difference_below_the_papers_says_smaller():
+    from socialnav_moe.report.stats import Paired
+
+    p = Paired(0.01, 0.005, 0.015, 3, 500, "bootstrap")
+    assert C.effect_size(p, C.AGREES, 0.028) == "smaller than the paper's"
+    assert C.effect_size(p, C.AGREES, 0.01) == ""
+    assert C.effect_size(p, C.AGREES, 0.001) == "larger than the paper's"
+    assert C.effect_size(p, C.INCONCLUSIVE, 0.028) == ""
+
+
+def test_seed_halves_that_decide_differently_are_unstable():
+    o = C.Outcome(C.Comparison("t", {}, {}), None, None, C.AGREES, halves=(C.AGREES, C.INCONCLUSIVE))
+    assert o.stable is False
+    assert C.Outcome(C.Comparison("t", {}, {}), None, None, C.AGREES, halves=(C.AGREES, C.AGREES)).stable
+    assert C.Outcome(C.Comparison("t", {}, {}), None, None, C.AGREES).stable is None
+    res = C.ClaimResult("x", "text", None, "t", [o])
+    assert C.stability([res]) == (1, 1)

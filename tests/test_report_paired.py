@@ -59,3 +59,30 @@ def test_paired_t_is_the_t_interval_of_per_seed_differences():
                                           pytest.approx(hi))
     one = stats.paired_t({0: a[0]}, {0: b[0]})
     assert one.lo is None and one.half is None
+
+
+# ----------------------------------------------------------------------------- training variance
+def test_training_variance_is_the_pooled_between_seed_variance():
+    import numpy as np
+
+    groups = [[0.60, 0.62, 0.58, 0.65, 0.61], [0.50, 0.47, 0.55, 0.52, 0.49, 0.51], [0.9, 0.1]]   # the last: too few
+    tv = stats.training_variance(groups, min_seeds=5)
+    used = groups[:2]
+    ss = sum(np.var(g, ddof=1) * (len(g) - 1) for g in used)
+    assert (tv.df, tv.recipes) == (9, 2) and tv.s2 == pytest.approx(ss / 9)
+    assert stats.training_variance([[0.5, 0.6]], min_seeds=5) is None
+    assert stats.seed_means({1: {"a": 1.0, "b": 0.0, "c": None}, 0: {"a": 0.5}}) == [0.5, 0.5]
+
+
+def test_training_variance_widens_the_interval_by_2_s2_over_n():
+    sp = pytest.importorskip("scipy.stats")
+    p = stats.Paired(0.05, 0.02, 0.08, 3, 500, "bootstrap")
+    tv = stats.TrainingVariance(0.022 ** 2, 8, 2)
+    got = stats.with_training_variance(p, tv)
+    z = sp.norm.ppf(0.975)
+    v_scenes, v_train = (0.03 / z) ** 2, 2 * 0.022 ** 2 / 3
+    df = int((v_scenes + v_train) ** 2 / (v_train ** 2 / 8))
+    half = sp.t.ppf(0.975, df) * (v_scenes + v_train) ** 0.5
+    assert (got.lo, got.hi) == (pytest.approx(0.05 - half), pytest.approx(0.05 + half))
+    assert got.diff == 0.05 and got.method == "bootstrap+seeds" and got.half > p.half
+    assert stats.with_training_variance(stats.Paired(0.1, None, None, 1, 5, "bootstrap"), tv).lo is None

@@ -115,6 +115,16 @@ def build_figures(study: Study, out: Path, baselines: list[inputs.Baseline]) -> 
     return made, notes
 
 
+def claim_results(study: Study, tables: dict, runs: dict) -> tuple[list, dict]:
+    """The claims checked on the built tables, paired on the runs' per-scene scores, with the
+    training variance of the recipes (and the final recipe's SFT stage) run with enough seeds."""
+    from socialnav_moe.report import claims as C
+
+    scenes = inputs.scene_scores(study, runs)
+    tv = C.replicate_variance(scenes, list(runs), [inputs.stage_scores(study, plan.SFT_ONLY)])
+    return C.evaluate_all(inputs.paper_results()["claims"], tables, scenes, tv), tv
+
+
 def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], commit: str, date: str) -> dict:
     from socialnav_moe.report import claims as C
     from socialnav_moe.report import effects, page
@@ -123,8 +133,8 @@ def write_report(study: Study, out: Path, baselines: list[inputs.Baseline], comm
 
     keys = plan.selected_tables(study, None)
     tables, runs = build_tables(study, keys, baselines)
-    results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
-    grid = C.claims_grid(results)
+    results, tv = claim_results(study, tables, runs)
+    grid = C.claims_grid(results, tv=tv)
     ours = effects.build(study, runs)
     for t in [*ours.values(), *tables.values(), grid]:
         write_table(t, out / "tables")
@@ -190,8 +200,8 @@ def _partial(study: Study, out: Path, wanted: list[str], baselines: list) -> int
     tables, runs = build_tables(study, keys, baselines)
     for k in dict.fromkeys(wanted):
         if k == plan.CLAIMS:
-            results = C.evaluate_all(inputs.paper_results()["claims"], tables, inputs.scene_scores(study, runs))
-            write_table(C.claims_grid(results), out / "tables")
+            results, tv = claim_results(study, tables, runs)
+            write_table(C.claims_grid(results, tv=tv), out / "tables")
         else:
             write_table(tables[k], out / "tables")
     print(f"report {study.profile}: {', '.join(dict.fromkeys(wanted))} -> {out / 'tables'}", file=sys.stderr)

@@ -84,6 +84,19 @@ def scene_scores(study: Study, runs: Mapping[Recipe, list[dict]]):
     return values
 
 
+def stage_scores(study: Study, label: str):
+    """``values(metric) -> {seed: {scene id: value}}`` of one of the final recipe's stage rows
+    (:func:`stage_metrics`; e.g. its SFT-only models), None where it has no per-scene scores."""
+    rows = stage_metrics(study).get(label, [])
+
+    def values(metric: str) -> dict[int, dict[str, float | None]] | None:
+        if not rows or any(r.get("per_record") is None for r in rows):
+            return None
+        return {r.get("seed", i): dict(zip(r["per_record"]["id"], r["per_record"][metric])) for i, r in enumerate(rows)}
+
+    return values
+
+
 def load_predictions(study: Study, recipe: Recipe) -> dict[int, list[dict]]:
     return {s: read_jsonl(study.run(recipe, s) / PREDICTIONS) for s in study.recipe_seeds(recipe)}
 

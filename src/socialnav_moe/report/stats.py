@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from statistics import NormalDist
 from typing import Iterable, Mapping, Sequence
 
 # t(0.975, df) for df = 1..30; used only when scipy is not installed.
@@ -163,3 +164,60 @@ def paired_t(a: Mapping[int, Mapping[str, float | None]], b: Mapping[int, Mappin
     per_seed = [sum(x - y for x, y in p) / len(p) for p in pairs.values()]
     s = summarize(per_seed, confidence)
     return Paired(s.mean, s.lo, s.hi, s.n, min(len(p) for p in pairs.values()), "t")
+
+
+# ----------------------------------------------------------------------------- training variance
+@dataclasses.dataclass(frozen=True)
+class TrainingVariance:
+    """``s2``: the variance of one model's mean test score between training seeds (the test scenes
+    held fixed), pooled over ``recipes`` recipes with ``df`` degrees of freedom."""
+
+    s2: float
+    df: int
+    recipes: int
+
+    @property
+    def sd(self) -> float:
+        return math.sqrt(self.s2)
+
+
+def seed_means(scores: Mapping[int, Mapping[str, float | None]]) -> list[float]:
+    """Each seed's mean score over the scenes it scored (``scores[seed][scene]``)."""
+    out = []
+    for seed in sorted(scores):
+        xs = [float(v) for v in scores[seed].values() if v is not None]
+        if xs:
+            out.append(sum(xs) / len(xs))
+    return out
+
+
+def training_variance(groups: Sequence[Sequence[float]], min_seeds: int = 5) -> TrainingVariance | None:
+    """The pooled between-seed variance of the groups with at least ``min_seeds`` seeds each (a group:
+    one recipe's per-seed mean scores): ``s2 = sum_r sum_k (m_rk - mean_r)^2 / sum_r (n_r - 1)``.
+    None where no group has enough seeds."""
+    used = [[float(x) for x in g] for g in groups if len(g) >= min_seeds]
+    if not used:
+        return None
+    ss = sum(sum((x - sum(g) / len(g)) ** 2 for x in g) for g in used)
+    df = sum(len(g) - 1 for g in used)
+    return TrainingVariance(ss / df, df, len(used))
+
+
+def with_training_variance(p: Paired, tv: TrainingVariance, confidence: float = 0.95) -> Paired:
+    """The paired difference's interval widened by training variance.
+
+    ``var(d) = v_scenes + 2 s2 / n``: ``v_scenes`` the scene-sampling variance of the paired
+    bootstrap (its half-width over the normal quantile, squared), ``2 s2 / n`` the variance of a
+    difference of two independently trained models, each the mean of ``n = p.seeds`` seeds. The
+    critical value is Student's t at the Welch-Satterthwaite degrees of freedom (the scene part
+    counted as exact): ``df = var(d)^2 / ((2 s2 / n)^2 / tv.df)``.
+    """
+    if p.lo is None:
+        return p
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    v_scenes = (p.half / z) ** 2
+    v_train = 2 * tv.s2 / p.seeds
+    var = v_scenes + v_train
+    df = max(1, int(var ** 2 / (v_train ** 2 / tv.df))) if v_train > 0 else 10 ** 6
+    half = t_quantile(df, confidence) * math.sqrt(var)
+    return Paired(p.diff, p.diff - half, p.diff + half, p.seeds, p.scenes, "bootstrap+seeds")
