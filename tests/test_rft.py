@@ -36,6 +36,11 @@ def cfg():
 
 
 # ----------------------------------------------------------------------------- trainer config
+def _grpo(settings, **kw):
+    """RFT settings with some of the GRPO group's fields replaced."""
+    return dataclasses.replace(settings, grpo=dataclasses.replace(settings.grpo, **kw))
+
+
 @pytest.mark.parametrize("method, level", [("gspo", "sequence"), ("grpo", "token")])
 def test_grpo_config_importance_level(cfg, method, level, tmp_path):
     settings = profile_settings(cfg, "paper").rft
@@ -50,13 +55,13 @@ def test_grpo_config_importance_level(cfg, method, level, tmp_path):
     assert args.seed == 3
     assert args.report_to == [] or args.report_to == "none"
     if method == "gspo":
-        assert args.epsilon == args.epsilon_high == settings.epsilon_gspo  # eq. 2: (1-e, 1+e)
+        assert args.epsilon == args.epsilon_high == settings.grpo.epsilon_gspo  # eq. 2: (1-e, 1+e)
     else:
-        assert args.epsilon == args.epsilon_high == settings.epsilon_grpo
+        assert args.epsilon == args.epsilon_high == settings.grpo.epsilon_grpo
 
 
 def test_asymmetric_gspo_clip_and_kl_bias_correction_are_settings(cfg, tmp_path):
-    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, epsilon_high_gspo=4e-4, kl_bias_correction=True)
+    settings = _grpo(profile_settings(cfg, "paper").rft, epsilon_high_gspo=4e-4, kl_bias_correction=True)
     args = grpo_config("gspo", settings, output_dir=tmp_path)
     assert (args.epsilon, args.epsilon_high, args.use_bias_correction_kl) == (3e-4, 4e-4, True)
     assert grpo_config("gspo", profile_settings(cfg, "paper").rft, output_dir=tmp_path).use_bias_correction_kl \
@@ -68,7 +73,7 @@ def test_grpo_config_rejects_zero_beta_and_a_method_without_groups(cfg, tmp_path
     tests/test_config.py::test_rft_step_rules_are_checked_with_the_config.)"""
     settings = profile_settings(cfg, "smoke").rft
     with pytest.raises(ValueError, match="beta"):
-        grpo_config("gspo", dataclasses.replace(settings, beta=0.0), output_dir=tmp_path)
+        grpo_config("gspo", _grpo(settings, beta=0.0), output_dir=tmp_path)
     with pytest.raises(ValueError):
         grpo_config("dpo", settings, output_dir=tmp_path)
 
@@ -76,8 +81,8 @@ def test_grpo_config_rejects_zero_beta_and_a_method_without_groups(cfg, tmp_path
 def test_every_profile_has_rft_and_ssr_settings(cfg):
     for profile in ("smoke", "tiny", "paper"):
         s = profile_settings(cfg, profile).rft
-        assert s.num_generations == 8 and s.beta > 0
-        assert s.batch_size % s.num_generations == 0
+        assert s.grpo.num_generations == 8 and s.grpo.beta > 0
+        assert s.batch_size % s.grpo.num_generations == 0
         assert profile_settings(cfg, profile).metrics.ssr_layers >= 1
     assert profile_settings(cfg, "paper").metrics == MetricSettings("bert-base-uncased", 9)
 
@@ -220,8 +225,8 @@ def test_short_gspo_run_raises_the_mean_reward(env, sft_model):
     model, processor = load(sft_model)
     rows = select_prompts(rft_prompts(env["records"], "single", env["data"] / "images"), 2, 0)
     reward = RewardAdapter("ssr")
-    settings = dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=8, max_completion_length=16,
-                                   batch_size=8, steps_per_generation=2, eval_samples=16)
+    settings = _grpo(dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=8, batch_size=8, eval_samples=16),
+                     max_completion_length=16, steps_per_generation=2)
     before = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
     out = train_grpo(model, processor, rows, "gspo", reward, settings, seed=0)
     after = mean_rewards(model, processor, rows, reward, {"ssr": reward}, settings, seed=123)
@@ -245,8 +250,8 @@ def test_gradient_checkpointing_gives_the_same_gspo_update(env, sft_model):
     weights = []
     for gc in (False, True):
         model, processor = load(sft_model)
-        settings = dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=1, max_completion_length=8,
-                                       batch_size=8, steps_per_generation=2, gradient_checkpointing=gc)
+        settings = _grpo(dataclasses.replace(env["settings"].rft, lr=2e-3, epochs=1, batch_size=8,
+                                             gradient_checkpointing=gc), max_completion_length=8, steps_per_generation=2)
         train_grpo(model, processor, rows, "gspo", RewardAdapter("char"), settings, seed=0)
         assert model.is_gradient_checkpointing == gc     # the trainer did switch it on
         weights.append({k: v.detach().clone() for k, v in model.state_dict().items()})

@@ -100,7 +100,8 @@ def trl_loss(args):
 def test_trl_loss_with_our_config_is_eqs_2_to_5(method, tmp_path):
     cfg = config.load(CONFIG)
     # a larger clip than the paper profile's so that some ratios of the fixed numbers fall inside
-    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, epsilon_gspo=0.02, epsilon_grpo=0.2)
+    rft = profile_settings(cfg, "paper").rft
+    settings = dataclasses.replace(rft, grpo=dataclasses.replace(rft.grpo, epsilon_gspo=0.02, epsilon_grpo=0.2))
     args = grpo_config(method, settings, output_dir=tmp_path)
     eps = args.epsilon
     assert args.epsilon_high == eps                                    # eq. 2: symmetric clip
@@ -111,7 +112,8 @@ def test_trl_loss_with_our_config_is_eqs_2_to_5(method, tmp_path):
 def test_the_bias_corrected_kl_is_not_eq_5(tmp_path):
     """The check can fail: TRL's default importance-weighted k3 gives another loss."""
     cfg = config.load(CONFIG)
-    settings = dataclasses.replace(profile_settings(cfg, "paper").rft, beta=0.5, kl_bias_correction=True)
+    rft = profile_settings(cfg, "paper").rft
+    settings = dataclasses.replace(rft, grpo=dataclasses.replace(rft.grpo, beta=0.5, kl_bias_correction=True))
     args = grpo_config("gspo", settings, output_dir=tmp_path)
     expected = hand_loss("sequence", args.beta, args.epsilon, args.epsilon)
     assert trl_loss(args) != pytest.approx(expected, rel=1e-3)

@@ -19,8 +19,9 @@ CONFIG = ROOT / "config.yaml"
 def test_every_profile_builds_typed_settings(profile):
     s = S.profile_settings(config.load(CONFIG), profile)
     assert s.name == profile and s.seeds and all(isinstance(x, int) for x in s.seeds)
-    assert isinstance(s.sft, S.StageSettings) and isinstance(s.rft, S.RFTSettings)
-    assert s.rft.clip("gspo")[0] == s.rft.clip("gspo")[1]       # eq. 2: symmetric by default
+    assert isinstance(s.sft, S.SFTSettings) and isinstance(s.moeft, S.MoEFTSettings) and isinstance(s.align, S.AlignSettings)
+    assert isinstance(s.rft, S.RFTSettings) and isinstance(s.rft.grpo, S.GRPOSettings) and isinstance(s.rft.dpo, S.DPOSettings)
+    assert s.rft.grpo.clip("gspo")[0] == s.rft.grpo.clip("gspo")[1]       # eq. 2: symmetric by default
     assert s.synthetic == (profile != "paper")
     if s.synthetic:
         assert s.model.sizes()["image_size"] == s.data.image_size
@@ -38,17 +39,34 @@ def test_unset_keys_take_the_dataclass_defaults():
     cfg = config.load(CONFIG)
     block = cfg["profiles"]["tiny"]
     s = S.from_profile_block("tiny", {**block, "train": {**block["train"], "sft": {"epochs": 1, "lr": 0.1, "batch_size": 2}}})
-    assert s.sft == S.StageSettings(epochs=1, lr=0.1, batch_size=2)
+    assert s.sft == S.SFTSettings(epochs=1, lr=0.1, batch_size=2)
     assert s.sft.warmup_ratio == 0.03 and s.sft.group_by_length is False
+
+
+def test_rft_settings_split_the_flat_block_into_method_groups():
+    rft = S.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "num_generations": 4, "beta": 0.1,
+                                    "epsilon_gspo": 1e-3, "dpo_beta": 0.2, "dpo_batch_size": 2, "eval_samples": 3})
+    assert (rft.grpo.num_generations, rft.grpo.beta, rft.grpo.epsilon_gspo) == (4, 0.1, 1e-3)
+    assert (rft.dpo.beta, rft.dpo.batch_size, rft.eval_samples, rft.batch_size) == (0.2, 2, 3, 8)
+    assert rft.grpo.temperature == S.GRPOSettings().temperature      # unset: the group's default
+    with pytest.raises(TypeError):
+        S.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "dpo_nonsense": 1})
+
+
+def test_a_stage_specific_key_belongs_to_its_stage_only():
+    cfg = config.load(CONFIG)
+    cfg["profiles"]["smoke"]["train"]["sft"]["aux_loss_coef"] = 0.1      # a MoE fine-tuning key
+    with pytest.raises(config.ConfigError, match="sft"):
+        config.validate(cfg, "config.yaml")
 
 
 def test_eval_falls_back_to_the_ssr_scorer():
     ssr = S.MetricSettings("bert-base-uncased", 9)
-    assert (S.eval_settings(None, ssr).bertscore_model, S.eval_settings(None, ssr).bertscore_layers) == \
+    assert (S.eval_from_block(None, ssr).bertscore_model, S.eval_from_block(None, ssr).bertscore_layers) == \
         ("bert-base-uncased", 9)
-    named = S.eval_settings({"bertscore_model": "roberta-large"}, ssr)
+    named = S.eval_from_block({"bertscore_model": "roberta-large"}, ssr)
     assert named.bertscore_layers is None                        # bert_score's layer for the model
-    assert S.eval_settings({"horizon_s": 3.0}, ssr).horizon_s == 3.0
+    assert S.eval_from_block({"horizon_s": 3.0}, ssr).horizon_s == 3.0
 
 
 def test_settings_are_frozen():

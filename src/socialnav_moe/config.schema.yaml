@@ -234,15 +234,8 @@ $defs:
       epochs: {type: number, exclusiveMinimum: 0}
       lr: {type: number, exclusiveMinimum: 0}
       batch_size: {type: integer, minimum: 1}
-      max_samples: {type: [integer, "null"], minimum: 1}
       weight_decay: {type: number, minimum: 0}
       warmup_ratio: {type: number, minimum: 0, maximum: 1}
-      aux_loss_coef: {type: number, minimum: 0}
-      renormalize: {type: boolean}
-      train_lm: {type: boolean}              # align: also train the language model (tiny LMs)
-      train_tower: {type: boolean}           # align: also train the vision tower (tiny towers)
-      caption_source: {enum: [caption, first_turn]}  # align, corpus folder: the scene caption, or its dialogue's first pair
-      corpus: {type: string}                 # align on real data: a LLaVA-format caption set
       gradient_checkpointing: {type: boolean}  # non-reentrant activation checkpointing
       checkpoint_steps: {type: [integer, "null"], minimum: 1}  # a resumable checkpoint every N steps
       gradient_accumulation_steps: {type: integer, minimum: 1}  # global batch: batch_size x this x GPUs
@@ -254,10 +247,28 @@ $defs:
     additionalProperties: false
     required: [align, sft, moeft, rft]
     properties:
-      pretrain_lm: {$ref: "#/$defs/stage", unevaluatedProperties: false}  # smoke/tiny: text-only LM pretraining
-      align: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      # each stage: the common optimiser keys ($defs/stage) and its own (settings.py: one class a stage)
+      pretrain_lm:             # smoke/tiny: text-only LM pretraining
+        $ref: "#/$defs/stage"
+        properties:
+          max_samples: {type: [integer, "null"], minimum: 1}   # the first N corpus dialogues
+        unevaluatedProperties: false
+      align:
+        $ref: "#/$defs/stage"
+        properties:
+          max_samples: {type: [integer, "null"], minimum: 1}   # the first N corpus captions
+          train_lm: {type: boolean}              # also train the language model (tiny LMs)
+          train_tower: {type: boolean}           # also train the vision tower (tiny towers)
+          caption_source: {enum: [caption, first_turn]}  # corpus folder: the scene caption, or its dialogue's first pair
+          corpus: {type: string}                 # real data: a LLaVA-format caption set
+        unevaluatedProperties: false
       sft: {$ref: "#/$defs/stage", properties: {lora: {$ref: "#/$defs/lora"}}, unevaluatedProperties: false}
-      moeft: {$ref: "#/$defs/stage", unevaluatedProperties: false}
+      moeft:
+        $ref: "#/$defs/stage"
+        properties:
+          aux_loss_coef: {type: number, minimum: 0}   # the load-balancing loss
+          renormalize: {type: boolean}                # renormalise the top-k weights (eq. 12)
+        unevaluatedProperties: false
       rft: {$ref: "#/$defs/rft_stage"}
 
   lora:                        # LoRA (peft) on the language model; null: train all its weights

@@ -148,59 +148,74 @@ def _lora(settings) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class StageSettings:
-    """An SFT-style stage (``train.pretrain_lm``, ``train.align``, ``train.sft``, ``train.moeft``)."""
+    """What every SFT-style stage takes (``train.pretrain_lm``, ``train.align``, ``train.sft``,
+    ``train.moeft``): its optimiser and batches (``trainer.training_args``). Each stage has its
+    own subclass with its own fields, as TRL pairs a config with its trainer."""
 
     epochs: float
     lr: float
     batch_size: int
     weight_decay: float = 0.0
     warmup_ratio: float = 0.03          # LLaVA's linear warm-up
-    max_samples: int | None = None      # align / pretrain_lm: the first N corpus captions / dialogues
-    aux_loss_coef: float = 0.01         # moeft: the load-balancing loss (Switch / GShard)
-    renormalize: bool = False           # moeft: renormalise the top-k weights (eq. 12 as written: no)
-    train_lm: bool = False              # align: also train the language model (tiny LMs)
-    train_tower: bool = False           # align: also train the vision tower (tiny towers)
-    caption_source: str = "caption"     # align, corpus folder: "caption" or "first_turn" (train/rows.py)
-    corpus: str | None = None           # align on real data: a LLaVA-format caption set
     gradient_checkpointing: bool = False
     checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)
-    lora: LoraSettings | None = None    # sft: LoRA on the language model instead of all its weights
     gradient_accumulation_steps: int = 1  # global batch = batch_size x this x GPUs
     dataloader_workers: int = 0         # processes that open the images (LLaVA-558K: from disk)
     group_by_length: bool = False       # batches of similar length (less padding)
+
+
+@dataclasses.dataclass(frozen=True)
+class PretrainLMSettings(StageSettings):
+    """``train.pretrain_lm`` (smoke/tiny): the language models' text-only pretraining."""
+
+    max_samples: int | None = None      # the first N corpus dialogues
+
+
+@dataclasses.dataclass(frozen=True)
+class AlignSettings(StageSettings):
+    """``train.align``: Step I, image-text alignment."""
+
+    max_samples: int | None = None      # the first N corpus captions
+    train_lm: bool = False              # also train the language model (tiny LMs)
+    train_tower: bool = False           # also train the vision tower (tiny towers)
+    caption_source: str = "caption"     # corpus folder: "caption" or "first_turn" (train/rows.py)
+    corpus: str | None = None           # real data: a LLaVA-format caption set
+
+
+@dataclasses.dataclass(frozen=True)
+class SFTSettings(StageSettings):
+    """``train.sft``: Step II, multi-turn supervised fine-tuning."""
+
+    lora: LoraSettings | None = None    # LoRA on the language model instead of all its weights
 
     def __post_init__(self):
         _lora(self)
 
 
 @dataclasses.dataclass(frozen=True)
-class RFTSettings:
-    """``train.rft``: GRPO / GSPO (TRL's GRPOTrainer) and DPO."""
+class MoEFTSettings(StageSettings):
+    """``train.moeft``: MoE fine-tuning of the upcycled model."""
 
-    epochs: float
-    lr: float
-    batch_size: int                     # completions per optimiser step (a multiple of G)
+    aux_loss_coef: float = 0.01         # the load-balancing loss (Switch / GShard)
+    renormalize: bool = False           # renormalise the top-k weights (eq. 12 as written: no)
+
+
+STAGES = {"pretrain_lm": PretrainLMSettings, "align": AlignSettings, "sft": SFTSettings, "moeft": MoEFTSettings}
+
+
+@dataclasses.dataclass(frozen=True)
+class GRPOSettings:
+    """GRPO / GSPO (TRL's GRPOTrainer): the rollouts and eq. 2's clip and KL."""
+
     num_generations: int = 8            # the group size G (the paper's 8)
     beta: float = 0.04                  # KL coefficient of eq. 2
-    temperature: float = 1.0
+    temperature: float = 1.0            # of the rollouts (and the before/after sampled answers)
     max_completion_length: int = 64
     steps_per_generation: int = 1       # optimiser steps per rollout batch
     epsilon_grpo: float = 0.2           # clip of token-level ratios
     epsilon_gspo: float = 3.0e-4        # clip (1-e, 1+e) of sequence-level ratios (eq. 2)
     epsilon_high_gspo: float | None = None  # an asymmetric upper bound (the GSPO paper's runs: 4e-4)
     kl_bias_correction: bool = False    # TRL's importance-weighted k3 instead of eq. 5's plain k3
-    max_prompts: int | None = None      # a fixed subset of the training prompts
-    eval_prompts: int | None = None     # held-out (validation) prompts of the before/after reward (None: all)
-    eval_samples: int = 4               # sampled answers per prompt, before/after
-    weight_decay: float = 0.0
-    dpo_beta: float = 0.1               # DPO's own default; the paper gives none
-    dpo_batch_size: int = 4
-    gradient_checkpointing: bool = False  # non-reentrant, as in the SFT-style stages
-    checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)
-    lora: LoraSettings | None = None    # LoRA on the language model instead of all its weights
-
-    def __post_init__(self):
-        _lora(self)
 
     def clip(self, method: str) -> tuple[float, float]:
         """``(epsilon_low, epsilon_high)`` of eq. 2 for ``grpo`` or ``gspo``."""
@@ -208,6 +223,45 @@ class RFTSettings:
             high = self.epsilon_gspo if self.epsilon_high_gspo is None else self.epsilon_high_gspo
             return self.epsilon_gspo, high
         return self.epsilon_grpo, self.epsilon_grpo
+
+
+@dataclasses.dataclass(frozen=True)
+class DPOSettings:
+    """DPO (TRL's DPOTrainer), config keys ``dpo_beta`` and ``dpo_batch_size``."""
+
+    beta: float = 0.1                   # DPO's own default; the paper gives none
+    batch_size: int = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class RFTSettings:
+    """``train.rft``: what every RFT method takes, and each method's own group (``grpo``: GRPO
+    and GSPO; ``dpo``), as TRL pairs a config with its trainer."""
+
+    epochs: float
+    lr: float
+    batch_size: int                     # completions per optimiser step (a multiple of G)
+    max_prompts: int | None = None      # a fixed subset of the training prompts
+    eval_prompts: int | None = None     # held-out (validation) prompts of the before/after reward (None: all)
+    eval_samples: int = 4               # sampled answers per prompt, before/after
+    weight_decay: float = 0.0
+    gradient_checkpointing: bool = False  # non-reentrant, as in the SFT-style stages
+    checkpoint_steps: int | None = None  # a resumable checkpoint every N steps (train/checkpoints.py)
+    lora: LoraSettings | None = None    # LoRA on the language model instead of all its weights
+    grpo: GRPOSettings = GRPOSettings()
+    dpo: DPOSettings = DPOSettings()
+
+    def __post_init__(self):
+        _lora(self)
+
+    @classmethod
+    def from_block(cls, block: Mapping[str, Any]) -> "RFTSettings":
+        """The flat ``train.rft`` block: ``dpo_*`` keys to :class:`DPOSettings`, the GRPO keys to
+        :class:`GRPOSettings`, the rest to this class."""
+        block = dict(block)
+        dpo = {k[len("dpo_"):]: block.pop(k) for k in [k for k in block if k.startswith("dpo_")]}
+        grpo = {f.name: block.pop(f.name) for f in dataclasses.fields(GRPOSettings) if f.name in block}
+        return cls(**block, grpo=GRPOSettings(**grpo), dpo=DPOSettings(**dpo))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,7 +275,7 @@ class MetricSettings:
 @dataclasses.dataclass(frozen=True)
 class EvalSettings:
     """The evaluation's metrics: BERTScore (model, layer, rescaling), SBERT and SMS vectors, the
-    closed-loop horizon. Unset, BERTScore uses the SSR scorer (:func:`eval_settings`)."""
+    closed-loop horizon. Unset, BERTScore uses the SSR scorer (:func:`eval_from_block`)."""
 
     bertscore_model: str = "minilm"
     bertscore_layers: int | None = 6    # None: bert_score's layer for the model
@@ -231,7 +285,7 @@ class EvalSettings:
     horizon_s: float = 2.0
 
 
-def eval_settings(block: Mapping | None, metrics: MetricSettings) -> EvalSettings:
+def eval_from_block(block: Mapping | None, metrics: MetricSettings) -> EvalSettings:
     """``profiles.<p>.eval``; BERTScore falls back to the SSR scorer of ``metrics`` (its layer
     too), a named model without a layer to bert_score's layer for it (None here)."""
     block = dict(block or {})
@@ -304,10 +358,10 @@ class ProfileSettings:
     augment: AugmentSettings
     model: ModelSettings
     pretrain_vision: PretrainVisionSettings | None
-    pretrain_lm: StageSettings | None   # smoke/tiny: the text-only LM pretraining before Step I
-    align: StageSettings
-    sft: StageSettings
-    moeft: StageSettings
+    pretrain_lm: PretrainLMSettings | None   # smoke/tiny: the text-only LM pretraining before Step I
+    align: AlignSettings
+    sft: SFTSettings
+    moeft: MoEFTSettings
     rft: RFTSettings
     metrics: MetricSettings
     eval: EvalSettings
@@ -355,10 +409,10 @@ def from_profile_block(name: str, p: Mapping) -> ProfileSettings:
         data=SneiData.from_dict(data) if data["source"] == "snei" else _build(SyntheticData, data),
         augment=_build(AugmentSettings, p["augment"]), model=ModelSettings.from_dict(p["model"]),
         pretrain_vision=_build(PretrainVisionSettings, p["pretrain_vision"]) if "pretrain_vision" in p else None,
-        pretrain_lm=_build(StageSettings, train["pretrain_lm"]) if "pretrain_lm" in train else None,
-        align=_build(StageSettings, train["align"]), sft=_build(StageSettings, train["sft"]),
-        moeft=_build(StageSettings, train["moeft"]), rft=_build(RFTSettings, train["rft"]),
-        metrics=metrics, eval=eval_settings(p.get("eval"), metrics),
+        pretrain_lm=_build(PretrainLMSettings, train["pretrain_lm"]) if "pretrain_lm" in train else None,
+        align=_build(AlignSettings, train["align"]), sft=_build(SFTSettings, train["sft"]),
+        moeft=_build(MoEFTSettings, train["moeft"]), rft=RFTSettings.from_block(train["rft"]),
+        metrics=metrics, eval=eval_from_block(p.get("eval"), metrics),
         table_seeds=dict(p.get("table_seeds") or {}),
         resources={k: _build(JobResources, v) for k, v in (p.get("resources") or {}).items()},
         checks=_build(CheckSettings, p["checks"]) if "checks" in p else None)

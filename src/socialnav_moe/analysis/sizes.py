@@ -127,7 +127,7 @@ def gpu_hours(lm_params: int, tower_params: int, n_image: int, stages, a: dict =
         out[name] = train_flops(n * (n_image + text), n * n_image, st.gradient_checkpointing) / speed
     rft = stages["rft"]
     prompts = sft_samples * rft.epochs
-    completions = prompts * rft.num_generations
+    completions = prompts * rft.grpo.num_generations
     update = train_flops(completions * (n_image + a["dialogue_tokens"]), completions * n_image,
                          rft.gradient_checkpointing) / speed
     step = (lm_params + tower_params) * BYTES_WEIGHT / a["bandwidth_bytes_s"]

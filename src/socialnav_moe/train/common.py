@@ -232,23 +232,24 @@ class StageJob:
         """The shared path of every training stage: in the stage's MLflow run, ``fit(ml, resume)``
         (the stage's own training), then save the model to ``out`` and report the timing;
         returns ``(what fit returned, times)``. ``settings`` (a :class:`StageSettings` or
-        ``RFTSettings``): with ``lora`` the language model trains through LoRA adapters, merged
+        ``RFTSettings``): where it has a ``lora`` (SFT, RFT) the language model trains through LoRA adapters, merged
         before the save (:mod:`socialnav_moe.train.lora`); with ``checkpoint_steps`` the stage
         checkpoints into ``<out>.resume`` and resumes from it when ``params`` and the files of
         ``inputs`` are those of the run that left it (:mod:`socialnav_moe.train.checkpoints`)."""
         from socialnav_moe.model.weights import save
 
-        if settings.lora is not None:
+        adapters = getattr(settings, "lora", None)   # only SFT's and RFT's settings have one
+        if adapters is not None:
             from socialnav_moe.train import lora
 
-            params = {**params, "lora_layers": lora.attach(model, settings.lora, self.seed),
+            params = {**params, "lora_layers": lora.attach(model, adapters, self.seed),
                       **trainable_counts(model)}
         resume = (Resume.prepare(out, {**params, "max_steps": max_steps}, inputs)
                   if settings.checkpoint_steps else None)
         with self.run(params, recipe) as ml:
             self.timer.mark("start")
             result = fit(ml, resume)
-            if settings.lora is not None:
+            if adapters is not None:
                 lora.merge(model)
             save(model, processor, out)
             if resume is not None:

@@ -76,8 +76,8 @@ def dpo_config(settings: RFTSettings, *, seed: int = 0, output_dir: str | Path =
     from trl import DPOConfig
 
     return DPOConfig(**_common_kwargs(settings, seed, output_dir, max_steps, checkpoints),
-                     per_device_train_batch_size=settings.dpo_batch_size,
-                     beta=settings.dpo_beta, loss_type=["sigmoid"], max_length=None,
+                     per_device_train_batch_size=settings.dpo.batch_size,
+                     beta=settings.dpo.beta, loss_type=["sigmoid"], max_length=None,
                      precompute_ref_log_probs=False, disable_dropout=True)
 
 

@@ -57,13 +57,13 @@ def mean_rewards(model, processor, rows: list[dict], reward: RewardAdapter, othe
     (name -> RewardAdapter, the run's included), and ``eval_samples`` sampled answers per row
     (the training temperature, seed ``seed``) under the run's reward."""
     refs = [r["reference"] for r in rows]
-    max_new = settings.max_completion_length
+    max_new = settings.grpo.max_completion_length
     greedy = [a[0] for a in generate(model, processor, rows, max_new_tokens=max_new)]
     result = {"greedy": {name: _mean(fn.score(greedy, refs)) for name, fn in others.items()}}
     k = settings.eval_samples
     if k > 0:
         sampled = generate(model, processor, rows, n=k, do_sample=True,
-                           temperature=settings.temperature, max_new_tokens=max_new, seed=seed)
+                           temperature=settings.grpo.temperature, max_new_tokens=max_new, seed=seed)
         flat = [a for group in sampled for a in group]
         result["sampled"] = {reward.name: _mean(reward.score(flat, [g for g in refs for _ in range(k)]))}
         result["sampled_n"] = k

@@ -42,18 +42,19 @@ def grpo_config(method: str, settings: RFTSettings, *, seed: int = 0, output_dir
 
     if method not in IMPORTANCE_LEVEL:
         raise ValueError(f"GRPO-style method must be 'grpo' or 'gspo', got {method!r}")
-    beta = settings.beta
+    g_set = settings.grpo
+    beta = g_set.beta
     if beta <= 0:
         raise ValueError(f"rft.beta must be > 0 (the KL term of eq. 2), got {beta}")
-    g, bs = settings.num_generations, settings.batch_size  # whole groups a step: RFTSettings checks
-    eps, eps_high = settings.clip(method)
+    g, bs = g_set.num_generations, settings.batch_size  # whole groups a step: config.rft_problem checks
+    eps, eps_high = g_set.clip(method)
     return GRPOConfig(
         **_common_kwargs(settings, seed, output_dir, max_steps, checkpoints),
-        per_device_train_batch_size=bs, steps_per_generation=settings.steps_per_generation,
-        num_generations=g, num_iterations=1, max_completion_length=settings.max_completion_length,
-        temperature=settings.temperature, top_p=1.0, top_k=0,
+        per_device_train_batch_size=bs, steps_per_generation=g_set.steps_per_generation,
+        num_generations=g, num_iterations=1, max_completion_length=g_set.max_completion_length,
+        temperature=g_set.temperature, top_p=1.0, top_k=0,
         beta=beta, epsilon=eps, epsilon_high=eps_high,
-        use_bias_correction_kl=settings.kl_bias_correction,
+        use_bias_correction_kl=g_set.kl_bias_correction,
         importance_sampling_level=IMPORTANCE_LEVEL[method], loss_type="grpo",
         scale_rewards="group", disable_dropout=True, shuffle_dataset=True,
         mask_truncated_completions=False, log_completions=False, pad_to_multiple_of=None,

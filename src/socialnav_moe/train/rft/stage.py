@@ -148,9 +148,9 @@ def main(args, ctx) -> int:
         timer.mark("eval_before")
         if method == "dpo":
             pairs, stats = build_dpo_pairs(
-                model, processor, rows, [r["reference"] for r in rows], settings.num_generations,
-                reward.kwargs["scorer"], temperature=settings.temperature,
-                max_new_tokens=settings.max_completion_length, seed=seed)
+                model, processor, rows, [r["reference"] for r in rows], settings.grpo.num_generations,
+                reward.kwargs["scorer"], temperature=settings.grpo.temperature,
+                max_new_tokens=settings.grpo.max_completion_length, seed=seed)
             result["dpo_pairs"] = {k: stats[k] for k in ("built", "skipped", "samples")}
             ml.log_metrics({"dpo_pairs_built": stats["built"], "dpo_pairs_skipped": stats["skipped"]})
             out = train_dpo(model, processor, pairs, settings, seed, ml=ml, max_steps=args.max_steps,
