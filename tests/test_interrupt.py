@@ -56,6 +56,8 @@ def _files(tree: Path, pattern: str) -> dict[str, Path]:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("SLOW_CHECKS"),
+                    reason="a second smoke chain from a clean tree (about 2.5 minutes); .ci/run sets SLOW_CHECKS=1")
 def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(request, tmp_path):
     tree = tmp_path / "tree"
     tree.mkdir()

@@ -133,8 +133,8 @@ def test_the_workflow_takes_what_matches_and_builds_the_rest(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not __import__("os").environ.get("FOUNDATION_REBUILD"),
-                    reason="builds the smoke foundation twice (about 4 minutes); .ci/run sets FOUNDATION_REBUILD=1")
+@pytest.mark.skipif(not __import__("os").environ.get("SLOW_CHECKS"),
+                    reason="builds the smoke foundation twice (about 4 minutes); .ci/run sets SLOW_CHECKS=1")
 def test_a_rebuilt_foundation_is_byte_identical_to_a_fresh_one(tmp_path):
     """`make foundation`'s target, run in two fresh copies: every shipped file has the same bytes."""
     manifests = []
