@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Iterable
 
+from socialnav_moe import shipped
 from socialnav_moe.config import Recipe
 
 Curves = dict[str, dict[str, list[tuple[int, float]]]]
@@ -74,4 +75,12 @@ def read_curves(profile: str, recipe: Recipe, seeds: Iterable[int],
     except Exception as exc:  # noqa: BLE001 - the store is optional input
         return {}, f"cannot read the MLflow store ({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
     missing = [rule for rule, c in curves.items() if not c]
-    return curves, ("no runs for " + ", ".join(missing)) if missing else ""
+    note = ("no runs for " + ", ".join(missing)) if missing else ""
+    if "align loss" in missing and _shipped_step_i(profile, recipe):
+        note += f" ({shipped.folder(profile)}/ ships this Step I: a copied one has no training curve here)"
+    return curves, note
+
+
+def _shipped_step_i(profile: str, recipe: Recipe) -> bool:
+    manifest = shipped.load_manifest(shipped.folder(profile))
+    return manifest is not None and f"{recipe.backbone}/align/model" in manifest["artifacts"]
