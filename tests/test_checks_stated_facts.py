@@ -122,4 +122,4 @@ def test_tiny_run_writes_the_json(tmp_path):
                 assert {"id", "label", "rules", "cause", "stated", "planner_used"} <= set(ex)
     det = res["determinacy"]
     assert det["n"] == 8 and 0.0 <= det["decided_fraction"] <= det["ceiling"] <= 1.0
-    assert set(res["seconds"]) >= {"generate", "classifier", "rules", "determinacy", "total"}
+    assert "seconds" not in res                                    # timings are printed: rebuilds are byte-identical

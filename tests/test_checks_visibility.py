@@ -95,8 +95,9 @@ def test_main_writes_json(facts, tmp_path):
         assert sum(f["heldout_counts"].values()) == 24
         assert f["beats_majority"] == ((1 - f["accuracy"]) <= 0.5 * (1 - f["majority"]) and f["majority"] < 1)
     assert "accuracy_by_depth" in data["facts"]["p1_facing"]
-    assert isinstance(data["probe"], str) and data["seconds"]["total"] > 0
-    again = run_check(tmp_path / "again.json", *args)                 # deterministic
+    assert isinstance(data["probe"], str) and "seconds" not in data
+    again = run_check(tmp_path / "again.json", *args)                 # deterministic, byte for byte
+    assert (tmp_path / "again.json").read_bytes() == out.read_bytes()
     assert {k: f["accuracy"] for k, f in again["facts"].items()} == \
         {k: f["accuracy"] for k, f in data["facts"].items()}
 

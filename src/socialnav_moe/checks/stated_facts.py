@@ -194,8 +194,9 @@ def generate_records(data, n_train: int, n_val: int) -> tuple[list[dict], list[d
 
 
 def run(data, profile: str, n_train: int | None = None, n_val: int | None = None,
-        big: int | None = None, samples: int = 40) -> dict:
-    """Every check on the synthetic set of ``data`` (a profile's ``SyntheticData``)."""
+        big: int | None = None, samples: int = 40) -> tuple[dict, dict]:
+    """Every check on the synthetic set of ``data`` (a profile's ``SyntheticData``): the result
+    and the seconds each part took."""
     t0 = time.perf_counter()
     n_train = data.n_train if n_train is None else n_train
     n_val = data.n_val if n_val is None else n_val
@@ -228,8 +229,7 @@ def run(data, profile: str, n_train: int | None = None, n_val: int | None = None
         result["determinacy"] = determinacy_check(val, samples)
         seconds["determinacy"] = round(time.perf_counter() - t, 2)
     seconds["total"] = round(time.perf_counter() - t0, 2)
-    result["seconds"] = seconds
-    return result
+    return result, seconds
 
 
 def summary(res: dict) -> str:
@@ -255,7 +255,6 @@ def summary(res: dict) -> str:
                      f"decided {d['decided_fraction']:.3f}  agreement {d['mean_agreement']:.3f}"
                      f"  ceiling {d['ceiling']:.3f}")
         lines.append(f"             causes: {d['causes']}")
-    lines.append(f"  seconds {res['seconds']}")
     return "\n".join(lines)
 
 
@@ -266,8 +265,8 @@ def main(args, ctx) -> int:
                          "(the check needs the scene state behind each record)",
                          record=f"profiles.{ctx.profile}.data")
     samples = (settings.checks or CheckSettings()).twin_samples if args.samples is None else args.samples
-    res = run(settings.data, ctx.profile, args.n_train, args.n_val, args.big, samples)
-    print(summary(res))
+    res, seconds = run(settings.data, ctx.profile, args.n_train, args.n_val, args.big, samples)
+    print(summary(res) + f"\n  seconds {seconds} (not in the JSON: a rebuild writes the same bytes)")
     write_json(args.out, res)
     print(f"wrote {args.out}")
     return 0

@@ -272,7 +272,6 @@ def main(args, ctx) -> int:
         "tower": args.tower,
         "facts": facts,
         "renderer_px": renderer_sizes(size),
-        "seconds": {"data": round(t_data, 1), "train": round(t_train, 1), "total": round(seconds, 1)},
         "threads": torch.get_num_threads(),
     }
     write_json(args.out, result)
@@ -282,5 +281,5 @@ def main(args, ctx) -> int:
         print(f"{name:22s} {f['accuracy']:6.3f} {f['majority']:6.3f} "
               f"{bal if bal is not None else float('nan'):6.3f} {f['train_accuracy'] or 0:6.3f}"
               f"  {'yes' if f['beats_majority'] else 'no'}")
-    print(f"-> {args.out} ({seconds:.0f} s)")
+    print(f"-> {args.out} ({seconds:.0f} s: data {t_data:.0f}, training {t_train:.0f}; not in the JSON)")
     return 0
