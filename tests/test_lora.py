@@ -18,8 +18,8 @@ from conftest import CONFIG  # noqa: E402
 from socialnav_moe import cli  # noqa: E402
 from socialnav_moe.context import load_context  # noqa: E402
 from socialnav_moe.model.weights import load, read_state_dict  # noqa: E402
-from socialnav_moe.settings import LoraSettings  # noqa: E402
 from socialnav_moe.train import lora  # noqa: E402
+from socialnav_moe.training_settings import LoraSettings  # noqa: E402
 
 LORA = {"r": 4, "alpha": 8.0, "targets": ["q_proj", "v_proj"]}
 

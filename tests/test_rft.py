@@ -17,7 +17,7 @@ from socialnav_moe import config  # noqa: E402
 from socialnav_moe.context import load_context  # noqa: E402
 from socialnav_moe.data import snei, synth  # noqa: E402
 from socialnav_moe.data.records import load_split, strip_image_token  # noqa: E402
-from socialnav_moe.settings import MetricSettings, StageSettings, profile_settings  # noqa: E402
+from socialnav_moe.settings import MetricSettings, profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rft.adapters import RewardAdapter  # noqa: E402
 from socialnav_moe.train.rft.base import rft_prompts, select_prompts  # noqa: E402
@@ -26,6 +26,7 @@ from socialnav_moe.train.rft.generate import mean_rewards  # noqa: E402
 from socialnav_moe.train.rft.grpo import grpo_config, train_grpo  # noqa: E402
 from socialnav_moe.train.rft.rewards import character_reward, hard_reward, normalize  # noqa: E402
 from socialnav_moe.train.rft.stage import main, reward_spread_share  # noqa: E402
+from socialnav_moe.training_settings import StageSettings  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 

@@ -9,6 +9,7 @@ import yaml
 
 from socialnav_moe import cli, config
 from socialnav_moe import settings as S
+from socialnav_moe import training_settings as T
 from socialnav_moe.context import load_context
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,8 +20,8 @@ CONFIG = ROOT / "config.yaml"
 def test_every_profile_builds_typed_settings(profile):
     s = S.profile_settings(config.load(CONFIG), profile)
     assert s.name == profile and s.seeds and all(isinstance(x, int) for x in s.seeds)
-    assert isinstance(s.sft, S.SFTSettings) and isinstance(s.moeft, S.MoEFTSettings) and isinstance(s.align, S.AlignSettings)
-    assert isinstance(s.rft, S.RFTSettings) and isinstance(s.rft.grpo, S.GRPOSettings) and isinstance(s.rft.dpo, S.DPOSettings)
+    assert isinstance(s.sft, T.SFTSettings) and isinstance(s.moeft, T.MoEFTSettings) and isinstance(s.align, T.AlignSettings)
+    assert isinstance(s.rft, T.RFTSettings) and isinstance(s.rft.grpo, T.GRPOSettings) and isinstance(s.rft.dpo, T.DPOSettings)
     assert s.rft.grpo.clip("gspo")[0] == s.rft.grpo.clip("gspo")[1]       # eq. 2: symmetric by default
     assert s.synthetic == (profile != "paper")
     if s.synthetic:
@@ -39,18 +40,18 @@ def test_unset_keys_take_the_dataclass_defaults():
     cfg = config.load(CONFIG)
     block = cfg["profiles"]["tiny"]
     s = S.from_profile_block("tiny", {**block, "train": {**block["train"], "sft": {"epochs": 1, "lr": 0.1, "batch_size": 2}}})
-    assert s.sft == S.SFTSettings(epochs=1, lr=0.1, batch_size=2)
+    assert s.sft == T.SFTSettings(epochs=1, lr=0.1, batch_size=2)
     assert s.sft.warmup_ratio == 0.03 and s.sft.group_by_length is False
 
 
 def test_rft_settings_split_the_flat_block_into_method_groups():
-    rft = S.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "num_generations": 4, "beta": 0.1,
+    rft = T.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "num_generations": 4, "beta": 0.1,
                                     "epsilon_gspo": 1e-3, "dpo_beta": 0.2, "dpo_batch_size": 2, "eval_samples": 3})
     assert (rft.grpo.num_generations, rft.grpo.beta, rft.grpo.epsilon_gspo) == (4, 0.1, 1e-3)
     assert (rft.dpo.beta, rft.dpo.batch_size, rft.eval_samples, rft.batch_size) == (0.2, 2, 3, 8)
-    assert rft.grpo.temperature == S.GRPOSettings().temperature      # unset: the group's default
+    assert rft.grpo.temperature == T.GRPOSettings().temperature      # unset: the group's default
     with pytest.raises(TypeError):
-        S.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "dpo_nonsense": 1})
+        T.RFTSettings.from_block({"epochs": 1, "lr": 1e-5, "batch_size": 8, "dpo_nonsense": 1})
 
 
 def test_a_stage_specific_key_belongs_to_its_stage_only():
@@ -118,9 +119,10 @@ def test_trainer_arguments_carry_accumulation_checkpointing_and_the_precision():
     """The stage settings reach TRL's arguments (SFT-style stages and RFT); on a CPU the
     precision is plain fp32 (no bf16 autocast, no TF32)."""
     from socialnav_moe import config
-    from socialnav_moe.settings import RFTSettings, StageSettings, profile_settings
+    from socialnav_moe.settings import profile_settings
     from socialnav_moe.train.rft.base import _common_kwargs
     from socialnav_moe.train.trainer import training_args
+    from socialnav_moe.training_settings import RFTSettings, StageSettings
 
     args = training_args(StageSettings(epochs=1, lr=1e-3, batch_size=2, gradient_accumulation_steps=4,
                                        gradient_checkpointing=True), seed=0, output_dir="/tmp/x")

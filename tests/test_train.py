@@ -25,11 +25,12 @@ from socialnav_moe.model.moe import (  # noqa: E402
     upcycle,  # noqa: E402
 )
 from socialnav_moe.model.weights import load, save  # noqa: E402
-from socialnav_moe.settings import StageSettings, profile_settings  # noqa: E402
+from socialnav_moe.settings import profile_settings  # noqa: E402
 from socialnav_moe.train import common  # noqa: E402
 from socialnav_moe.train.rows import caption_rows, dialogue_rows, row_length, to_dataset  # noqa: E402
 from socialnav_moe.train.trainer import plain_causal_lm_loss, trainer_class, training_args  # noqa: E402
 from socialnav_moe.train.vision.tower import IMAGE_MEAN_STD, build_tower, normalize_images  # noqa: E402
+from socialnav_moe.training_settings import StageSettings  # noqa: E402
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 

@@ -26,10 +26,11 @@ from typing import Callable
 
 from socialnav_moe.context import Context
 from socialnav_moe.proc import Stopwatch, Timer, quiet, set_threads
-from socialnav_moe.settings import ProfileSettings, StageSettings
+from socialnav_moe.settings import ProfileSettings
 from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.rows import row_length, to_dataset
 from socialnav_moe.train.trainer import trainer_class, training_args
+from socialnav_moe.training_settings import StageSettings
 
 
 def parse_bool(value: str | bool) -> bool:

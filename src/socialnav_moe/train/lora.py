@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import re
 
-from socialnav_moe.settings import LoraSettings
+from socialnav_moe.training_settings import LoraSettings
 
 LM_PREFIX = "model.language_model."
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from socialnav_moe.errors import InputError
-from socialnav_moe.settings import StageSettings
+from socialnav_moe.training_settings import StageSettings
 
 
 def precision_kwargs() -> dict:

@@ -15,7 +15,7 @@ import random
 from pathlib import Path
 from typing import Sequence
 
-from socialnav_moe.settings import RFTSettings
+from socialnav_moe.training_settings import RFTSettings
 
 METHODS = ("dpo", "grpo", "gspo")
 IMPORTANCE_LEVEL = {"grpo": "token", "gspo": "sequence"}

@@ -12,11 +12,11 @@ from pathlib import Path
 from typing import Callable
 
 from socialnav_moe.proc import Stopwatch
-from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.checkpoints import Resume, StrictCheckpointMixin
 from socialnav_moe.train.common import metric_logger, run_trainer
 from socialnav_moe.train.rft.base import _common_kwargs, _logger, to_dataset
 from socialnav_moe.train.rft.generate import generate
+from socialnav_moe.training_settings import RFTSettings
 
 
 def build_dpo_pairs(model, processor, prompts: list[dict], references: list[str], group_size: int,

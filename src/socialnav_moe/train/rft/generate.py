@@ -4,8 +4,8 @@ before and after training.
 
 from __future__ import annotations
 
-from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.rft.adapters import RewardAdapter
+from socialnav_moe.training_settings import RFTSettings
 
 
 def generate(model, processor, rows: list[dict], *, n: int = 1, do_sample: bool = False,

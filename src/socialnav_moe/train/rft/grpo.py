@@ -11,11 +11,11 @@ import copy
 from pathlib import Path
 
 from socialnav_moe.proc import Stopwatch
-from socialnav_moe.settings import RFTSettings
 from socialnav_moe.train.checkpoints import Resume
 from socialnav_moe.train.common import metric_logger, run_trainer
 from socialnav_moe.train.rft.adapters import RewardAdapter
 from socialnav_moe.train.rft.base import IMPORTANCE_LEVEL, _common_kwargs, _logger, to_dataset
+from socialnav_moe.training_settings import RFTSettings
 
 
 def _split(parts: dict[str, Stopwatch], total: Stopwatch, rest: str) -> tuple[dict, dict]:
