@@ -143,10 +143,11 @@ def test_unchanged_config_reruns_nothing(built, edit_config):
     assert dry_run(built)[0] == set()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("key, value, readers, expected", CASES, ids=[c[0] for c in CASES])
-def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key, value, readers,
-                                                         expected):
+FIRST = CASES[:len(CASES) // 2]   # the rest: test_rule_params_more.py (pytest-xdist hands out whole files)
+
+
+def check_case(built, edit_config, key, value, readers, expected) -> None:
+    """One setting changed: the rules that rerun, which of them for their params, and why."""
     edit_config(key, value)
     rules, out = dry_run(built)
     assert rules == expected, (sorted(rules - expected), sorted(expected - rules))
@@ -157,3 +158,9 @@ def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key
     for rule, why in reasons.items():
         assert all(("Params have changed" in w and rule in readers) or "input" in w.lower()
                    for w in why), (rule, why)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key, value, readers, expected", FIRST, ids=[c[0] for c in FIRST])
+def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key, value, readers, expected):
+    check_case(built, edit_config, key, value, readers, expected)
