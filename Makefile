@@ -12,9 +12,10 @@ venv: $(STAMP)
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
 	# torch first, by its exact version: pip takes the CPU wheel on this disk (never torchvision).
-	# --no-compile: a module is byte-compiled when first imported, not all of them at install.
-	$(PY) -m pip install --quiet --no-compile torch==2.13.0
-	$(PY) -m pip install --quiet --no-compile -r requirements.lock
+	# Byte-compiled at install (no --no-compile): where PYTHONDONTWRITEBYTECODE is set, as here,
+	# every process would compile every module it imports again.
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -r requirements.lock
 	$(PY) -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
