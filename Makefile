@@ -11,9 +11,10 @@ venv: $(STAMP)
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, by its exact version: pip takes the CPU wheel on this disk (never torchvision).
-	# Byte-compiled at install (no --no-compile): where PYTHONDONTWRITEBYTECODE is set, as here,
-	# every process would compile every module it imports again.
+	# Byte-compiled at install: where PYTHONDONTWRITEBYTECODE is set, as here, --no-compile would
+	# make every process compile every module it imports again (the suite took 18.5 min, not 9).
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -r requirements.lock
 	$(PY) -m pip install --quiet --no-deps -e .

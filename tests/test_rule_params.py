@@ -143,9 +143,6 @@ def test_unchanged_config_reruns_nothing(built, edit_config):
     assert dry_run(built)[0] == set()
 
 
-FIRST = CASES[:len(CASES) // 2]   # the rest: test_rule_params_more.py (pytest-xdist hands out whole files)
-
-
 def check_case(built, edit_config, key, value, readers, expected) -> None:
     """One setting changed: the rules that rerun, which of them for their params, and why."""
     edit_config(key, value)
@@ -161,6 +158,6 @@ def check_case(built, edit_config, key, value, readers, expected) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key, value, readers, expected", FIRST, ids=[c[0] for c in FIRST])
+@pytest.mark.parametrize("key, value, readers, expected", CASES, ids=[c[0] for c in CASES])
 def test_changed_setting_reruns_its_stage_and_dependants(built, edit_config, key, value, readers, expected):
     check_case(built, edit_config, key, value, readers, expected)
