@@ -197,7 +197,7 @@ def artifact_settings(rule, w):
     return shipped.canonical({r: json.loads(stage_params(STAGE_OF[r])(w)) for r in chain})
 
 
-_MANIFESTS, _REPORTED = {}, set()
+_MANIFESTS, _VERDICTS = {}, {}   # per shipped folder its manifest; per artifact: why not (None: use it)
 
 
 def shipped_artifact(rule, w):
@@ -209,13 +209,11 @@ def shipped_artifact(rule, w):
     if root not in _MANIFESTS:
         _MANIFESTS[root] = shipped.load_manifest(root)
     name = SHIPPABLE[rule][1].format(**dict(w.items()))
-    why = shipped.problem(root, _MANIFESTS[root], name, artifact_settings(rule, w))
-    if why is None:
-        return root / name
-    if _MANIFESTS[root] is not None and (root, name) not in _REPORTED:
-        _REPORTED.add((root, name))
-        print(f"shipped foundation: {root / name} not used, built instead: {why}", file=sys.stderr)
-    return None
+    if (root, name) not in _VERDICTS:     # a job asks twice (input and param): hash its files once
+        why = _VERDICTS[root, name] = shipped.problem(root, _MANIFESTS[root], name, artifact_settings(rule, w))
+        if why is not None and _MANIFESTS[root] is not None:
+            print(f"shipped foundation: {root / name} not used, built instead: {why}", file=sys.stderr)
+    return root / name if _VERDICTS[root, name] is None else None
 
 
 def shipped_input(rule):
