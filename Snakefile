@@ -24,6 +24,24 @@ include: "workflow/rules/evaluate.smk"
 include: "workflow/rules/checks.smk"
 include: "workflow/rules/report.smk"
 
+# Jobs run on this machine start in a fork server that has imported torch and transformers
+# once (socialnav_moe/worker.py; SOCIALNAV_NO_WORKER=1 turns it off).
+from socialnav_moe import worker as W
+
+_WORKER = []
+
+onstart:
+    if workflow.local_exec and not workflow.remote_exec and not ENV_VARS:
+        _WORKER.append(W.start(PYTHON, ".snakemake/log/socialnav-worker.log"))
+
+onsuccess:
+    for proc in _WORKER:
+        W.stop(proc)
+
+onerror:
+    for proc in _WORKER:
+        W.stop(proc)
+
 # Rules that run in the Snakemake process itself or only gather targets: never sent to a cluster.
 localrules: all, mlflow_store, reports_all, final_model, models_without_rft, models, metrics,
     claims, table1, table2, table3, table4, table5, table6, table7, table8, table9

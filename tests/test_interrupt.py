@@ -41,6 +41,18 @@ def _sft_processes(tree: Path) -> list[int]:
     return pids
 
 
+def _processes_in(tree: Path) -> list[int]:
+    """PIDs of every process working in ``tree`` (a stage, the jobs' fork server, its children)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and Path(os.readlink(proc / "cwd")) == tree:
+                pids.append(int(proc.name))
+        except (OSError, ValueError):
+            continue
+    return pids
+
+
 def _tensors(model_dir: Path) -> dict:
     from safetensors.numpy import load_file
 
@@ -80,6 +92,7 @@ def test_a_killed_sft_job_reruns_to_the_uninterrupted_result(request, tmp_path):
     assert job.returncode != 0, out[-2000:]
     time.sleep(1)
     assert _sft_processes(tree) == []                # no orphan left to write the model
+    assert _processes_in(tree) == []                 # nor a worker's child, nor the worker
     assert not (tree / CHAIN / "model").exists()     # nothing partial taken as done
     assert not [p for p in (tree / CHAIN).glob(".model*")], "a temporary model folder was left"
     checkpoints = sorted(p.parent.name for p in resume.glob("checkpoint-*/trainer_state.json"))

@@ -24,7 +24,7 @@ def floor(module: str) -> str:
     top = module.split(".")[1] if "." in module else ""
     if top in GROUND or top == "":
         return "ground"
-    if top in ("cli", "__main__"):
+    if top in ("cli", "__main__", "worker"):
         return "cli"
     return top
 
