@@ -22,7 +22,8 @@ from pathlib import Path
 def main(argv):
     Path("child.pid").write_text(str(os.getpid()))
     if argv[0] == "echo":
-        print("out", os.getcwd(), os.environ.get("JOB_VAR"), os.environ.get("OMP_NUM_THREADS"))
+        print("out", os.getcwd(), os.environ.get("JOB_VAR"), os.environ.get("OMP_NUM_THREADS"),
+              os.environ.get("SOCIALNAV_JOB_STARTED"))
         print("err", *argv[1:], file=sys.stderr)
         return int(argv[1])
     if argv[0] == "sleep":
@@ -70,9 +71,12 @@ def test_a_job_runs_in_the_worker_with_its_own_status_output_directory_and_envir
     env, log = running
     sub = tmp_path / "sub"
     sub.mkdir()
+    before = time.time()
     res = job(sub, env, "echo", "3")
     assert res.returncode == 3, res.stderr
-    assert res.stdout.split() == ["out", str(sub), "x", "3"]
+    *said, started = res.stdout.split()
+    assert said == ["out", str(sub), "x", "3"]
+    assert before - 1 <= float(started) <= time.time()  # the job's process start, for its timer
     assert res.stderr.strip() == "err 3"
     pid = int((sub / "child.pid").read_text())
     assert pid != os.getpid() and f"job {pid}" in log.read_text()

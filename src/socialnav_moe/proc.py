@@ -60,8 +60,15 @@ def set_threads() -> int:
     return max(1, n)
 
 
-def _process_start() -> float:
-    """Wall-clock time this process started (psutil; else now)."""
+JOB_STARTED = "SOCIALNAV_JOB_STARTED"
+
+
+def process_start() -> float:
+    """Wall-clock time this process started (psutil; else now). A job that the workflow's fork
+    server runs (``socialnav_moe/worker.py``) started when its own process did, before the fork:
+    ``$SOCIALNAV_JOB_STARTED`` says when."""
+    if os.environ.get(JOB_STARTED):
+        return float(os.environ[JOB_STARTED])
     try:
         import psutil
 
@@ -76,7 +83,7 @@ class Timer:
     ORDER = ("start", "data", "steps", "save")
 
     def __init__(self, since_process_start: bool = True):
-        self.last = _process_start() if since_process_start else time.time()
+        self.last = process_start() if since_process_start else time.time()
         self.phases: dict[str, float] = {}
 
     def mark(self, phase: str) -> float:

@@ -37,10 +37,13 @@ import sys
 import time
 from dataclasses import dataclass
 
+from socialnav_moe.proc import JOB_STARTED as STARTED  # in a child: when its job's process started
+from socialnav_moe.proc import process_start
+
 ENV = "SOCIALNAV_WORKER"
 OFF = "SOCIALNAV_NO_WORKER"
 # per job and read at run time only (threads: proc.set_threads), or set by the job's shell
-VARYING = ("OMP_NUM_THREADS", ENV, "SHLVL", "_", "PWD", "OLDPWD")
+VARYING = ("OMP_NUM_THREADS", ENV, STARTED, "SHLVL", "_", "PWD", "OLDPWD")
 PRELOAD = ("torch", "numpy", "PIL.Image", "safetensors.torch", "transformers", "peft",
            "accelerate", "datasets", "trl", "mlflow", "mlflow.store.tracking.sqlalchemy_store",
            "sqlalchemy", "sentence_transformers", "bert_score", "albumentations",
@@ -101,7 +104,7 @@ def delegate(argv: list[str]) -> int | None:
     try:
         conn.connect(path)
         _send(conn, {"argv": [sys.argv[0], *argv], "cwd": os.getcwd(), "path0": sys.path[0],
-                     "env": dict(os.environ),
+                     "env": {**os.environ, STARTED: str(process_start())},
                      "fingerprint": fingerprint()}, fds=[0, 1, 2])
         reply, _ = _recv(conn)
     except OSError:
