@@ -40,10 +40,12 @@ profiles:
     metrics: {ssr_model: minilm, ssr_layers: 6}   # SSR reward scorer (bundled all-MiniLM-L6-v2)
 
   tiny:              # default: any laptop, CPU; the paper's split sizes
-    seeds: [0, 1, 2]
-    # seeds per table: the first N of `seeds` (unlisted tables, the final recipe and its stages: all)
-    table_seeds: {table2_accuracy: 1, table3_slm: 1, table4_topk: 1, table5_vision: 1,
-                  table6_vision_training: 1, table7_rft: 1, table8_reward: 1, table9_turns: 1}
+    # training seeds: the final recipe and its stages run all of them (5: the replicates that
+    # give the claims' training variance, report/claims.py)
+    seeds: [0, 1, 2, 3, 4]
+    # seeds per table: the first N of `seeds` (2: the claims' stability check has two halves)
+    table_seeds: {table2_accuracy: 2, table3_slm: 2, table4_topk: 2, table5_vision: 2,
+                  table6_vision_training: 2, table7_rft: 2, table8_reward: 2, table9_turns: 2}
     data:
       source: synthetic
       n_train: 265

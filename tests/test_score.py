@@ -62,6 +62,25 @@ def test_rescaled_bertscore_equals_bert_score_with_the_same_baseline(tmp_path):
     assert [got["bertscore_p"], got["bertscore_r"], got["bertscore_f1"]] == pytest.approx(want, abs=1e-5)
 
 
+def test_a_baseline_file_gives_the_numbers_of_the_baseline_computed_here(tmp_path, capsys):
+    path = tmp_path / "bertscore_baseline.json"
+    ctx = cli.context(cli.build_parser().parse_args(["bertscore-baseline", "--config", CONFIG,
+                                                      "--profile", "smoke", "--out", str(path)]))
+    assert S.baseline_main(argparse_ns(out=str(path)), ctx) == 0
+    settings = S.eval_settings(ctx)
+    assert S.bertscore_metrics(PREDS, REFS, settings, path) == S.bertscore_metrics(PREDS, REFS, settings)
+    other = dataclasses.replace(settings, bertscore_layers=settings.bertscore_layers - 1)
+    with pytest.raises(S.InputError, match="a baseline for num_layers"):
+        S.bertscore_metrics(PREDS, REFS, other, path)
+    assert S.read_baseline(path, dataclasses.replace(settings, rescale_with_baseline=False)) is None
+
+
+def argparse_ns(**kw):
+    import argparse
+
+    return argparse.Namespace(**kw)
+
+
 def test_project_baseline_is_the_mean_bertscore_of_unrelated_pairs():
     from socialnav_moe.evaluate.metrics import bertscore, unrelated_pairs
 

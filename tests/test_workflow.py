@@ -44,22 +44,25 @@ def test_dry_run_builds_the_dag(profile, tmp_path):
     assert rule in res.stdout and "augment" in res.stdout and "report_data" in res.stdout
 
 
-def test_tiny_runs_the_ablation_tables_with_seed_0_and_the_final_recipe_with_every_seed():
+def test_tiny_runs_the_ablation_tables_with_their_seeds_and_the_final_recipe_with_every_seed():
     from socialnav_moe import config
 
     cfg = config.load(ROOT / "config.yaml")
     tiny = cfg["profiles"]["tiny"]
     assert set(tiny["table_seeds"]) == set(cfg["ablations"]) - {"table1_efficiency"}
+    (k,) = set(tiny["table_seeds"].values())  # every ablation table: the first k seeds
+    assert 2 <= k < len(tiny["seeds"])
     res = snakemake("-n", "--forceall", "--config", "profile=tiny", "--", "reports/all")
     assert res.returncode == 0, res.stderr[-2000:]
     counts = job_counts(res.stdout)
     final = config.final_recipe(cfg)
     settings = {(r.backbone, r.sft_setting) for r in config.all_recipes(cfg)}
-    # Table I (the final recipe alone) runs every seed; every other SFT setting runs seed 0 only
-    assert counts["sft"] == len(tiny["seeds"]) + len(settings) - 1
+    # Table I (the final recipe alone) runs every seed; every other SFT setting runs k seeds
+    assert counts["sft"] == len(tiny["seeds"]) + k * (len(settings) - 1)
     assert counts["evaluate_blank"] == len(tiny["seeds"]) and counts["pretrain_lm"] == 3
     rfts = {(r.backbone, r.sft_setting, r.rft) for r in config.all_recipes(cfg) if r.rft != "none"}
-    assert counts["rft"] == len(tiny["seeds"]) + len(rfts) - (final.rft != "none")
+    assert counts["rft"] == len(tiny["seeds"]) + k * (len(rfts) - (final.rft != "none"))
+    assert counts["bertscore_baseline"] == 1  # once for every evaluation
     # the data checks run once for the profile (it has a `checks` block); smoke has none
     assert counts["check_visibility"] == counts["check_stated_facts"] == 1 and "checks" not in cfg["profiles"]["smoke"]
     assert "--checks results/tiny/checks/visibility.json results/tiny/checks/stated_facts.json" in \

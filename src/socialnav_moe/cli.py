@@ -282,6 +282,8 @@ def _predict_args(p):
 def _run_args(p):
     p.add_argument("--recipe", default=None, help="recipe slug (metrics.json, MLflow tag)")
     p.add_argument("--seed", type=int, default=None, help="seed of the run (metrics.json, MLflow tag)")
+    p.add_argument("--baseline", default=None, help="BERTScore's rescaling baseline, from "
+                   "bertscore-baseline (default: computed here)")
 
 
 @command("predict", "socialnav_moe.evaluate.predict:main",
@@ -309,6 +311,13 @@ def _evaluate(p):
     _predict_args(p)
     _run_args(p)
     _out(p, "folder for predictions.jsonl and metrics.json")
+
+
+@command("bertscore-baseline", "socialnav_moe.evaluate.score:baseline_main",
+         "the profile's BERTScore rescaling baseline, for every evaluation", config="optional",
+         reads=(f"{_P}.eval", f"{_P}.metrics"))
+def _bertscore_baseline(p):
+    _out(p, "bertscore_baseline.json to write")
 
 
 @command("baseline", "socialnav_moe.evaluate.baselines:main",

@@ -4,6 +4,7 @@
 # (the "SFT only" and "untrained" rows beside SocialNav-MoE), and its models fed blank images.
 
 MOE_RUN = f"{RUN}/{{rft}}/moe-e{{experts}}k{{top_k}}"
+BASELINE = "results/{profile}/bertscore_baseline.json"
 ALIGN = "results/{profile}/{slm}-{vision}/align"
 
 
@@ -12,12 +13,24 @@ ALIGN = "results/{profile}/{slm}-{vision}/align"
 EVALUATIONS = {"moe": (MOE_RUN, MOE_RUN, ""), "sft": (RUN, RUN, ""), "align": (ALIGN, ALIGN, ""),
                "blank": (MOE_RUN, f"{MOE_RUN}/{C.BLANK_IMAGES}", " --blank-images")}
 
+# BERTScore's rescaling baseline: a property of the metric's model and layer, computed once.
+rule bertscore_baseline:
+    output: BASELINE
+    params: settings=stage_params("bertscore-baseline")
+    log: "results/{profile}/logs/bertscore_baseline.log"
+    threads: job_threads("evaluate")
+    resources: **job_resources("evaluate")
+    conda: ENV
+    shell: cli("bertscore-baseline", "evaluate") + " --out {output} 2> {log}"
+
+
 for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
     rule:
         name: f"evaluate_{_kind}"
         input:
             model=f"{_stage}/model",
             data="results/{profile}/data/original",
+            baseline=BASELINE,
             store=ancient(STORE),
         output:
             metrics=f"{_out}/metrics.json",
@@ -33,7 +46,7 @@ for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
         resources: **job_resources("evaluate")
         conda: ENV
         shell: cli("evaluate") + " --model {input.model} --data {input.data} --turns {params.turns}"
-               " --recipe {params.recipe} --seed {params.seed}{params.flags}"
+               " --recipe {params.recipe} --seed {params.seed} --baseline {input.baseline}{params.flags}"
                " --out $(dirname {output.metrics}) 2> {log}"
 
 

@@ -173,12 +173,38 @@ def rescale_baseline(model: str, layers: int, pairs: int = 2000) -> dict:
     return {"source": "project", **project_baseline(model, layers, pairs)}
 
 
-def bertscore_metrics(preds: list[str], refs: list[str], settings: EvalSettings) -> dict:
-    """Mean BERTScore P, R, F1 (rescaled when configured) and the settings used."""
+def baseline_record(settings: EvalSettings) -> dict:
+    """The rescaling baseline the settings ask for (None where they do not rescale), with the
+    model, layer and pairs it belongs to: ``bertscore_baseline.json``, computed once per
+    profile (rule ``bertscore_baseline``) rather than in every evaluation."""
+    model, layers = settings.bertscore_model, bertscore_layers(settings)
+    base = rescale_baseline(model, layers, settings.baseline_pairs) if settings.rescale_with_baseline else None
+    return {"model": model, "num_layers": layers, "pairs": settings.baseline_pairs, "baseline": base}
+
+
+def read_baseline(path: str | Path, settings: EvalSettings) -> dict | None:
+    """The baseline of a ``bertscore_baseline.json``; an error unless it is the settings' own."""
+    from socialnav_moe.io import read_json
+
+    doc, want = read_json(path), baseline_record(dataclasses.replace(settings, rescale_with_baseline=False))
+    if not isinstance(doc, dict) or "baseline" not in doc:
+        raise InputError(path, "not a bertscore_baseline.json (no baseline key)")
+    for key in ("model", "num_layers", "pairs"):
+        if doc.get(key) != want[key]:
+            raise InputError(path, f"a baseline for {key} {doc.get(key)!r}, the settings ask for {want[key]!r}")
+    if settings.rescale_with_baseline and not doc["baseline"]:
+        raise InputError(path, "no baseline in it, and the settings rescale with one")
+    return doc["baseline"] if settings.rescale_with_baseline else None
+
+
+def bertscore_metrics(preds: list[str], refs: list[str], settings: EvalSettings,
+                      baseline: str | Path | None = None) -> dict:
+    """Mean BERTScore P, R, F1 (rescaled when configured: with the ``baseline`` file's
+    baseline, else one computed here) and the settings used."""
     from socialnav_moe.evaluate.metrics import bertscore
 
     model, layers = settings.bertscore_model, bertscore_layers(settings)
-    base = rescale_baseline(model, layers, settings.baseline_pairs) if settings.rescale_with_baseline else None
+    base = read_baseline(baseline, settings) if baseline else baseline_record(settings)["baseline"]
     s = bertscore(preds, refs, model, layers, base)
     return {"bertscore_p": mean_or_nan(s["p"]), "bertscore_r": mean_or_nan(s["r"]), "bertscore_f1": mean_or_nan(s["f"]),
             "bertscore": {"model": model, "num_layers": layers, "baseline": base}}
@@ -263,7 +289,8 @@ def routing_summary(rows: list[dict]) -> dict[str, list[float]] | None:
 
 # ----------------------------------------------------------------------------- all together
 def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None = None,
-               seed: int | None = None, profile: str | None = None) -> dict:
+               seed: int | None = None, profile: str | None = None,
+               baseline: str | Path | None = None) -> dict:
     """``metrics.json`` of prediction rows (see the module docstring for the keys)."""
     from socialnav_moe.evaluate.actions import parse_action
 
@@ -275,7 +302,8 @@ def score_rows(rows: list[dict], settings: EvalSettings, *, recipe: str | None =
            "fps": frame_fps(system), "fps_batched": fps(rows),
            "seconds_mean": mean_or_nan(r["seconds"] for r in rows),
            "routing": routing_summary(rows), "system": system, **moe_metrics(rows)}
-    for metric in (bertscore_metrics, sbert_metric, sms_metric):
+    out.update(bertscore_metrics(preds, refs, settings, baseline))
+    for metric in (sbert_metric, sms_metric):
         out.update(metric(preds, refs, settings))
     truth = [truth_action(r) for r in rows]
     out.update(action_metrics(parsed, truth))
@@ -318,7 +346,8 @@ def main(args, ctx: Context) -> int:
     quiet()
     profile = ctx.profile
     rows = read_predictions(args.predictions)
-    metrics = score_rows(rows, eval_settings(ctx), recipe=args.recipe, seed=args.seed, profile=profile)
+    metrics = score_rows(rows, eval_settings(ctx), recipe=args.recipe, seed=args.seed, profile=profile,
+                         baseline=args.baseline)
     write_json(args.out, metrics)
     if ctx.explicit:
         log_metrics(metrics, profile, {"predictions": args.predictions, "rule": "score"})
@@ -340,7 +369,8 @@ def evaluate_main(args, ctx: Context) -> int:
     timer.mark("start")
     rows = predict.run(args.model, args.data, action_re=ctx.action_regex, **predict.predict_args(args))
     timer.mark("predict")
-    metrics = score_rows(rows, settings, recipe=args.recipe, seed=args.seed, profile=profile)
+    metrics = score_rows(rows, settings, recipe=args.recipe, seed=args.seed, profile=profile,
+                         baseline=args.baseline)
     timer.mark("score")
     out = Path(args.out)
     write_jsonl(out / "predictions.jsonl", rows)
@@ -352,4 +382,21 @@ def evaluate_main(args, ctx: Context) -> int:
                                        "blank_images": args.blank_images})
     timer.report("evaluate")
     print(f"evaluate: {_summary(metrics)} -> {out}", file=sys.stderr)
+    return 0
+
+
+def baseline_main(args, ctx: Context) -> int:
+    """``bertscore-baseline``: the profile's BERTScore rescaling baseline, once, for every
+    evaluation (``bertscore_baseline.json``)."""
+    from socialnav_moe.io import write_json
+    from socialnav_moe.proc import quiet, set_threads
+
+    set_threads()
+    quiet()
+    record = baseline_record(eval_settings(ctx))
+    write_json(args.out, record)
+    base = record["baseline"]
+    print(f"bertscore-baseline: {record['model']} layer {record['num_layers']}: "
+          + (f"{base['source']} P {base['p']:.4f} R {base['r']:.4f} F {base['f']:.4f}" if base else "no rescaling")
+          + f" -> {args.out}", file=sys.stderr)
     return 0
