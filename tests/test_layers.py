@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
-GROUND = {"errors", "io", "imaging", "proc", "config", "settings", "training_settings", "context", "tracking", "plan",
+GROUND = {"errors", "io", "arguments", "imaging", "proc", "config", "settings", "training_settings", "context", "tracking", "plan",
           "checkout", "shipped"}
 FLOORS = ["ground", "data", "scoring", "model", "train", "evaluate", "checks", "analysis", "report", "cli"]
 BENCHMARKS = PKG.parents[1] / "benchmarks"

@@ -10,6 +10,7 @@ import importlib
 import sys
 from typing import Callable
 
+from socialnav_moe import arguments as A
 from socialnav_moe.checks import args as check_args
 from socialnav_moe.errors import InputError
 
@@ -38,7 +39,7 @@ def command(name: str, handler: str, help: str, track: bool = False, config: str
     def deco(add: Adder) -> Adder:
         def add_all(p: argparse.ArgumentParser) -> None:
             if config is not None:
-                _profile_args(p, config == "required")
+                A.profile(p, config == "required")
             if shippable:
                 p.add_argument("--shipped", default=None, metavar="ARTIFACT", help="copy the output from here")
             add(p)
@@ -52,62 +53,11 @@ def command(name: str, handler: str, help: str, track: bool = False, config: str
     return deco
 
 
-def _profile_args(p: argparse.ArgumentParser, required: bool = True) -> None:
-    p.add_argument("--config", default=None,
-                   help="config file (default: ./config.yaml" + ("" if required else ", if present") + ")")
-    p.add_argument("--profile", default=None, help="profile (default: the config's `profile`)")
-
-
-def _out(p, what: str = "model folder to write") -> None:
-    p.add_argument("--out", required=True, help=what)
-
-
-def _seed_arg(p, default=None):
-    p.add_argument("--seed", type=int, required=default is None, default=default,
-                   help="random seed" + ("" if default is None else f" (default: {default})"))
-
-
-def _max_steps_arg(p):
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="stop after this many optimiser steps (tests, profiling)")
-
-
-def _turns_arg(p):
-    p.add_argument("--turns", default="multi", choices=["multi", "single"],
-                   help="multi: the whole dialogue (training: one sample; inference: every question "
-                        "in order, own answers as history); single: each question/answer pair alone")
-
-
-def _split_args(p):
-    """The test records and how they are asked: data, split, turns, blank images."""
-    p.add_argument("--data", required=True, help="dataset folder (<split>.jsonl, images/)")
-    p.add_argument("--split", default="test")
-    _turns_arg(p)
-    p.add_argument("--blank-images", action="store_true", help="feed a constant grey image")
-
-
-def _training_args(p, init: str, out: str = "model folder to write"):
-    """What every training stage after Step I takes: the model to start from, the dialogues, how
-    they are turned into samples, the seed, the output, the recipe (MLflow tag), a step cap."""
-    p.add_argument("--init", required=True, help=f"model folder to start from ({init})")
-    p.add_argument("--data", required=True, help="dataset folder (train.jsonl, images/)")
-    _turns_arg(p)
-    _seed_arg(p)
-    _out(p, out)
-    p.add_argument("--recipe", default=None, help="recipe slug (MLflow tag)")
-    _max_steps_arg(p)
-
-
-def _vision_frozen_arg(p):
-    p.add_argument("--vision-frozen", default="true", choices=["true", "false"],
-                   help="true: keep the vision tower frozen (default); false: train it")
-
-
 @command("synth", "socialnav_moe.data.synth:main",
          "generate the synthetic SNEI-like set (and, in smoke/tiny, the pretraining corpus)", track=True,
          reads=(f"{_P}.data",))
 def _synth(p):
-    _out(p, "dataset folder: train.jsonl, test.jsonl, images/")
+    A.out(p, "dataset folder: train.jsonl, test.jsonl, images/")
     p.add_argument("--pretrain-out", default=None, help="pretraining corpus folder (smoke/tiny)")
 
 
@@ -115,7 +65,7 @@ def _synth(p):
          "import real SNEI (LLaVA-format JSON or JSON Lines + image folder) and split it", track=True,
          reads=(f"{_P}.data", _AQ))
 def _import(p):
-    _out(p, "dataset folder to write")
+    A.out(p, "dataset folder to write")
     p.add_argument("--annotations", default=None, help="override the config's annotation file")
     p.add_argument("--images", default=None, help="override the config's image folder")
 
@@ -132,7 +82,7 @@ def _validate(p):
          reads=(f"{_P}.augment",))
 def _augment(p):
     p.add_argument("--src", required=True, help="original dataset folder")
-    _out(p, "augmented dataset folder to write")
+    A.out(p, "augmented dataset folder to write")
 
 
 @command("pretrain-vision", "socialnav_moe.train.vision.pretrain:main",
@@ -142,7 +92,7 @@ def _pretrain_vision(p):
     p.add_argument("--vision", required=True, choices=["siglip", "clip"])
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
     p.add_argument("--data", required=True, help="SNEI-like dataset folder, for the linear probe")
-    _out(p, "output folder: tower/ (safetensors), probe.json")
+    A.out(p, "output folder: tower/ (safetensors), probe.json")
 
 
 @command("tokenizer", "socialnav_moe.train.tokenizer_stage:main",
@@ -151,7 +101,7 @@ def _pretrain_vision(p):
 def _tokenizer(p):
     p.add_argument("--data", required=True, help="dataset folder (its train.jsonl is read)")
     p.add_argument("--corpus", default=None, help="pretraining corpus folder (captions.jsonl)")
-    _out(p, "tokenizer folder to write (save_pretrained)")
+    A.out(p, "tokenizer folder to write (save_pretrained)")
 
 
 @command("pretrain-lm", "socialnav_moe.train.lm_pretrain:main",
@@ -161,9 +111,9 @@ def _pretrain_lm(p):
     p.add_argument("--slm", required=True, choices=["phi", "qwen", "stablelm"])
     p.add_argument("--tokenizer", required=True, help="tokenizer folder")
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (captions.jsonl)")
-    _out(p, "folder to write (the causal LM, save_pretrained)")
-    _seed_arg(p, default=0)
-    _max_steps_arg(p)
+    A.out(p, "folder to write (the causal LM, save_pretrained)")
+    A.seed(p, default=0)
+    A.max_steps(p)
 
 
 @command("probe-lm", "socialnav_moe.evaluate.lm_probe:main",
@@ -174,7 +124,7 @@ def _probe_lm(p):
     p.add_argument("--tokenizer", required=True, help="tokenizer folder")
     p.add_argument("--data", required=True, help="dataset folder (<split>.jsonl, images/)")
     p.add_argument("--split", default="test")
-    _out(p, "JSON file to write")
+    A.out(p, "JSON file to write")
 
 
 @command("align", "socialnav_moe.train.align:main",
@@ -187,37 +137,37 @@ def _align(p):
     p.add_argument("--tokenizer", default=None, help="tokenizer folder (smoke/tiny)")
     p.add_argument("--lm", default=None, help="pretrain-lm output folder (smoke/tiny; else a fresh LM)")
     p.add_argument("--corpus", required=True, help="pretraining corpus folder (images.npy, captions.jsonl)")
-    _out(p)
-    _seed_arg(p, default=0)
-    _max_steps_arg(p)
+    A.out(p)
+    A.seed(p, default=0)
+    A.max_steps(p)
 
 
 @command("sft", "socialnav_moe.train.sft:main",
          "Step II: supervised fine-tuning on the dialogues (assistant-only loss)",
          reads=(f"{_P}.train.sft", _AQ))
 def _sft(p):
-    _training_args(p, "align output")
-    _vision_frozen_arg(p)
+    A.training(p, "align output")
+    A.vision_frozen(p)
 
 
 @command("rft", "socialnav_moe.train.rft.stage:main",
          "reinforcement fine-tuning of the SFT model: DPO, or GRPO / GSPO with a hard, char or SSR reward",
          reads=(f"{_P}.train.rft", f"{_P}.metrics", _AQ))
 def _rft(p):
-    _training_args(p, "SFT output", "output folder: model/ and rft.json")
+    A.training(p, "SFT output", "output folder: model/ and rft.json")
     from socialnav_moe.config import REWARDS, RFT_METHODS
 
     p.add_argument("--method", required=True, choices=[m for m in RFT_METHODS if m != "none"])
     p.add_argument("--reward", default=None, choices=[*REWARDS, "none"],
                    help="GRPO/GSPO reward: hard (eq. 6), char (eq. 7), ssr (eq. 10); none for dpo")
-    _vision_frozen_arg(p)
+    A.vision_frozen(p)
 
 
 @command("moeft", "socialnav_moe.train.moeft:main",
          "MoE fine-tuning: upcycle alternating FFNs into E experts, train experts + routers",
          reads=(f"{_P}.train.moeft", _AQ))
 def _moeft(p):
-    _training_args(p, "RFT or SFT output")
+    A.training(p, "RFT or SFT output")
     p.add_argument("--experts", type=int, required=True, help="experts per MoE layer")
     p.add_argument("--top-k", type=int, required=True, help="experts per token")
 
@@ -265,33 +215,12 @@ def _serve(p):
     p.add_argument("--port", type=int, default=8000)
 
 
-def _predict_args(p):
-    p.add_argument("--model", required=True, help="model folder")
-    _split_args(p)
-    p.add_argument("--no-cache", action="store_true",
-                   help="re-encode the whole context every turn (no key/value cache reuse)")
-    p.add_argument("--batch-size", type=int, default=60, help="dialogues generated together (default: 60)")
-    p.add_argument("--max-new-tokens", type=int, default=64, help="cap of the action answer (default: 64)")
-    p.add_argument("--history-max-new-tokens", type=int, default=128,
-                   help="cap of every other answer (default: 128)")
-    p.add_argument("--fps-frames", type=int, default=8,
-                   help="action turns timed one at a time after a warm-up, for the per-frame FPS "
-                        "of Table I (default: 8; 0: none)")
-
-
-def _run_args(p):
-    p.add_argument("--recipe", default=None, help="recipe slug (metrics.json, MLflow tag)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the run (metrics.json, MLflow tag)")
-    p.add_argument("--baseline", default=None, help="BERTScore's rescaling baseline, from "
-                   "bertscore-baseline (default: computed here)")
-
-
 @command("predict", "socialnav_moe.evaluate.predict:main",
          "multi-turn greedy inference on a split: predictions.jsonl (action-turn timing, routing)",
          config="optional")
 def _predict(p):
-    _predict_args(p)
-    _out(p, "predictions.jsonl to write")
+    A.predict(p)
+    A.out(p, "predictions.jsonl to write")
 
 
 @command("score", "socialnav_moe.evaluate.score:main",
@@ -299,8 +228,8 @@ def _predict(p):
          "(logged to MLflow when --config or --profile is given)", config="optional")
 def _score(p):
     p.add_argument("--predictions", required=True, help="predictions.jsonl (predict or baseline)")
-    _out(p, "metrics.json to write")
-    _run_args(p)
+    A.out(p, "metrics.json to write")
+    A.run(p)
 
 
 @command("evaluate", "socialnav_moe.evaluate.score:evaluate_main",
@@ -308,25 +237,25 @@ def _score(p):
          "(logged to MLflow when --config or --profile is given)", config="optional",
          reads=(f"{_P}.eval", f"{_P}.metrics", _AQ))
 def _evaluate(p):
-    _predict_args(p)
-    _run_args(p)
-    _out(p, "folder for predictions.jsonl and metrics.json")
+    A.predict(p)
+    A.run(p)
+    A.out(p, "folder for predictions.jsonl and metrics.json")
 
 
 @command("bertscore-baseline", "socialnav_moe.evaluate.score:baseline_main",
          "the profile's BERTScore rescaling baseline, for every evaluation", config="optional",
          reads=(f"{_P}.eval", f"{_P}.metrics"))
 def _bertscore_baseline(p):
-    _out(p, "bertscore_baseline.json to write")
+    A.out(p, "bertscore_baseline.json to write")
 
 
 @command("baseline", "socialnav_moe.evaluate.baselines:main",
          "an OpenAI-compatible API model on the multi-turn protocol: predictions.jsonl", config="optional")
 def _baseline(p):
     p.add_argument("--name", required=True, help="a `baselines:` entry of the config")
-    _split_args(p)
+    A.split(p)
     p.add_argument("--limit", type=int, default=None, help="only the first N records")
-    _out(p, "predictions.jsonl to write")
+    A.out(p, "predictions.jsonl to write")
     p.add_argument("--base-url", default=None, help="override the entry's base_url")
     p.add_argument("--api-model", default=None, help="override the entry's model")
     p.add_argument("--api-key-env", default=None, help="override the entry's api_key_env")
@@ -341,14 +270,14 @@ def _report_data(p):
     p.add_argument("--augmented", required=True, help="augmented dataset folder")
     p.add_argument("--checks", nargs="*", default=None, metavar="JSON",
                    help="the JSON files of check-visibility and check-stated-facts: the data checks to show")
-    _out(p, "report folder to write")
+    A.out(p, "report folder to write")
 
 
 @command("report", "socialnav_moe.report.assemble:main",
          "the paper's tables (paper vs reproduced), its claims checked, figures and index.html",
          reads=(f"{_P}.seeds", f"{_P}.table_seeds", "final", "{table_rows}"))
 def _report(p):
-    _out(p, "report folder (reports/<profile>)")
+    A.out(p, "report folder (reports/<profile>)")
     p.add_argument("--tables", nargs="+", default=None, metavar="TABLE",
                    help="build only these tables (e.g. table4_topk; `claims` for the claims table): "
                         "no figures or page; one MLflow run, rule report_table")
@@ -362,13 +291,13 @@ def _report(p):
 def _ship(p):
     p.add_argument("--results", required=True, help="results/<profile>")
     p.add_argument("--artifacts", required=True, help='JSON: {name: {"rule", "settings"}} (the workflow\'s)')
-    _out(p, "foundation/<profile>")
+    A.out(p, "foundation/<profile>")
 
 
 @command("report-summary", "socialnav_moe.report.summary:main",
          "the results at a glance, OUT/summary.md, from OUT/tables and the DAG's record")
 def _report_summary(p):
-    _out(p, "report folder (reports/<profile>) whose tables/ it reads")
+    A.out(p, "report folder (reports/<profile>) whose tables/ it reads")
     p.add_argument("--dag", default=None, metavar="JSON",
                    help="benchmarks/results/dag_<profile>.json (benchmarks/dag_bench.py): the time section")
 
