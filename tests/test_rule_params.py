@@ -46,8 +46,12 @@ CASES = [
     (f"{SMOKE}.augment.seed", 18, {"augment", "report_data"}, AUGMENT),
     (f"{SMOKE}.augment.copies", 2, {"augment"}, AUGMENT),
     (f"{SMOKE}.data.seed", 1010, {"synth"}, {"synth"} | PRETRAIN | AUGMENT),
-    (f"{SMOKE}.metrics.ssr_layers", 5, {"rft"} | EVALUATE, RFT | EVALUATE | TABLE),
+    # smoke has no eval block: BERTScore takes the SSR scorer's layer, its baseline too
+    (f"{SMOKE}.metrics.ssr_layers", 5, {"rft", "bertscore_baseline"} | EVALUATE,
+     {"bertscore_baseline"} | RFT | EVALUATE | TABLE),
     (f"{SMOKE}.eval", {"horizon_s": 3.0}, EVALUATE, EVALUATE | TABLE),
+    (f"{SMOKE}.eval", {"baseline_pairs": 500}, {"bertscore_baseline"} | EVALUATE,
+     {"bertscore_baseline"} | EVALUATE | TABLE),
     ("action_question", ["what should the robot do( next)?", "where should the robot go"],
      {"pretrain_vision", "sft", "rft", "moeft"} | EVALUATE, PRETRAIN),
     # another profile's settings, and a table the targets do not build: nothing

@@ -153,7 +153,7 @@ def test_slurm_dry_run_asks_gpus_for_the_gpu_rules_only(tmp_path):
     for job in jobs:
         res_ = job["resources"]
         group = ("evaluate" if job["rule"].startswith("evaluate_") else
-                 "report" if job["rule"].startswith("report") else job["rule"])
+                 "report" if job["rule"].startswith(("report", "bertscore_baseline")) else job["rule"])
         want = paper.job(group)
         if job["rule"] in GPU_RULES:
             assert res_["gpu"] == str(want.gpu) == "1" and res_["slurm_partition"] == "<gpu-partition>", job

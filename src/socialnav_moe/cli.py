@@ -243,8 +243,9 @@ def _evaluate(p):
 
 
 @command("bertscore-baseline", "socialnav_moe.evaluate.score:baseline_main",
-         "the profile's BERTScore rescaling baseline, for every evaluation", config="optional",
-         reads=(f"{_P}.eval", f"{_P}.metrics"))
+         "the profile's BERTScore rescaling baseline, for every evaluation", config="optional", track=True,
+         reads=tuple(f"{_P}.{k}" for k in ("eval.bertscore_model", "eval.bertscore_layers", "eval.baseline_pairs",
+                                         "eval.rescale_with_baseline", "metrics.ssr_model", "metrics.ssr_layers")))
 def _bertscore_baseline(p):
     A.out(p, "bertscore_baseline.json to write")
 

@@ -15,13 +15,14 @@ EVALUATIONS = {"moe": (MOE_RUN, MOE_RUN, ""), "sft": (RUN, RUN, ""), "align": (A
 
 # BERTScore's rescaling baseline: a property of the metric's model and layer, computed once.
 rule bertscore_baseline:
+    input: store=ancient(STORE),
     output: BASELINE
     params: settings=stage_params("bertscore-baseline")
     log: "results/{profile}/logs/bertscore_baseline.log"
-    threads: job_threads("evaluate")
-    resources: **job_resources("evaluate")
+    threads: job_threads("report")        # a CPU job: a file lookup, or the metric model on a few pairs
+    resources: **job_resources("report")
     conda: ENV
-    shell: cli("bertscore-baseline", "evaluate") + " --out {output} 2> {log}"
+    shell: cli("bertscore-baseline", "report") + " --out {output} 2> {log}"
 
 
 for _kind, (_stage, _out, _flags) in EVALUATIONS.items():
