@@ -287,6 +287,17 @@ def _report(p):
                         " {seed} and {profile} expand); repeatable")
 
 
+@command("sweep", "socialnav_moe.analysis.sweep:main",
+         "one setting's candidate values, each trained by a stage and scored on the validation split")
+def _sweep(p):
+    p.add_argument("--set", required=True, metavar="KEY=V1,V2,...",
+                   help="the dotted config key and its values, e.g. profiles.tiny.train.moeft.epochs=2,3,4")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds of each value (default: 0)")
+    p.add_argument("--eval-data", required=True, help="dataset folder with val.jsonl (e.g. results/tiny/data/original)")
+    A.out(p, "sweep folder: <value>/seed<S>/{run,val}, sweep.json")
+    p.add_argument("stage", nargs=argparse.REMAINDER, help="-- STAGE ARGS: the stage to run (no --config, --seed, --out)")
+
+
 @command("ship-foundation", "socialnav_moe.shipped:pack_main",
          "copy a profile's built foundation into foundation/<profile>/ with its manifest")
 def _ship(p):

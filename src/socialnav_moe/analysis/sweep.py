@@ -1,0 +1,114 @@
+"""``sweep``: one setting's candidate values, each trained and scored on the validation split.
+
+    python -m socialnav_moe sweep --set profiles.tiny.train.moeft.epochs=2,3,4 --seeds 0 1 \
+        --eval-data results/tiny/data/original --out results/tiny/sweeps/moeft-epochs \
+        -- moeft --init results/tiny/.../gspo-ssr/model --data results/tiny/data/augmented \
+           --experts 4 --top-k 1
+
+For each value and seed: a copy of the config with the setting changed
+(``OUT/<value>/config.yaml``), the stage after ``--`` run on it (``python -m socialnav_moe
+STAGE ... --config COPY --seed S --out OUT/<value>/seed<S>/run``), and the model it wrote
+evaluated on ``val.jsonl`` of ``--eval-data`` (``evaluate --split val``), never on test scenes.
+``OUT/sweep.json`` keeps every run's validation metrics, each value's mean over the seeds and
+the value with the highest mean exact-action accuracy (SMS breaks ties); the table is printed.
+This is how a setting of a profile is chosen (docs/experiments.md).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from socialnav_moe.errors import InputError
+from socialnav_moe.io import read_json, write_json
+
+METRICS = ("action_accuracy", "sms", "bertscore_f1")
+
+
+def parse_setting(text: str) -> tuple[list[str], list]:
+    """``dotted.key=v1,v2`` -> (the key's path, the values as YAML reads them)."""
+    key, sep, values = text.partition("=")
+    if not sep or not key or not values:
+        raise InputError("--set", f"expected KEY=VALUE[,VALUE...], got {text!r}")
+    return key.split("."), [yaml.safe_load(v) for v in values.split(",")]
+
+
+def with_setting(cfg: dict, path: list[str], value) -> dict:
+    """A deep copy of ``cfg`` with ``path`` set to ``value`` (the path must exist but its leaf)."""
+    import copy
+
+    out = copy.deepcopy(cfg)
+    node = out
+    for key in path[:-1]:
+        if not isinstance(node.get(key), dict):
+            raise InputError("--set", f"no section {'.'.join(path[:path.index(key) + 1])} in the config")
+        node = node[key]
+    node[path[-1]] = value
+    return out
+
+
+def model_folder(run: Path) -> Path:
+    """The model a stage wrote to ``--out run``: the folder itself, or its ``model/``."""
+    for path in (run, run / "model"):
+        if (path / "config.json").is_file():
+            return path
+    raise InputError(run, "the stage wrote no model (config.json) here")
+
+
+def best(means: dict[str, dict]) -> str:
+    """The value with the highest mean action accuracy, then SMS (first listed on a tie)."""
+    return max(means, key=lambda v: (means[v]["action_accuracy"], means[v]["sms"]))
+
+
+def _run(cmd: list[str], log: Path) -> None:
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "wb") as fh:
+        code = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT)
+    if code:
+        raise InputError(log, f"{' '.join(cmd[2:4])} failed (exit {code}); its output is in this log")
+
+
+def main(args, ctx) -> int:
+    """``sweep``: see the module docstring."""
+    from socialnav_moe import config
+
+    stage = list(args.stage)
+    if stage and stage[0] == "--":
+        stage = stage[1:]
+    if not stage:
+        raise InputError("sweep", "name the stage to run after --, with its arguments")
+    path, values = parse_setting(args.set)
+    cfg, out = config.load(ctx.config_file), Path(args.out)
+    py = [sys.executable, "-m", "socialnav_moe"]
+    runs, means = [], {}
+    for value in values:
+        label = str(value)
+        folder = out / label
+        folder.mkdir(parents=True, exist_ok=True)
+        copy = folder / "config.yaml"
+        copy.write_text(yaml.safe_dump(with_setting(cfg, path, value), sort_keys=False))
+        config.load(copy)  # the changed config is still valid
+        common = ["--config", str(copy), "--profile", ctx.profile]
+        for seed in args.seeds:
+            run = folder / f"seed{seed}"
+            _run([*py, *stage, *common, "--seed", str(seed), "--out", str(run / "run")], run / "stage.log")
+            _run([*py, "evaluate", *common, "--model", str(model_folder(run / "run")),
+                  "--data", args.eval_data, "--split", "val", "--seed", str(seed),
+                  "--out", str(run / "val")], run / "evaluate.log")
+            m = read_json(run / "val" / "metrics.json")
+            runs.append({"value": value, "seed": seed, **{k: m[k] for k in METRICS}, "n": m["n"]})
+            print(f"sweep {args.set.split('=')[0]}={label} seed {seed}: "
+                  + ", ".join(f"{k} {m[k]:.3f}" for k in METRICS), file=sys.stderr)
+        mine = [r for r in runs if r["value"] == value]
+        means[label] = {k: sum(r[k] for r in mine) / len(mine) for k in METRICS}
+    chosen = best(means)
+    write_json(out / "sweep.json", {"setting": ".".join(path), "stage": stage, "seeds": list(args.seeds),
+                                    "split": "val", "runs": runs, "means": means, "best": chosen})
+    print(f"{'value':>12} " + " ".join(f"{k:>16}" for k in METRICS), file=sys.stderr)
+    for label, m in means.items():
+        mark = "  <- best" if label == chosen else ""
+        print(f"{label:>12} " + " ".join(f"{m[k]:16.3f}" for k in METRICS) + mark, file=sys.stderr)
+    return 0
