@@ -9,7 +9,7 @@ from socialnav_moe.data.records import held_out_split
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "socialnav_moe"
 READERS = ("data", "evaluate", "report")       # write the split; the final evaluation; its report
-ALLOWED = {"arguments.py", "plan.py"}          # --split's default for evaluation; the report's file list
+ALLOWED = {"cli.py", "arguments.py", "plan.py"}  # --split's default for evaluation; the report's file list
 
 
 def names_of_the_test_split(path: Path) -> list[int]:
