@@ -158,9 +158,10 @@ def _become_job(req: Request, fds: list[int]) -> None:
     """In the forked child: the job's descriptors, directory, environment and a fresh start."""
     import random
 
-    for target, fd in enumerate(fds):
-        os.dup2(fd, target)
-        os.close(fd)
+    for target, fd in enumerate(fds):  # the worker's own 0-2 stay open, so fd > 2
+        if fd != target:
+            os.dup2(fd, target)
+            os.close(fd)
     os.chdir(req.cwd)
     os.environ.clear()
     os.environ.update(req.env)
