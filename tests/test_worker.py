@@ -23,7 +23,7 @@ def main(argv):
     Path("child.pid").write_text(str(os.getpid()))
     if argv[0] == "echo":
         print("out", os.getcwd(), os.environ.get("JOB_VAR"), os.environ.get("OMP_NUM_THREADS"),
-              os.environ.get("SOCIALNAV_JOB_STARTED"))
+              __import__("socialnav_moe.proc").proc.delegated_start())
         print("err", *argv[1:], file=sys.stderr)
         return int(argv[1])
     if argv[0] == "sleep":

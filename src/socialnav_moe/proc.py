@@ -60,15 +60,26 @@ def set_threads() -> int:
     return max(1, n)
 
 
-JOB_STARTED = "SOCIALNAV_JOB_STARTED"
+_DELEGATED: list[float] = []  # in a fork server's child: when its job's own process started
+
+
+def mark_delegated_start(started: float) -> None:
+    """In the workflow's fork server's child (``socialnav_moe/worker.py``): the job's process
+    started at ``started``, before the fork. Kept in this process only: a subprocess the job
+    starts has its own start."""
+    _DELEGATED[:] = [float(started)]
+
+
+def delegated_start() -> float | None:
+    """When the job this forked child runs started (:func:`mark_delegated_start`), or None."""
+    return _DELEGATED[0] if _DELEGATED else None
 
 
 def process_start() -> float:
-    """Wall-clock time this process started (psutil; else now). A job that the workflow's fork
-    server runs (``socialnav_moe/worker.py``) started when its own process did, before the fork:
-    ``$SOCIALNAV_JOB_STARTED`` says when."""
-    if os.environ.get(JOB_STARTED):
-        return float(os.environ[JOB_STARTED])
+    """Wall-clock time this process started (psutil; else now); in a fork server's child, when
+    its job's process did (:func:`delegated_start`)."""
+    if _DELEGATED:
+        return _DELEGATED[0]
     try:
         import psutil
 

@@ -150,9 +150,9 @@ _JOB_START: list[float] = []
 def mark_job_start() -> None:
     """Note that a job starts now (``cli.main`` does, for each subcommand it runs), or, in the
     fork server's child, when its job's process did (:func:`socialnav_moe.proc.process_start`)."""
-    from socialnav_moe.proc import JOB_STARTED, process_start
+    from socialnav_moe.proc import delegated_start
 
-    _JOB_START[:] = [process_start() if os.environ.get(JOB_STARTED) else time.time()]
+    _JOB_START[:] = [delegated_start() or time.time()]
 
 
 def job_start_ms() -> int:

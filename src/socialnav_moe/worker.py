@@ -37,13 +37,12 @@ import sys
 import time
 from dataclasses import dataclass
 
-from socialnav_moe.proc import JOB_STARTED as STARTED  # in a child: when its job's process started
-from socialnav_moe.proc import process_start
+from socialnav_moe.proc import mark_delegated_start, process_start
 
 ENV = "SOCIALNAV_WORKER"
 OFF = "SOCIALNAV_NO_WORKER"
 # per job and read at run time only (threads: proc.set_threads), or set by the job's shell
-VARYING = ("OMP_NUM_THREADS", ENV, STARTED, "SHLVL", "_", "PWD", "OLDPWD")
+VARYING = ("OMP_NUM_THREADS", ENV, "SHLVL", "_", "PWD", "OLDPWD")
 PRELOAD = ("torch", "numpy", "PIL.Image", "safetensors.torch", "transformers", "peft",
            "accelerate", "datasets", "trl", "mlflow", "mlflow.store.tracking.sqlalchemy_store",
            "sqlalchemy", "sentence_transformers", "bert_score", "albumentations",
@@ -104,7 +103,7 @@ def delegate(argv: list[str]) -> int | None:
     try:
         conn.connect(path)
         _send(conn, {"argv": [sys.argv[0], *argv], "cwd": os.getcwd(), "path0": sys.path[0],
-                     "env": {**os.environ, STARTED: str(process_start())},
+                     "started": process_start(), "env": dict(os.environ),
                      "fingerprint": fingerprint()}, fds=[0, 1, 2])
         reply, _ = _recv(conn)
     except OSError:
@@ -146,6 +145,7 @@ class Request:
     argv: list[str]
     cwd: str
     path0: str  # the job's sys.path[0]: its script's folder, or its directory with -m
+    started: float  # when the job's own process started (its stage timer counts from there)
     env: dict
 
 
@@ -167,6 +167,7 @@ def _become_job(req: Request, fds: list[int]) -> None:
     os.environ.update(req.env)
     sys.argv = list(req.argv)
     sys.path[0] = req.path0
+    mark_delegated_start(req.started)
     for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
         signal.signal(sig, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -239,7 +240,7 @@ def serve(path: str, mine: dict, parent: int | None = None, idle_s: float = 3600
                             other.close()
                         conn.close()
                         req = Request(argv=msg["argv"], cwd=msg["cwd"], path0=msg["path0"],
-                                      env=msg["env"])
+                                      started=msg["started"], env=msg["env"])
                         _become_job(req, fds)
                         return req
                     for fd in fds:
