@@ -17,6 +17,7 @@ from socialnav_moe import cli, config  # noqa: E402
 from socialnav_moe.data import snei  # noqa: E402
 from socialnav_moe.data.records import load_split  # noqa: E402
 from socialnav_moe.data.scene_model import Pedestrian, Scene  # noqa: E402
+from socialnav_moe.evaluate import rescaling as R  # noqa: E402
 from socialnav_moe.evaluate import scene_scores as SC  # noqa: E402
 from socialnav_moe.evaluate import score as S  # noqa: E402
 from socialnav_moe.evaluate.actions import parse_action  # noqa: E402
@@ -66,13 +67,13 @@ def test_a_baseline_file_gives_the_numbers_of_the_baseline_computed_here(tmp_pat
     path = tmp_path / "bertscore_baseline.json"
     ctx = cli.context(cli.build_parser().parse_args(["bertscore-baseline", "--config", CONFIG,
                                                       "--profile", "smoke", "--out", str(path)]))
-    assert S.baseline_main(argparse_ns(out=str(path)), ctx) == 0
-    settings = S.eval_settings(ctx)
+    assert R.main(argparse_ns(out=str(path)), ctx) == 0
+    settings = R.eval_settings(ctx)
     assert S.bertscore_metrics(PREDS, REFS, settings, path) == S.bertscore_metrics(PREDS, REFS, settings)
     other = dataclasses.replace(settings, bertscore_layers=settings.bertscore_layers - 1)
     with pytest.raises(S.InputError, match="a baseline for num_layers"):
         S.bertscore_metrics(PREDS, REFS, other, path)
-    assert S.read_baseline(path, dataclasses.replace(settings, rescale_with_baseline=False)) is None
+    assert R.read_baseline(path, dataclasses.replace(settings, rescale_with_baseline=False)) is None
 
 
 def argparse_ns(**kw):
@@ -84,9 +85,9 @@ def argparse_ns(**kw):
 def test_project_baseline_is_the_mean_bertscore_of_unrelated_pairs():
     from socialnav_moe.evaluate.metrics import bertscore, unrelated_pairs
 
-    texts = list(S.project_baseline_texts())
+    texts = list(R.project_baseline_texts())
     assert len(texts) > 100 and len(set(texts)) == len(texts)
-    fast = S.project_baseline("minilm", 6, pairs=100)
+    fast = R.project_baseline("minilm", 6, pairs=100)
     raw = bertscore(*unrelated_pairs(texts, 100, 0), "minilm", 6)  # every pair embedded anew
     assert fast == pytest.approx({k: sum(v) / len(v) for k, v in raw.items()}, abs=1e-5)
 
@@ -97,7 +98,7 @@ def test_project_baseline_does_not_depend_on_the_string_hash():
     import subprocess
     import sys
 
-    code = ("from socialnav_moe.evaluate.score import project_baseline;"
+    code = ("from socialnav_moe.evaluate.rescaling import project_baseline;"
             "print(repr(project_baseline('minilm', 6, pairs=300)))")
     outs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                            env={**os.environ, "PYTHONHASHSEED": seed, "OMP_NUM_THREADS": "1"}).stdout
@@ -110,18 +111,18 @@ def test_paper_profile_uses_bert_scores_roberta_large_baseline():
 
     cfg = config.load(CONFIG)
     paper = profile_settings(cfg, "paper").eval
-    assert (paper.bertscore_model, S.bertscore_layers(paper), paper.rescale_with_baseline) == \
+    assert (paper.bertscore_model, R.bertscore_layers(paper), paper.rescale_with_baseline) == \
         ("roberta-large", 17, True)
     from importlib import resources
 
     tsv = resources.files("bert_score").joinpath("rescale_baseline", "en", "roberta-large.tsv")
     want = pd.read_csv(str(tsv)).iloc[17].to_numpy()[1:]          # as bert_score reads it
-    base = S.rescale_baseline("roberta-large", 17)
+    base = R.rescale_baseline("roberta-large", 17)
     assert base["source"] == "bert_score"
     assert [base["p"], base["r"], base["f"]] == pytest.approx(list(want), abs=1e-7)
     tiny = profile_settings(cfg, "tiny").eval
     assert (tiny.bertscore_model, tiny.bertscore_layers) == ("minilm", 6)
-    assert S.bert_score_file_baseline("minilm", 6) is None
+    assert R.bert_score_file_baseline("minilm", 6) is None
 
 
 # ----------------------------------------------------------------------------- actions

@@ -242,7 +242,7 @@ def _evaluate(p):
     A.out(p, "folder for predictions.jsonl and metrics.json")
 
 
-@command("bertscore-baseline", "socialnav_moe.evaluate.score:baseline_main",
+@command("bertscore-baseline", "socialnav_moe.evaluate.rescaling:main",
          "the profile's BERTScore rescaling baseline, for every evaluation", config="optional", track=True,
          reads=tuple(f"{_P}.{k}" for k in ("eval.bertscore_model", "eval.bertscore_layers", "eval.baseline_pairs",
                                          "eval.rescale_with_baseline", "metrics.ssr_model", "metrics.ssr_layers")))
