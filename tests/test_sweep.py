@@ -56,3 +56,47 @@ def test_two_values_of_the_sft_learning_rate_on_the_validation_split(stage_env, 
     predictions = (out / "1e-06" / "seed0" / "val" / "predictions.jsonl").read_text().splitlines()
     val_ids = {json.loads(line)["id"] for line in (stage_env["data"] / "val.jsonl").read_text().splitlines()}
     assert {json.loads(line)["id"] for line in predictions} == val_ids
+
+
+def test_a_chain_splits_on_double_colons():
+    assert S.split_chain(["align", "--slm", "phi", "::", "sft", "--data", "d"]) == [
+        ["align", "--slm", "phi"], ["sft", "--data", "d"]]
+    assert S.split_chain(["sft"]) == [["sft"]]
+    with pytest.raises(InputError, match="empty stage"):
+        S.split_chain(["align", "::"])
+
+
+def test_probe_lm_values_rank_by_action_then_direction():
+    means = {"1": {"action_accuracy": 0.5, "direction_accuracy": 0.7},
+             "2": {"action_accuracy": 0.5, "direction_accuracy": 0.8}}
+    assert S.best(means, "probe-lm") == "2"
+
+
+def test_a_chain_gives_each_later_stage_the_model_before_it(tmp_path, monkeypatch):
+    """The commands a two-stage sweep runs, with every stage faked: the second stage gets the
+    first's model as --init, and probe-lm scores the last one on the validation split."""
+    calls = []
+
+    def fake_run(cmd, log):
+        calls.append(cmd[3:])
+        out = Path(cmd[cmd.index("--out") + 1])
+        if cmd[3] == "probe-lm":
+            out.write_text(json.dumps({"action_accuracy": 0.5, "direction_accuracy": 0.6,
+                                       "speed_accuracy": 0.7, "n": 4}))
+        else:
+            out.mkdir(parents=True)
+            (out / "config.json").write_text("{}")
+
+    monkeypatch.setattr(S, "_run", fake_run)
+    code = cli.main(["sweep", "--config", CONFIG, "--profile", "smoke", "--set",
+                     "profiles.smoke.train.pretrain_lm.epochs=1", "--score", "probe-lm", "--tokenizer", "tok",
+                     "--eval-data", "data", "--out", str(tmp_path / "s"), "--", "pretrain-lm", "--slm", "phi",
+                     "::", "sft", "--data", "d"])
+    assert code == 0
+    first, second, probe = calls
+    assert first[0] == "pretrain-lm" and second[:4] == ["sft", "--data", "d", "--init"]
+    assert second[4] == str(tmp_path / "s" / "1" / "seed0" / "run")
+    assert probe[probe.index("--lm") + 1] == str(tmp_path / "s" / "1" / "seed0" / "run2")
+    assert probe[probe.index("--split") + 1] == "val"
+    doc = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    assert doc["score"] == "probe-lm" and doc["means"]["1"]["direction_accuracy"] == 0.6

@@ -294,8 +294,12 @@ def _sweep(p):
                    help="the dotted config key and its values, e.g. profiles.tiny.train.moeft.epochs=2,3,4")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds of each value (default: 0)")
     p.add_argument("--eval-data", required=True, help="dataset folder with val.jsonl (e.g. results/tiny/data/original)")
+    p.add_argument("--score", default="evaluate", choices=["evaluate", "probe-lm"],
+                   help="how a model is scored on val.jsonl (probe-lm: a pretrain-lm language model)")
+    p.add_argument("--tokenizer", default=None, help="tokenizer folder (--score probe-lm)")
     A.out(p, "sweep folder: <value>/seed<S>/{run,val}, sweep.json")
-    p.add_argument("stage", nargs=argparse.REMAINDER, help="-- STAGE ARGS: the stage to run (no --config, --seed, --out)")
+    p.add_argument("stage", nargs=argparse.REMAINDER,
+                   help="-- STAGE ARGS [:: STAGE ARGS ...]: the stage (chain) to run (no --config, --seed, --out)")
 
 
 @command("ship-foundation", "socialnav_moe.shipped:pack_main",

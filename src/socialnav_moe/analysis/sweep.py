@@ -12,6 +12,12 @@ evaluated on ``val.jsonl`` of ``--eval-data`` (``evaluate --split val``), never 
 ``OUT/sweep.json`` keeps every run's validation metrics, each value's mean over the seeds and
 the value with the highest mean exact-action accuracy (SMS breaks ties); the table is printed.
 This is how a setting of a profile is chosen (docs/experiments.md).
+
+A setting of an earlier stage is read through the stages after it: ``STAGE ARGS :: STAGE2
+ARGS`` runs a chain, each later stage with ``--init`` the model of the one before (its folders
+``run``, ``run2``, ...), and the last model is scored. ``--score probe-lm --tokenizer T`` scores
+a language model of ``pretrain-lm`` instead (``probe-lm --split val``: the action from the
+annotated earlier answers, text only), ranked by action, then direction accuracy.
 """
 
 from __future__ import annotations
@@ -25,7 +31,9 @@ import yaml
 from socialnav_moe.errors import InputError
 from socialnav_moe.io import read_json, write_json
 
-METRICS = ("action_accuracy", "sms", "bertscore_f1")
+# the metrics each score records, the first two ranking the values
+METRICS = {"evaluate": ("action_accuracy", "sms", "bertscore_f1"),
+           "probe-lm": ("action_accuracy", "direction_accuracy", "speed_accuracy")}
 
 
 def parse_setting(text: str) -> tuple[list[str], list]:
@@ -58,9 +66,25 @@ def model_folder(run: Path) -> Path:
     raise InputError(run, "the stage wrote no model (config.json) here")
 
 
-def best(means: dict[str, dict]) -> str:
-    """The value with the highest mean action accuracy, then SMS (first listed on a tie)."""
-    return max(means, key=lambda v: (means[v]["action_accuracy"], means[v]["sms"]))
+def best(means: dict[str, dict], score: str = "evaluate") -> str:
+    """The value with the highest mean of the score's first metric (action accuracy), then of
+    its second (SMS; probe-lm: direction accuracy); the first listed on a tie."""
+    first, second = METRICS[score][:2]
+    return max(means, key=lambda v: (means[v][first], means[v][second]))
+
+
+def split_chain(stage: list[str]) -> list[list[str]]:
+    """``STAGE ARGS :: STAGE2 ARGS ...`` -> one argument list per stage (none empty)."""
+    chain, current = [], []
+    for word in [*stage, "::"]:
+        if word != "::":
+            current.append(word)
+            continue
+        if not current:
+            raise InputError("sweep", "an empty stage in the chain (STAGE ARGS :: STAGE ARGS)")
+        chain.append(current)
+        current = []
+    return chain
 
 
 def _run(cmd: list[str], log: Path) -> None:
@@ -69,6 +93,31 @@ def _run(cmd: list[str], log: Path) -> None:
         code = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT)
     if code:
         raise InputError(log, f"{' '.join(cmd[2:4])} failed (exit {code}); its output is in this log")
+
+
+def run_chain(py: list[str], chain: list[list[str]], common: list[str], seed: int, folder: Path) -> Path:
+    """Run the chain's stages in ``folder`` (``run``, ``run2``, ...): the last model."""
+    model = None
+    for i, stage in enumerate(chain, start=1):
+        run = folder / ("run" if i == 1 else f"run{i}")
+        init = ["--init", str(model)] if model is not None else []
+        _run([*py, *stage, *init, *common, "--seed", str(seed), "--out", str(run)], folder / f"stage{i}.log")
+        model = model_folder(run)
+    return model
+
+
+def score_model(py: list[str], args, common: list[str], model: Path, seed: int, folder: Path) -> dict:
+    """The model's validation metrics (``evaluate`` or ``probe-lm``, ``--split val``)."""
+    if args.score == "probe-lm":
+        if not args.tokenizer:
+            raise InputError("sweep", "--score probe-lm needs --tokenizer")
+        out = folder / "val.json"
+        _run([*py, "probe-lm", *common, "--lm", str(model), "--tokenizer", args.tokenizer,
+              "--data", args.eval_data, "--split", "val", "--out", str(out)], folder / "probe.log")
+        return read_json(out)
+    _run([*py, "evaluate", *common, "--model", str(model), "--data", args.eval_data, "--split", "val",
+          "--seed", str(seed), "--out", str(folder / "val")], folder / "evaluate.log")
+    return read_json(folder / "val" / "metrics.json")
 
 
 def main(args, ctx) -> int:
@@ -80,6 +129,7 @@ def main(args, ctx) -> int:
         stage = stage[1:]
     if not stage:
         raise InputError("sweep", "name the stage to run after --, with its arguments")
+    chain, metrics = split_chain(stage), METRICS[args.score]
     path, values = parse_setting(args.set)
     cfg, out = config.load(ctx.config_file), Path(args.out)
     py = [sys.executable, "-m", "socialnav_moe"]
@@ -94,21 +144,18 @@ def main(args, ctx) -> int:
         common = ["--config", str(copy), "--profile", ctx.profile]
         for seed in args.seeds:
             run = folder / f"seed{seed}"
-            _run([*py, *stage, *common, "--seed", str(seed), "--out", str(run / "run")], run / "stage.log")
-            _run([*py, "evaluate", *common, "--model", str(model_folder(run / "run")),
-                  "--data", args.eval_data, "--split", "val", "--seed", str(seed),
-                  "--out", str(run / "val")], run / "evaluate.log")
-            m = read_json(run / "val" / "metrics.json")
-            runs.append({"value": value, "seed": seed, **{k: m[k] for k in METRICS}, "n": m["n"]})
+            m = score_model(py, args, common, run_chain(py, chain, common, seed, run), seed, run)
+            runs.append({"value": value, "seed": seed, **{k: m[k] for k in metrics}, "n": m["n"]})
             print(f"sweep {args.set.split('=')[0]}={label} seed {seed}: "
-                  + ", ".join(f"{k} {m[k]:.3f}" for k in METRICS), file=sys.stderr)
+                  + ", ".join(f"{k} {m[k]:.3f}" for k in metrics), file=sys.stderr)
         mine = [r for r in runs if r["value"] == value]
-        means[label] = {k: sum(r[k] for r in mine) / len(mine) for k in METRICS}
-    chosen = best(means)
-    write_json(out / "sweep.json", {"setting": ".".join(path), "stage": stage, "seeds": list(args.seeds),
-                                    "split": "val", "runs": runs, "means": means, "best": chosen})
-    print(f"{'value':>12} " + " ".join(f"{k:>16}" for k in METRICS), file=sys.stderr)
+        means[label] = {k: sum(r[k] for r in mine) / len(mine) for k in metrics}
+    chosen = best(means, args.score)
+    write_json(out / "sweep.json", {"setting": ".".join(path), "stages": chain, "score": args.score,
+                                    "seeds": list(args.seeds), "split": "val", "runs": runs, "means": means,
+                                    "best": chosen})
+    print(f"{'value':>12} " + " ".join(f"{k:>18}" for k in metrics), file=sys.stderr)
     for label, m in means.items():
         mark = "  <- best" if label == chosen else ""
-        print(f"{label:>12} " + " ".join(f"{m[k]:16.3f}" for k in METRICS) + mark, file=sys.stderr)
+        print(f"{label:>12} " + " ".join(f"{m[k]:18.3f}" for k in metrics) + mark, file=sys.stderr)
     return 0
