@@ -148,3 +148,22 @@ def test_a_rebuilt_foundation_is_byte_identical_to_a_fresh_one(tmp_path):
         manifests.append(shipped.load_manifest(tree / "foundation/smoke"))
     a, b = ({k: v["files"] for k, v in m["artifacts"].items()} for m in manifests)
     assert a == b and len(a) == 10 and all(a.values())
+
+
+def test_the_committed_tiny_foundation_matches_the_config(tmp_path):
+    """The DAG takes every artifact of ``foundation/tiny`` as it is committed: a setting changed
+    without rebuilding the foundation (``make foundation``) fails here, not in a 45-minute run."""
+    manifest = shipped.load_manifest(ROOT / "foundation/tiny")
+    assert manifest is not None, "foundation/tiny/manifest.json is missing"
+    tree = tmp_path / "w"
+    tree.mkdir()
+    copy_workflow(ROOT, tree)
+    shutil.copytree(ROOT / "foundation/tiny", tree / "foundation/tiny")
+    targets = [f"results/tiny/{name}" for name in manifest["artifacts"]]
+    res = run_snakemake("-n", "-p", "--config", "profile=tiny", "--", *targets, cwd=tree)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "not used, built instead" not in res.stderr, res.stderr[-2000:]
+    commands = [line for line in res.stdout.splitlines() if "-m socialnav_moe " in line]
+    for name in manifest["artifacts"]:                # only the data (synth, augment) is built
+        line = next(c for c in commands if f"--out results/tiny/{name} " in c)
+        assert f" --shipped foundation/tiny/{name} " in line, line
