@@ -91,10 +91,10 @@ def test_a_chain_gives_each_later_stage_the_model_before_it(tmp_path, monkeypatc
     code = cli.main(["sweep", "--config", CONFIG, "--profile", "smoke", "--set",
                      "profiles.smoke.train.pretrain_lm.epochs=1", "--score", "probe-lm", "--tokenizer", "tok",
                      "--eval-data", "data", "--out", str(tmp_path / "s"), "--", "pretrain-lm", "--slm", "phi",
-                     "::", "sft", "--data", "d"])
+                     "::", "sft", "--data", "d{seed}"])
     assert code == 0
     first, second, probe = calls
-    assert first[0] == "pretrain-lm" and second[:4] == ["sft", "--data", "d", "--init"]
+    assert first[0] == "pretrain-lm" and second[:4] == ["sft", "--data", "d0", "--init"]
     assert second[4] == str(tmp_path / "s" / "1" / "seed0" / "run")
     assert probe[probe.index("--lm") + 1] == str(tmp_path / "s" / "1" / "seed0" / "run2")
     assert probe[probe.index("--split") + 1] == "val"

@@ -17,7 +17,9 @@ A setting of an earlier stage is read through the stages after it: ``STAGE ARGS 
 ARGS`` runs a chain, each later stage with ``--init`` the model of the one before (its folders
 ``run``, ``run2``, ...), and the last model is scored. ``--score probe-lm --tokenizer T`` scores
 a language model of ``pretrain-lm`` instead (``probe-lm --split val``: the action from the
-annotated earlier answers, text only), ranked by action, then direction accuracy.
+annotated earlier answers, text only), ranked by action, then direction accuracy. ``{seed}`` in
+a stage's arguments is the run's seed: ``--init .../seed{seed}/...`` starts each seed from its own
+model upstream.
 """
 
 from __future__ import annotations
@@ -96,12 +98,14 @@ def _run(cmd: list[str], log: Path) -> None:
 
 
 def run_chain(py: list[str], chain: list[list[str]], common: list[str], seed: int, folder: Path) -> Path:
-    """Run the chain's stages in ``folder`` (``run``, ``run2``, ...): the last model."""
+    """Run the chain's stages in ``folder`` (``run``, ``run2``, ...), ``{seed}`` in their
+    arguments replaced by the seed: the last model."""
     model = None
     for i, stage in enumerate(chain, start=1):
         run = folder / ("run" if i == 1 else f"run{i}")
         init = ["--init", str(model)] if model is not None else []
-        _run([*py, *stage, *init, *common, "--seed", str(seed), "--out", str(run)], folder / f"stage{i}.log")
+        words = [w.replace("{seed}", str(seed)) for w in stage]
+        _run([*py, *words, *init, *common, "--seed", str(seed), "--out", str(run)], folder / f"stage{i}.log")
         model = model_folder(run)
     return model
 
