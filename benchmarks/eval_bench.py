@@ -3,7 +3,8 @@
     python benchmarks/eval_bench.py [--model MODEL_DIR] [--data DATASET] [--out FILE]
 
 Runs ``python -m socialnav_moe evaluate`` as its own process (so the time counts the process
-start, imports, model and metric-model loading) on the 60 tiny test images, twice: with the
+start, imports, model and metric-model loading) on the held-out scenes (``val.jsonl`` where the
+data set has one: a benchmark reads no test scene), twice: with the
 key/value cache reused across turns (the default) and with ``--no-cache`` (the whole context
 re-encoded every turn). ``OMP_NUM_THREADS=1`` unless set, as the workflow runs two jobs side by
 side on two cores. Reports the wall and CPU seconds of each process, its phase split (the
@@ -37,8 +38,10 @@ BUDGET_S = 20.0
 def evaluate(model: str, data: str, out: Path, *extra: str) -> dict:
     """One ``evaluate`` process: wall and CPU seconds, phase split, its metrics."""
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    from socialnav_moe.data.records import held_out_split
+
     cmd = [sys.executable, "-m", "socialnav_moe", "evaluate", "--model", model, "--data", data,
-           "--recipe", RECIPE, "--seed", "0", "--out", str(out), *extra]
+           "--split", held_out_split(data), "--recipe", RECIPE, "--seed", "0", "--out", str(out), *extra]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)

@@ -7,7 +7,7 @@ For each timed piece of work of a stage:
 
 * ``sft_step``: one SFT forward + backward on ``--batch`` training dialogues (the stage's own
   loss path; the RFT update is the same kind of step on its rollouts);
-* ``eval_dialogues``: the multi-turn greedy answers of ``--eval-batch`` test dialogues, batched
+* ``eval_dialogues``: the multi-turn greedy answers of ``--eval-batch`` held-out dialogues (val.jsonl where there is one), batched
   with the key/value cache (the evaluation's ``predict`` phase and RFT's generation);
 
 it records every matrix product the work runs (``torch.profiler`` with shapes: ``aten::mm``,
@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from socialnav_moe.data.records import load_split
+from socialnav_moe.data.records import held_out_split, load_split
 from socialnav_moe.evaluate.predict import load_images, predict_batch
 from socialnav_moe.settings import profile_settings
 from socialnav_moe.train.rows import dialogue_rows, to_dataset
@@ -133,7 +133,7 @@ def sft_step(model, processor, records, data: str, settings):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", required=True)
-    ap.add_argument("--data", required=True, help="dataset folder (train.jsonl, test.jsonl, images/)")
+    ap.add_argument("--data", required=True, help="dataset folder (train.jsonl, val.jsonl, images/)")
     ap.add_argument("--profile", default="tiny")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--eval-batch", type=int, default=60)
@@ -152,16 +152,16 @@ def main() -> int:
     model, processor = load(args.model)
     peak = peak_gflops(args.repeats)
     train = load_split(args.data, "train", profile.action_regex)[: args.batch]
-    test = load_split(args.data, "test", profile.action_regex)[: args.eval_batch]
-    images = load_images(test, Path(args.data) / "images")
+    held_out = load_split(args.data, held_out_split(args.data), profile.action_regex)[: args.eval_batch]
+    images = load_images(held_out, Path(args.data) / "images")
     set_trainable(model, vision_frozen=True)
     step, tokens = sft_step(model, processor, train, args.data, profile.stage("sft"))
     result = {"model": args.model, "threads": args.threads, "repeats": args.repeats,
               "sft_step": {"tokens": tokens, **measure("sft_step", step, args.repeats, peak)}}
     model.eval()
     with torch.no_grad():
-        result["eval_dialogues"] = {"dialogues": len(test), **measure(
-            "eval_dialogues", lambda: predict_batch(model, processor, test, images), args.repeats, peak)}
+        result["eval_dialogues"] = {"dialogues": len(held_out), **measure(
+            "eval_dialogues", lambda: predict_batch(model, processor, held_out, images), args.repeats, peak)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     print(f"-> {args.out}")

@@ -41,22 +41,21 @@ def test_an_unknown_section_is_one_error_line(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_two_values_of_the_sft_learning_rate_on_the_validation_split(stage_env, tmp_path):
+def test_a_value_of_the_sft_learning_rate_on_the_validation_split(stage_env, tmp_path):
+    """One value end to end (the ranking of several is tested above, the chain below)."""
     out = tmp_path / "sweep"
     code = cli.main(["sweep", "--config", CONFIG, "--profile", "smoke",
-                     "--set", "profiles.smoke.train.sft.lr=0.002,0.000001", "--eval-data", str(stage_env["data"]),
+                     "--set", "profiles.smoke.train.sft.lr=0.000001", "--eval-data", str(stage_env["data"]),
                      "--out", str(out), "--", "sft", "--init", str(stage_env["align"]),
                      "--data", str(stage_env["data"]), "--max-steps", "2"])
     assert code == 0
     doc = json.loads((out / "sweep.json").read_text())
-    assert [r["value"] for r in doc["runs"]] == [0.002, 0.000001] and doc["split"] == "val"
-    assert all(r["n"] == 4 for r in doc["runs"])  # the smoke profile's 4 validation scenes
-    assert doc["best"] in ("0.002", "1e-06")
+    assert [r["value"] for r in doc["runs"]] == [0.000001] and doc["split"] == "val" and doc["best"] == "1e-06"
+    assert doc["runs"][0]["n"] == 4  # the smoke profile's 4 validation scenes
     assert "lr: 1.0e-06" in (out / "1e-06" / "config.yaml").read_text()
     predictions = (out / "1e-06" / "seed0" / "val" / "predictions.jsonl").read_text().splitlines()
     val_ids = {json.loads(line)["id"] for line in (stage_env["data"] / "val.jsonl").read_text().splitlines()}
     assert {json.loads(line)["id"] for line in predictions} == val_ids
-
 
 def test_a_chain_splits_on_double_colons():
     assert S.split_chain(["align", "--slm", "phi", "::", "sft", "--data", "d"]) == [

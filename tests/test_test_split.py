@@ -29,6 +29,14 @@ def test_only_data_evaluation_and_the_report_name_the_test_split():
     assert found == {}
 
 
+def test_no_benchmark_reads_the_test_split():
+    """Timing runs read the training or the validation scenes, never the report's test scenes."""
+    bench = PKG.parents[1] / "benchmarks"
+    found = {p.name: lines for p in sorted(bench.glob("*.py")) if (lines := names_of_the_test_split(p))}
+    assert found == {}
+    assert '"--split", held_out_split(data)' in (bench / "eval_bench.py").read_text()  # evaluate's default is test
+
+
 def test_the_finder_finds_a_test_split(tmp_path):
     f = tmp_path / "x.py"
     f.write_text('"""Reads "test" in a docstring."""\nload_split(d, "test")\nopen(d / "val.jsonl")\n')
