@@ -20,6 +20,19 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 
 
+# The files that take longest (``pytest --durations``), first: ``--dist loadfile`` hands files to
+# the two workers in collection order, so a long file collected last (alphabetically) would
+# leave one worker idle while the other finishes it.
+LONGEST_FIRST = ("test_rule_params.py", "test_paper_formats.py", "test_sweep.py", "test_workflow.py",
+                 "test_benchmark_roofline.py", "test_documented_commands.py", "test_benchmark_rft_attention.py",
+                 "test_score.py", "test_tracking.py", "test_distributed.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable: the rest as collected
+
+
 @contextlib.contextmanager
 def benchmark_module(name: str, helpers: tuple[str, ...] = ()):
     """``benchmarks/<name>.py`` imported as module ``name``, as ``python benchmarks/<name>.py``
