@@ -24,8 +24,7 @@ CONFIG = str(Path(__file__).resolve().parents[1] / "config.yaml")
 # the two workers in collection order, so a long file collected last (alphabetically) would
 # leave one worker idle while the other finishes it.
 LONGEST_FIRST = ("test_rule_params.py", "test_paper_formats.py", "test_sweep.py", "test_workflow.py",
-                 "test_benchmark_roofline.py", "test_documented_commands.py", "test_benchmark_rft_attention.py",
-                 "test_score.py", "test_tracking.py", "test_distributed.py")
+                 "test_documented_commands.py", "test_score.py", "test_tracking.py", "test_distributed.py")
 
 
 def pytest_collection_modifyitems(items):

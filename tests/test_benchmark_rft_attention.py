@@ -40,6 +40,8 @@ def test_the_sdpa_way_switches_the_unpadded_attention_off(rb, monkeypatch):
     assert seen == [True, False]
 
 
+@pytest.mark.skipif(not __import__("os").environ.get("SLOW_CHECKS"),
+                    reason="a timing bench end to end (under a minute); .ci/run sets SLOW_CHECKS=1")
 def test_end_to_end_on_a_smoke_model(rb, stage_env, tmp_path):
     out = tmp_path / "o.json"
     res = rb.main(["--init", str(stage_env["align"]), "--data", str(stage_env["data"]), "--config", CONFIG,

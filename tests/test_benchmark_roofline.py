@@ -41,6 +41,8 @@ def test_recorded_products_count_what_torchs_flop_counter_counts(bench):
     assert isinstance(calls, collections.Counter) and bench.replay_seconds(calls, 1) > 0
 
 
+@pytest.mark.skipif(not __import__("os").environ.get("SLOW_CHECKS"),
+                    reason="a timing bench end to end (under a minute); .ci/run sets SLOW_CHECKS=1")
 def test_the_bench_on_the_smoke_model(bench, stage_env, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     out = tmp_path / "roofline.json"
