@@ -113,8 +113,6 @@ def run_chain(py: list[str], chain: list[list[str]], common: list[str], seed: in
 def score_model(py: list[str], args, common: list[str], model: Path, seed: int, folder: Path) -> dict:
     """The model's validation metrics (``evaluate`` or ``probe-lm``, ``--split val``)."""
     if args.score == "probe-lm":
-        if not args.tokenizer:
-            raise InputError("sweep", "--score probe-lm needs --tokenizer")
         out = folder / "val.json"
         _run([*py, "probe-lm", *common, "--lm", str(model), "--tokenizer", args.tokenizer,
               "--data", args.eval_data, "--split", "val", "--out", str(out)], folder / "probe.log")
@@ -133,6 +131,8 @@ def main(args, ctx) -> int:
         stage = stage[1:]
     if not stage:
         raise InputError("sweep", "name the stage to run after --, with its arguments")
+    if args.score == "probe-lm" and not args.tokenizer:   # before any stage runs, not after the first
+        raise InputError("sweep", "--score probe-lm needs --tokenizer")
     chain, metrics = split_chain(stage), METRICS[args.score]
     path, values = parse_setting(args.set)
     cfg, out = config.load(ctx.config_file), Path(args.out)

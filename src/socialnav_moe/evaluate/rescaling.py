@@ -110,7 +110,7 @@ def read_baseline(path: str | Path, settings: EvalSettings) -> dict | None:
     doc, want = read_json(path), baseline_key(settings)
     if not isinstance(doc, dict) or "baseline" not in doc:
         raise InputError(path, "not a bertscore_baseline.json (no baseline key)")
-    for key in ("model", "num_layers", "pairs"):
+    for key in want:
         if doc.get(key) != want[key]:
             raise InputError(path, f"a baseline for {key} {doc.get(key)!r}, the settings ask for {want[key]!r}")
     if settings.rescale_with_baseline and not doc["baseline"]:
