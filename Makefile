@@ -28,10 +28,11 @@ reports: $(STAMP)
 	.venv/bin/snakemake --cores $(CORES) --config profile=$(PROFILE) -- reports/all
 
 # Rebuild the profile's foundation from scratch (tokenizer, towers, language models, Step I models,
-# data checks) and ship it into foundation/$(PROFILE)/ with its manifest (commit the folder).
+# data checks) and ship it into foundation/$(PROFILE)/ with its manifest (commit the folder), timed:
+# snakemake --forceall --config profile=$(PROFILE) shipped_foundation=false -- foundation/$(PROFILE)/manifest.json,
+# its output in benchmarks/results/foundation_$(PROFILE).log, its record foundation_$(PROFILE).json.
 foundation: $(STAMP)
-	.venv/bin/snakemake --cores $(CORES) --forceall --config profile=$(PROFILE) shipped_foundation=false \
-		-- foundation/$(PROFILE)/manifest.json
+	$(PY) benchmarks/dag_bench.py --foundation --profile $(PROFILE) --cores $(CORES)
 
 clean-results:
 	rm -rf results/$(PROFILE) reports/$(PROFILE)

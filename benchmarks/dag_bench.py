@@ -2,6 +2,13 @@
 
     python benchmarks/dag_bench.py [--profile tiny] [--cores 2] [--keep] [--prioritize FILE ...]
     python benchmarks/dag_bench.py --summarize FIRST.log [LATER.log ...]   # a run that was resumed
+    python benchmarks/dag_bench.py --foundation [--summarize LOG ...]      # `make foundation`
+
+``--foundation`` measures the shipped foundation rebuilt from scratch instead (``make
+foundation``: ``--forceall``, ``shipped_foundation=false``, the target
+``foundation/<profile>/manifest.json``; nothing is removed first) and writes
+``foundation_<profile>.json`` / ``.log``; the summary sets it beside a run that took the
+foundation shipped. A job that ran again in a later part (a forced rerun) counts once: its last run.
 
 Removes ``results/<profile>``, ``reports/<profile>/index.html``, ``reports/all`` and the MLflow
 store unless ``--keep``, runs the target (Snakemake's output streams into
@@ -116,15 +123,29 @@ def job_stats(text: str) -> dict[str, int]:
     return {rule: int(count) for rule, count in rows}
 
 
-def full_dag(profile: str) -> dict[str, int]:
-    """Jobs per rule of the whole DAG of ``reports/all``, from a forced dry run (``-n -F``)."""
-    cmd = [sys.executable, "-m", "snakemake", "-n", "-F", "--cores", "1", "--config",
-           f"profile={profile}", "--", "reports/all"]
+def target(profile: str, foundation: bool) -> list[str]:
+    """Snakemake's config and target of the measured run: ``reports/all``, or (``foundation``)
+    the shipped foundation built from scratch, as ``make foundation`` does."""
+    if foundation:
+        return ["--config", f"profile={profile}", "shipped_foundation=false", "--",
+                f"foundation/{profile}/manifest.json"]
+    return ["--config", f"profile={profile}", "--", "reports/all"]
+
+
+def full_dag(profile: str, foundation: bool = False) -> dict[str, int]:
+    """Jobs per rule of the whole DAG of the target, from a forced dry run (``-n -F``)."""
+    cmd = [sys.executable, "-m", "snakemake", "-n", "-F", "--cores", "1", *target(profile, foundation)]
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     stats = job_stats(res.stdout + res.stderr)
     if res.returncode != 0 or not stats:
-        raise SystemExit(f"the dry run of reports/all failed:\n{(res.stdout + res.stderr)[-2000:]}")
+        raise SystemExit(f"the dry run of {cmd[-1]} failed:\n{(res.stdout + res.stderr)[-2000:]}")
     return stats
+
+
+def last_runs(jobs: list[dict]) -> list[dict]:
+    """Each job once: a job that ran again later (the same rule and outputs) counts as its last run."""
+    last = {(j["rule"], tuple(j["outputs"]) or (j["jobid"],)): j for j in jobs}
+    return list(last.values())
 
 
 def every_job_ran(jobs: list[dict], dag: dict[str, int]) -> bool:
@@ -177,7 +198,7 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
             noop: dict, commit: str | None = None, stopped: list[bool] | None = None) -> dict:
     """The JSON of :func:`main` from the Snakemake output of one run or of its parts; ``commit``:
     the code measured (default: HEAD now); ``stopped``: per part, whether it was killed."""
-    jobs = [j for log in logs for j in parse_jobs(log)]
+    jobs = last_runs([j for log in logs for j in parse_jobs(log)])
     path_seconds, path = critical_path(jobs)
     per_rule = collections.defaultdict(lambda: {"jobs": 0, "job_seconds": 0.0})
     for j in jobs:
@@ -213,18 +234,19 @@ def summary(profile: str, cores: int, logs: list[str], walls: list[float], clean
     return out
 
 
-def part_log(profile: str, keep: bool) -> Path:
-    """Where Snakemake's output goes: ``dag_<profile>.log``; for a ``--keep`` run whose profile
-    already has that log (the part before it), ``dag_<profile>.part<N>.log``, N >= 2 the first free."""
-    base = ROOT / "benchmarks" / "results" / f"dag_{profile}.log"
+def part_log(name: str, keep: bool) -> Path:
+    """Where Snakemake's output goes: ``<name>.log`` (``dag_<profile>``, ``foundation_<profile>``);
+    for a ``--keep`` run where that log exists (the part before it), ``<name>.part<N>.log``, N >= 2
+    the first free."""
+    base = ROOT / "benchmarks" / "results" / f"{name}.log"
     if not keep or not base.exists():
         return base
     return next(p for n in range(2, 1000)
-                if not (p := base.with_name(f"dag_{profile}.part{n}.log")).exists())
+                if not (p := base.with_name(f"{name}.part{n}.log")).exists())
 
 
-def write(profile: str, result: dict) -> None:
-    out = ROOT / "benchmarks" / "results" / f"dag_{profile}.json"
+def write(name: str, result: dict) -> None:
+    out = ROOT / "benchmarks" / "results" / f"{name}.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps({k: v for k, v in result.items() if k != "per_rule"}, indent=2))
     for rule, v in result["per_rule"].items():
@@ -232,13 +254,18 @@ def write(profile: str, result: dict) -> None:
 
 
 def refresh_summary(profile: str) -> None:
-    """Re-render ``reports/<profile>/summary.md`` with the record just written (its time
-    section), where the run's report is there to render it from."""
+    """Re-render ``reports/<profile>/summary.md`` with the records there are (its time section),
+    where the run's report is there to render it from. The report rule's subcommand is called
+    itself: through Snakemake, a ``--summarize`` with no ``results/`` here would first rebuild
+    every table the summary depends on."""
     if not (ROOT / "reports" / profile / "tables" / "learning.csv").is_file():
         print(f"no reports/{profile}/tables: summary.md not rendered", file=sys.stderr)
         return
-    subprocess.run([sys.executable, "-m", "snakemake", "--cores", "1", "--config", f"profile={profile}", "--",
-                    f"reports/{profile}/summary.md"], cwd=ROOT, check=True, capture_output=True, text=True)
+    records = [a for flag, name in (("--dag", "dag"), ("--foundation", "foundation"))
+               if (ROOT / (path := f"benchmarks/results/{name}_{profile}.json")).is_file() for a in (flag, path)]
+    subprocess.run([sys.executable, "-m", "socialnav_moe", "report-summary", "--config", "config.yaml",
+                    "--profile", profile, "--out", f"reports/{profile}", *records],
+                   cwd=ROOT, check=True, capture_output=True, text=True)
 
 
 def git_commit() -> str:
@@ -259,51 +286,58 @@ def main() -> int:
                     help="run nothing: combine the Snakemake output of a stopped run and its --keep parts")
     ap.add_argument("--commit", default=None,
                     help="with --summarize: the commit the parts ran (default: HEAD here)")
+    ap.add_argument("--foundation", action="store_true",
+                    help="measure `make foundation` (the foundation from scratch), not reports/all")
     args = ap.parse_args()
     results = ROOT / "results" / args.profile
+    name = f"{'foundation' if args.foundation else 'dag'}_{args.profile}"
     if args.summarize:
         logs = [Path(p).read_text(errors="replace") for p in args.summarize]
-        last = ROOT / "benchmarks" / "results" / f"dag_{args.profile}.json"
+        last = ROOT / "benchmarks" / "results" / f"{name}.json"
         noop = {k: v for k, v in (json.loads(last.read_text()) if last.is_file() else {}).items()
                 if k.startswith("noop_")}
         walls, stopped = zip(*map(part_seconds, logs))
-        clean = every_job_ran([j for log in logs for j in parse_jobs(log)], full_dag(args.profile))
-        write(args.profile, summary(args.profile, args.cores, logs, list(walls), clean, noop,
-                                    args.commit, list(stopped)))
+        jobs = [j for log in logs for j in parse_jobs(log)]
+        clean = every_job_ran(last_runs(jobs) if args.foundation else jobs, full_dag(args.profile, args.foundation))
+        write(name, summary(args.profile, args.cores, logs, list(walls), clean, noop,
+                            args.commit, list(stopped)))
         refresh_summary(args.profile)
         return 0
-    if not args.keep:
+    if not args.keep and not args.foundation:   # the foundation's run is --forceall
         # reports/all too: Snakemake does not rebuild an existing target for missing inputs
         for path in (results, ROOT / "reports" / args.profile / "index.html", ROOT / "reports" / "all"):
             shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
         (ROOT / "results" / "mlflow.db").unlink(missing_ok=True)
     commit = git_commit()   # before the run: the report it writes is tracked and would read -dirty
-    snake = [sys.executable, "-m", "snakemake", "--config", f"profile={args.profile}"]
+    snake = [sys.executable, "-m", "snakemake"]
     if args.keep:
         # the part before was killed: its lock stays, and the jobs it had running are incomplete
-        subprocess.run([*snake, "--unlock"], cwd=ROOT, capture_output=True, text=True, check=True)
+        subprocess.run([*snake, "--config", f"profile={args.profile}", "--unlock"], cwd=ROOT,
+                       capture_output=True, text=True, check=True)
     cmd = [*snake, "--cores", str(args.cores)] + (["--rerun-incomplete"] if args.keep else []) + (
-        ["--prioritize", *args.prioritize] if args.prioritize else []) + ["--", "reports/all"]
+        ["--prioritize", *args.prioritize] if args.prioritize else [])
+    forced = ["--forceall"] if args.foundation and not args.keep else []
     # Snakemake's output goes to the log as it runs: a run that is stopped keeps its log, the
     # first part of a later --summarize
-    log = part_log(args.profile, args.keep)
+    log = part_log(name, args.keep)
     log.parent.mkdir(parents=True, exist_ok=True)
+    print(f"dag_bench: Snakemake's output goes to {log.relative_to(ROOT)} (tail -f it)", file=sys.stderr)
     t0 = time.perf_counter()
     with open(log, "w", encoding="utf-8") as fh:
-        res = subprocess.run(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True)
+        res = subprocess.run([*cmd, *forced, *target(args.profile, args.foundation)], cwd=ROOT, stdout=fh,
+                             stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - t0
     text = log.read_text(errors="replace")
     if res.returncode != 0:
         print(text[-3000:], file=sys.stderr)
         return res.returncode
     t1 = time.perf_counter()
-    noop = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    noop = subprocess.run([*cmd, *target(args.profile, args.foundation)], cwd=ROOT, capture_output=True, text=True)
     noop_wall = time.perf_counter() - t1
-    write(args.profile, summary(args.profile, args.cores, [text], [wall],
-                                not args.keep,
-                                {"noop_rerun_seconds": round(noop_wall, 1),
-                                 "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr},
-                                commit))
+    write(name, summary(args.profile, args.cores, [text], [wall], not args.keep,
+                        {"noop_rerun_seconds": round(noop_wall, 1),
+                         "noop_nothing_to_do": "Nothing to be done" in noop.stdout + noop.stderr},
+                        commit))
     refresh_summary(args.profile)
     return 0
 

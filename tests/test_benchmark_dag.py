@@ -107,7 +107,7 @@ def test_summarize_marks_a_resumed_run_clean_from_the_dry_run(D, monkeypatch, tm
     logs[1].write_text(_log("report_table", 7, "22:30:00", "22:30:05", "0:00:05"))
     monkeypatch.setattr(D, "ROOT", tmp_path)
     for dag, clean in ((D.job_stats(STATS), True), ({"sft": 1, "report_table": 2}, False)):
-        monkeypatch.setattr(D, "full_dag", lambda profile, dag=dag: dag)
+        monkeypatch.setattr(D, "full_dag", lambda profile, foundation=False, dag=dag: dag)
         monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--summarize", *map(str, logs),
                                           "--commit", "abc"])
         (tmp_path / "benchmarks" / "results").mkdir(parents=True, exist_ok=True)
@@ -118,16 +118,68 @@ def test_summarize_marks_a_resumed_run_clean_from_the_dry_run(D, monkeypatch, tm
     capsys.readouterr()
 
 
+def test_the_foundation_from_scratch_counts_a_job_rerun_in_a_later_part_once(D, monkeypatch, tmp_path, capsys):
+    """`make foundation` built in parts: a job forced again in the second part is its last run."""
+    import json
+    import sys
+
+    logs = [tmp_path / "a.log", tmp_path / "b.log"]
+    logs[0].write_text(_log("check_visibility", 3, "18:33:00", "18:49:00", "0:21:00"))
+    logs[1].write_text(_log("check_visibility", 4, "20:46:00", "21:07:00", "0:00:00").split("Elapsed")[0]
+                       + _log("align", 5, "21:07:00", "21:37:00", "0:51:00").replace("output: x", "output: y"))
+    seen = []
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    monkeypatch.setattr(D, "full_dag", lambda profile, foundation=False: seen.append(foundation) or
+                        {"check_visibility": 1, "align": 1})
+    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--foundation", "--summarize", *map(str, logs),
+                                      "--commit", "abc"])
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    assert D.main() == 0 and seen == [True]
+    out = json.loads((tmp_path / "benchmarks" / "results" / "foundation_tiny.json").read_text())
+    assert out["clean"] is True and out["jobs"] == 2
+    assert out["per_rule"]["check_visibility"] == {"jobs": 1, "job_seconds": 1260.0}    # the second run
+    assert not (tmp_path / "benchmarks" / "results" / "dag_tiny.json").exists()
+    capsys.readouterr()
+
+
+def test_the_foundation_run_is_forced_and_removes_nothing(D, monkeypatch, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    calls = []
+
+    def fake_run(cmd, cwd, **kw):
+        calls.append(cmd)
+        if kw.get("stdout") is not None:
+            kw["stdout"].write(_log("align", 3, "20:00:00", "20:06:40", "0:06:40"))
+        return subprocess.CompletedProcess(cmd, 0, stdout="Nothing to be done.", stderr="")
+
+    kept = tmp_path / "results" / "tiny" / "synth.done"
+    kept.parent.mkdir(parents=True)
+    kept.write_text("before")
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    monkeypatch.setattr(D, "git_commit", lambda: "abc")
+    monkeypatch.setattr(D.subprocess, "run", fake_run)
+    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--foundation"])
+    assert D.main() == 0
+    run, noop = calls
+    assert "--forceall" in run and "--forceall" not in noop
+    assert run[-4:] == ["profile=tiny", "shipped_foundation=false", "--", "foundation/tiny/manifest.json"]
+    assert kept.read_text() == "before"
+    assert (tmp_path / "benchmarks" / "results" / "foundation_tiny.json").is_file()
+    capsys.readouterr()
+
+
 def test_a_kept_part_does_not_overwrite_the_log_before_it(D, monkeypatch, tmp_path):
     monkeypatch.setattr(D, "ROOT", tmp_path)
     res = tmp_path / "benchmarks" / "results"
-    assert D.part_log("tiny", keep=True) == res / "dag_tiny.log"
+    assert D.part_log("dag_tiny", keep=True) == res / "dag_tiny.log"
     res.mkdir(parents=True)
     (res / "dag_tiny.log").write_text("part 1")
-    assert D.part_log("tiny", keep=False) == res / "dag_tiny.log"
-    assert D.part_log("tiny", keep=True) == res / "dag_tiny.part2.log"
+    assert D.part_log("dag_tiny", keep=False) == res / "dag_tiny.log"
+    assert D.part_log("dag_tiny", keep=True) == res / "dag_tiny.part2.log"
     (res / "dag_tiny.part2.log").write_text("part 2")
-    assert D.part_log("tiny", keep=True) == res / "dag_tiny.part3.log"
+    assert D.part_log("dag_tiny", keep=True) == res / "dag_tiny.part3.log"
 
 
 def test_a_kept_part_unlocks_and_reruns_what_the_part_before_left_incomplete(D, monkeypatch, tmp_path):
@@ -182,3 +234,22 @@ def test_the_critical_path_is_the_longest_chain_of_dependent_jobs(D, monkeypatch
     out = D.summary("tiny", 2, [log], [40.0], True, {})
     assert out["critical_path_seconds"] == 31.0 and len(out["critical_path"]) == 3
     assert D.critical_path([]) == (0.0, [])
+
+
+def test_the_summary_is_refreshed_from_the_records_without_rebuilding_the_tables(D, monkeypatch, tmp_path):
+    """Through Snakemake, a `--summarize` with no results/ would first rebuild the whole DAG."""
+    import subprocess
+
+    calls = []
+    monkeypatch.setattr(D, "ROOT", tmp_path)
+    monkeypatch.setattr(D.subprocess, "run", lambda cmd, **kw: calls.append(cmd) or subprocess.CompletedProcess(cmd, 0))
+    D.refresh_summary("tiny")
+    assert calls == []                                          # no report to render from
+    (tmp_path / "reports" / "tiny" / "tables").mkdir(parents=True)
+    (tmp_path / "reports" / "tiny" / "tables" / "learning.csv").write_text("Model\n")
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "foundation_tiny.json").write_text("{}")
+    D.refresh_summary("tiny")
+    cmd = calls[0]
+    assert "snakemake" not in cmd and cmd[2:4] == ["socialnav_moe", "report-summary"]
+    assert cmd[-2:] == ["--foundation", "benchmarks/results/foundation_tiny.json"] and "--dag" not in cmd

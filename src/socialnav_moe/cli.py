@@ -316,6 +316,9 @@ def _report_summary(p):
     A.out(p, "report folder (reports/<profile>) whose tables/ it reads")
     p.add_argument("--dag", default=None, metavar="JSON",
                    help="benchmarks/results/dag_<profile>.json (benchmarks/dag_bench.py): the time section")
+    p.add_argument("--foundation", default=None, metavar="JSON",
+                   help="benchmarks/results/foundation_<profile>.json (dag_bench.py --foundation): "
+                        "the foundation built from scratch")
 
 
 def _tracked(args, ctx, handler):

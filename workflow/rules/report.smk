@@ -64,21 +64,31 @@ rule report_page:
     shell: cli("report") + " --out reports/{wildcards.profile} 2> {log}"
 
 
-# The DAG's own record (benchmarks/dag_bench.py), where a run left one: the summary's time section.
+# The DAG's own record (benchmarks/dag_bench.py), where a run left one: the summary's time section;
+# and that of the foundation built from scratch (`make foundation`: dag_bench.py --foundation).
 DAG_RECORD = "benchmarks/results/dag_{profile}.json"
+FOUNDATION_RECORD = "benchmarks/results/foundation_{profile}.json"
+
+
+def optional_record(pattern):
+    """The record at `pattern`, as a list: empty where no run left one."""
+    return lambda w: [f for f in [pattern.format(profile=w.profile)] if Path(f).is_file()]
 
 
 rule report_summary:
     input:
         tables=[f"{REPORT}/tables/{P.LEARNING_TABLE}.csv", f"{REPORT}/tables/{P.CLAIMS}.csv"],
-        dag=lambda w: [f for f in [DAG_RECORD.format(profile=w.profile)] if Path(f).is_file()],
+        dag=optional_record(DAG_RECORD),
+        foundation=optional_record(FOUNDATION_RECORD),
     output: f"{REPORT}/summary.md",
-    params: dag=lambda w, input: f" --dag {input.dag}" if input.dag else "",
+    params:
+        dag=lambda w, input: f" --dag {input.dag}" if input.dag else "",
+        foundation=lambda w, input: f" --foundation {input.foundation}" if input.foundation else "",
     log: "results/{profile}/logs/report_summary.log",
     threads: job_threads("report")
     resources: **job_resources("report")
     conda: ENV
-    shell: cli("report-summary", "report") + " --out reports/{wildcards.profile}{params.dag} 2> {log}"
+    shell: cli("report-summary", "report") + " --out reports/{wildcards.profile}{params.dag}{params.foundation} 2> {log}"
 
 
 # One target per paper table: `snakemake --cores 2 table4` (or its output path).

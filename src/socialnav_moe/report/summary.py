@@ -4,8 +4,9 @@ Rendered from what a run wrote, never typed by hand: the learning table
 (``OUT/tables/learning.csv``: the final recipe and its stages, blank images, the constant
 answer), the claims table (``OUT/tables/claims.csv``: each claim's verdict) and, where given,
 the DAG's record of ``benchmarks/dag_bench.py`` (wall time, whether the run was clean, the
-foundation's share, time per rule). The README links to it, so no result figure in the README
-can drift from the committed run.
+foundation's share, time per rule) and that of ``make foundation`` (``dag_bench.py
+--foundation``: what the foundation costs from scratch, where the run took it shipped). The
+README links to it, so no result figure in the README can drift from the committed run.
 """
 
 from __future__ import annotations
@@ -73,7 +74,8 @@ def _hours(seconds: float) -> str:
     return f"{seconds:,.0f} s ({seconds / 3600:.2f} h)"
 
 
-def time_lines(dag: dict) -> list[str]:
+def time_lines(dag: dict, scratch: dict | None = None) -> list[str]:
+    """The time section: the run's record ``dag``; ``scratch``: the foundation built from scratch."""
     per_rule = dag.get("per_rule", {})
     total = sum(r["job_seconds"] for r in per_rule.values())
     foundation = dag.get("foundation_job_seconds")
@@ -84,6 +86,12 @@ def time_lines(dag: dict) -> list[str]:
     if total and foundation is not None:
         out.append(f"- job seconds: {total:,.0f}, of which the foundation (data, tokenizer, towers, language "
                    f"models, Step I) {foundation:,.0f} ({foundation / total:.0%})")
+    if scratch is not None:
+        out.append(f"- the foundation from scratch (`make foundation`, commit `{scratch.get('git_commit', '?')[:12]}`, "
+                   f"{len(scratch.get('parts') or []) or 1} part(s); clean: {'yes' if scratch.get('clean') else 'no'}): "
+                   f"{scratch['jobs']} jobs, {sum(r['job_seconds'] for r in scratch['per_rule'].values()):,.0f} job "
+                   f"seconds, critical path "
+                   f"{_hours(scratch['critical_path_seconds'])}")
     if dag.get("critical_path_seconds"):
         out.append(f"- critical path (a core for every job that can run): {_hours(dag['critical_path_seconds'])}")
     if dag.get("noop_rerun_seconds") is not None:
@@ -94,25 +102,29 @@ def time_lines(dag: dict) -> list[str]:
     return out
 
 
-def render(profile: str, tables: Path, dag: dict | None, dag_name: str | None = None) -> str:
-    """The summary's markdown from the tables folder and the DAG record."""
+def render(profile: str, tables: Path, dag: dict | None, dag_name: str | None = None,
+           foundation: dict | None = None, foundation_name: str | None = None) -> str:
+    """The summary's markdown from the tables folder, the DAG record and the foundation's."""
+    sources = ["this folder's tables", *(f"`{n}`" for n in (dag_name, foundation_name) if n)]
     lines = [f"# Results of the {profile} profile", "",
-             "Rendered by `python -m socialnav_moe report-summary` from this folder's tables"
-             + (f" and `{dag_name}`" if dag_name else "") + "; every table sets the paper's numbers beside ours.",
+             "Rendered by `python -m socialnav_moe report-summary` from "
+             + (", ".join(sources[:-1]) + " and " if len(sources) > 1 else "") + sources[-1]
+             + "; every table sets the paper's numbers beside ours.",
              "", "## What the models learn", "",
              "Exact-action accuracy on the test split (mean ± 95% t-interval over the seeds), from "
              "[tables/learning.md](tables/learning.md):", "", *learning_lines(read_csv(tables / f"{LEARNING_TABLE}.csv")),
              "", "## The claims at a glance", "",
              *claims_lines(read_csv(tables / f"{CLAIMS}.csv"), (tables.parent / "figures" / "claims.png").is_file())]
     if dag is not None:
-        lines += ["", "## Time", "", *time_lines(dag)]
+        lines += ["", "## Time", "", *time_lines(dag, foundation)]
     return "\n".join(lines) + "\n"
 
 
 def main(args, ctx) -> int:
     out = Path(args.out)
     dag = read_json(args.dag) if args.dag else None
-    text = render(ctx.profile, out / "tables", dag, args.dag)
+    foundation = read_json(args.foundation) if args.foundation else None
+    text = render(ctx.profile, out / "tables", dag, args.dag, foundation, args.foundation)
     with atomic_path(out / "summary.md") as tmp:
         tmp.write_text(text, encoding="utf-8")
     return 0
