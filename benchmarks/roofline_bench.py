@@ -1,12 +1,14 @@
 """What share of the machine's matmul throughput, at their own shapes, the stages reach.
 
     python benchmarks/roofline_bench.py --model results/tiny/phi-siglip/align/model \
-        --data results/tiny/data/augmented [--threads 1 --repeats 5 --batch 16 --eval-batch 60]
+        --data results/tiny/data/augmented [--moe-model MOE_MODEL] [--threads 1 --repeats 5 --batch 16 --eval-batch 60]
 
 For each timed piece of work of a stage:
 
 * ``sft_step``: one SFT forward + backward on ``--batch`` training dialogues (the stage's own
   loss path; the RFT update is the same kind of step on its rollouts);
+* ``moeft_step`` (with ``--moe-model``, an MoE fine-tuned model): the same step on it, experts
+  and routers trainable as in MoE fine-tuning (the load-balancing loss's few products aside);
 * ``eval_dialogues``: the multi-turn greedy answers of ``--eval-batch`` held-out dialogues (val.jsonl where there is one), batched
   with the key/value cache (the evaluation's ``predict`` phase and RFT's generation);
 
@@ -134,6 +136,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", required=True)
     ap.add_argument("--data", required=True, help="dataset folder (train.jsonl, val.jsonl, images/)")
+    ap.add_argument("--moe-model", default=None, help="an MoE fine-tuned model: its training step too")
     ap.add_argument("--profile", default="tiny")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--eval-batch", type=int, default=60)
@@ -158,6 +161,14 @@ def main() -> int:
     step, tokens = sft_step(model, processor, train, args.data, profile.stage("sft"))
     result = {"model": args.model, "threads": args.threads, "repeats": args.repeats,
               "sft_step": {"tokens": tokens, **measure("sft_step", step, args.repeats, peak)}}
+    if args.moe_model:
+        from socialnav_moe.train import moeft
+
+        moe, moe_processor = load(args.moe_model)
+        moeft.set_trainable(moe)
+        step, tokens = sft_step(moe, moe_processor, train, args.data, profile.stage("moeft"))
+        result["moeft_step"] = {"model": args.moe_model, "tokens": tokens,
+                                **measure("moeft_step", step, args.repeats, peak)}
     model.eval()
     with torch.no_grad():
         result["eval_dialogues"] = {"dialogues": len(held_out), **measure(

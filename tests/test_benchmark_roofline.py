@@ -45,12 +45,19 @@ def test_recorded_products_count_what_torchs_flop_counter_counts(bench):
                     reason="a timing bench end to end (under a minute); .ci/run sets SLOW_CHECKS=1")
 def test_the_bench_on_the_smoke_model(bench, stage_env, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
+    from socialnav_moe.model.moe import upcycle
+    from socialnav_moe.model.weights import load, save
+
+    moe, processor = load(stage_env["align"])
+    upcycle(moe, experts=2, top_k=1, seed=0)
+    save(moe, processor, tmp_path / "moe")
     out = tmp_path / "roofline.json"
     monkeypatch.setattr("sys.argv", ["roofline_bench.py", "--profile", "smoke", "--repeats", "1", "--batch", "4",
                                      "--eval-batch", "4", "--model", str(stage_env["align"]),
+                                     "--moe-model", str(tmp_path / "moe"),
                                      "--data", str(stage_env["data"]), "--out", str(out)])
     assert bench.main() == 0
     res = json.loads(out.read_text())
-    for work in ("sft_step", "eval_dialogues"):
+    for work in ("sft_step", "moeft_step", "eval_dialogues"):
         r = res[work]
         assert r["matmul_gflops"] > 0 and 0 < r["share"] == pytest.approx(r["matmul_alone_s"] / r["work_s"], abs=2e-3)
