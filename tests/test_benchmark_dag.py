@@ -142,7 +142,9 @@ def test_the_foundation_from_scratch_counts_a_job_rerun_in_a_later_part_once(D, 
     capsys.readouterr()
 
 
-def test_the_foundation_run_is_forced_and_removes_nothing(D, monkeypatch, tmp_path, capsys):
+def _main_with_fake_snakemake(D, monkeypatch, tmp_path, *argv) -> list[list[str]]:
+    """``dag_bench.main()`` on ``argv`` with every Snakemake call faked (a run writes one finished
+    sft job); returns the commands, with ``results/tiny/synth.done`` there before the run."""
     import subprocess
     import sys
 
@@ -151,7 +153,7 @@ def test_the_foundation_run_is_forced_and_removes_nothing(D, monkeypatch, tmp_pa
     def fake_run(cmd, cwd, **kw):
         calls.append(cmd)
         if kw.get("stdout") is not None:
-            kw["stdout"].write(_log("align", 3, "20:00:00", "20:06:40", "0:06:40"))
+            kw["stdout"].write(_log("sft", 3, "20:00:00", "20:06:40", "0:06:40"))
         return subprocess.CompletedProcess(cmd, 0, stdout="Nothing to be done.", stderr="")
 
     kept = tmp_path / "results" / "tiny" / "synth.done"
@@ -160,12 +162,16 @@ def test_the_foundation_run_is_forced_and_removes_nothing(D, monkeypatch, tmp_pa
     monkeypatch.setattr(D, "ROOT", tmp_path)
     monkeypatch.setattr(D, "git_commit", lambda: "abc")
     monkeypatch.setattr(D.subprocess, "run", fake_run)
-    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--foundation"])
+    monkeypatch.setattr(sys, "argv", ["dag_bench.py", *argv])
     assert D.main() == 0
-    run, noop = calls
+    assert kept.read_text() == "before"                   # removes nothing
+    return calls
+
+
+def test_the_foundation_run_is_forced_and_removes_nothing(D, monkeypatch, tmp_path, capsys):
+    run, noop = _main_with_fake_snakemake(D, monkeypatch, tmp_path, "--foundation")
     assert "--forceall" in run and "--forceall" not in noop
     assert run[-4:] == ["profile=tiny", "shipped_foundation=false", "--", "foundation/tiny/manifest.json"]
-    assert kept.read_text() == "before"
     assert (tmp_path / "benchmarks" / "results" / "foundation_tiny.json").is_file()
     capsys.readouterr()
 
@@ -182,33 +188,15 @@ def test_a_kept_part_does_not_overwrite_the_log_before_it(D, monkeypatch, tmp_pa
     assert D.part_log("dag_tiny", keep=True) == res / "dag_tiny.part3.log"
 
 
-def test_a_kept_part_unlocks_and_reruns_what_the_part_before_left_incomplete(D, monkeypatch, tmp_path):
-    import subprocess
-    import sys
-
-    calls = []
-
-    def fake_run(cmd, cwd, **kw):
-        calls.append(cmd)
-        if "stdout" in kw and kw["stdout"] is not None:
-            kw["stdout"].write(_log("sft", 3, "20:00:00", "20:06:40", "0:06:40"))
-        return subprocess.CompletedProcess(cmd, 0, stdout="Nothing to be done.", stderr="")
-
+def test_a_kept_part_unlocks_and_reruns_what_the_part_before_left_incomplete(D, monkeypatch, tmp_path, capsys):
     res = tmp_path / "benchmarks" / "results"
     res.mkdir(parents=True)
     (res / "dag_tiny.log").write_text("part 1")
-    kept = tmp_path / "results" / "tiny" / "synth.done"
-    kept.parent.mkdir(parents=True)
-    kept.write_text("from part 1")
-    monkeypatch.setattr(D, "ROOT", tmp_path)
-    monkeypatch.setattr(D, "git_commit", lambda: "abc")
-    monkeypatch.setattr(D.subprocess, "run", fake_run)
-    monkeypatch.setattr(sys, "argv", ["dag_bench.py", "--keep"])
-    assert D.main() == 0
+    calls = _main_with_fake_snakemake(D, monkeypatch, tmp_path, "--keep")
     assert calls[0][-1] == "--unlock" and "--rerun-incomplete" in calls[1]
     assert (res / "dag_tiny.log").read_text() == "part 1"
     assert "Finished jobid: 3" in (res / "dag_tiny.part2.log").read_text()
-    assert kept.read_text() == "from part 1"                # --keep removes nothing
+    capsys.readouterr()
 
 
 def _job(rule: str, jobid: int, start: str, end: str, inputs: str, outputs: str) -> str:
