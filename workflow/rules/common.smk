@@ -332,3 +332,8 @@ def report_inputs(wildcards, tables=None):
     paths = [data if str(p).startswith(f"{data}/") else str(p)
              for p in P.required_inputs(study(wildcards.profile), out, tables)]
     return list(dict.fromkeys(paths))
+
+
+def optional_record(pattern):
+    """The record at `pattern` (a benchmarks/results file), as a list: empty where no run left one."""
+    return lambda w: [f for f in [pattern.format(profile=w.profile)] if Path(f).is_file()]

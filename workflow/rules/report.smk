@@ -70,11 +70,6 @@ DAG_RECORD = "benchmarks/results/dag_{profile}.json"
 FOUNDATION_RECORD = "benchmarks/results/foundation_{profile}.json"
 
 
-def optional_record(pattern):
-    """The record at `pattern`, as a list: empty where no run left one."""
-    return lambda w: [f for f in [pattern.format(profile=w.profile)] if Path(f).is_file()]
-
-
 rule report_summary:
     input:
         tables=[f"{REPORT}/tables/{P.LEARNING_TABLE}.csv", f"{REPORT}/tables/{P.CLAIMS}.csv"],
