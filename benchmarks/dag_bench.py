@@ -317,6 +317,7 @@ def main() -> int:
     cmd = [*snake, "--cores", str(args.cores)] + (["--rerun-incomplete"] if args.keep else []) + (
         ["--prioritize", *args.prioritize] if args.prioritize else [])
     forced = ["--forceall"] if args.foundation and not args.keep else []
+    goal = target(args.profile, args.foundation)
     # Snakemake's output goes to the log as it runs: a run that is stopped keeps its log, the
     # first part of a later --summarize
     log = part_log(name, args.keep)
@@ -324,15 +325,14 @@ def main() -> int:
     print(f"dag_bench: Snakemake's output goes to {log.relative_to(ROOT)} (tail -f it)", file=sys.stderr)
     t0 = time.perf_counter()
     with open(log, "w", encoding="utf-8") as fh:
-        res = subprocess.run([*cmd, *forced, *target(args.profile, args.foundation)], cwd=ROOT, stdout=fh,
-                             stderr=subprocess.STDOUT, text=True)
+        res = subprocess.run([*cmd, *forced, *goal], cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - t0
     text = log.read_text(errors="replace")
     if res.returncode != 0:
         print(text[-3000:], file=sys.stderr)
         return res.returncode
     t1 = time.perf_counter()
-    noop = subprocess.run([*cmd, *target(args.profile, args.foundation)], cwd=ROOT, capture_output=True, text=True)
+    noop = subprocess.run([*cmd, *goal], cwd=ROOT, capture_output=True, text=True)
     noop_wall = time.perf_counter() - t1
     write(name, summary(args.profile, args.cores, [text], [wall], not args.keep,
                         {"noop_rerun_seconds": round(noop_wall, 1),

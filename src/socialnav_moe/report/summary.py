@@ -74,29 +74,39 @@ def _hours(seconds: float) -> str:
     return f"{seconds:,.0f} s ({seconds / 3600:.2f} h)"
 
 
+def _job_seconds(record: dict) -> float:
+    return sum(r["job_seconds"] for r in record.get("per_rule", {}).values())
+
+
+def _parts(record: dict) -> int:
+    return len(record.get("parts") or []) or 1
+
+
+def _clean(record: dict) -> str:
+    return "yes" if record.get("clean") else "no"
+
+
+def _commit(record: dict) -> str:
+    return record.get("git_commit", "?")[:12]
+
+
 def time_lines(dag: dict, scratch: dict | None = None) -> list[str]:
     """The time section: the run's record ``dag``; ``scratch``: the foundation built from scratch."""
-    per_rule = dag.get("per_rule", {})
-    total = sum(r["job_seconds"] for r in per_rule.values())
-    foundation = dag.get("foundation_job_seconds")
-    parts = len(dag.get("parts") or []) or 1
+    total, foundation = _job_seconds(dag), dag.get("foundation_job_seconds")
     out = [f"- wall time: {_hours(dag['wall_seconds'])} on {dag['cores']} cores, {dag['jobs']} jobs in "
-           f"{parts} part(s); clean: {'yes' if dag.get('clean') else 'no'} (commit `{dag.get('git_commit', '?')[:12]}`, "
-           f"{dag.get('date', '?')})"]
+           f"{_parts(dag)} part(s); clean: {_clean(dag)} (commit `{_commit(dag)}`, {dag.get('date', '?')})"]
     if total and foundation is not None:
         out.append(f"- job seconds: {total:,.0f}, of which the foundation (data, tokenizer, towers, language "
                    f"models, Step I) {foundation:,.0f} ({foundation / total:.0%})")
     if scratch is not None:
-        out.append(f"- the foundation from scratch (`make foundation`, commit `{scratch.get('git_commit', '?')[:12]}`, "
-                   f"{len(scratch.get('parts') or []) or 1} part(s); clean: {'yes' if scratch.get('clean') else 'no'}): "
-                   f"{scratch['jobs']} jobs, {sum(r['job_seconds'] for r in scratch['per_rule'].values()):,.0f} job "
-                   f"seconds, critical path "
-                   f"{_hours(scratch['critical_path_seconds'])}")
+        out.append(f"- the foundation from scratch (`make foundation`, commit `{_commit(scratch)}`, {_parts(scratch)} "
+                   f"part(s); clean: {_clean(scratch)}): {scratch['jobs']} jobs, {_job_seconds(scratch):,.0f} job "
+                   f"seconds, critical path {_hours(scratch['critical_path_seconds'])}")
     if dag.get("critical_path_seconds"):
         out.append(f"- critical path (a core for every job that can run): {_hours(dag['critical_path_seconds'])}")
     if dag.get("noop_rerun_seconds") is not None:
         out.append(f"- a rerun with nothing to do: {dag['noop_rerun_seconds']} s")
-    top = sorted(per_rule.items(), key=lambda kv: -kv[1]["job_seconds"])[:8]
+    top = sorted(dag.get("per_rule", {}).items(), key=lambda kv: -kv[1]["job_seconds"])[:8]
     out += ["", "| rule | jobs | job seconds |", "|---|---:|---:|"]
     out += [f"| {rule} | {r['jobs']} | {r['job_seconds']:,.0f} |" for rule, r in top]
     return out
