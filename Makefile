@@ -13,15 +13,19 @@ $(STAMP): requirements.lock pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first, by its exact version: pip takes the CPU wheel on this disk (never torchvision).
-	# Byte-compiled at install: where PYTHONDONTWRITEBYTECODE is set, as here, --no-compile would
-	# make every process compile every module it imports again (the suite took 18.5 min, not 9).
-	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -r requirements.lock
+	$(PY) -m pip install --quiet --no-compile torch==2.13.0
+	$(PY) -m pip install --quiet --no-compile -r requirements.lock
 	$(PY) -m pip install --quiet --no-deps -e .
+	# Byte-compiled once, on both cores (pip compiles file by file): where PYTHONDONTWRITEBYTECODE
+	# is set, as here, no process writes .pyc files, and without these every process would compile
+	# every module it imports again (the suite took 18.5 min, not 9). Left out: torch's one file
+	# of Python 3.12 syntax, which pip's compile skips too.
+	$(PY) -m compileall -q -j 0 -x 'py312_intrinsics\.py$$' .venv/lib
 	touch $(STAMP)
 
 test: $(STAMP)
 	.venv/bin/ruff check src tests benchmarks
+	$(PY) -m compileall -q src  # the package's own modules, which the suite's processes import again and again
 	$(PY) -m pytest
 
 reports: $(STAMP)

@@ -136,13 +136,12 @@ def stop_after_step(monkeypatch, module, step: int) -> None:
 
 def run_snakemake(*args, cwd, timeout=900):
     """``python -m snakemake --nolock ARGS`` in ``cwd``, with the workflow's own MLflow store
-    (results/mlflow.db), whatever another test left in the environment."""
-    import subprocess
-    import sys
+    (results/mlflow.db), whatever another test left in the environment; run in a fork of a
+    process that has imported Snakemake once (tests/forked_snakemake.py)."""
+    import forked_snakemake
 
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    return subprocess.run([sys.executable, "-m", "snakemake", "--nolock", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout, env=env)
+    return forked_snakemake.run("--nolock", *args, cwd=cwd, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope="session")
