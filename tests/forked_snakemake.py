@@ -31,13 +31,15 @@ def _child(req: dict) -> int:
     import atexit
 
     import snakemake.cli
+    import snakemake.workflow
 
     os.setsid()  # its own process group: a timeout stops the jobs it started too
     os.chdir(req["cwd"])
     os.environ.clear()
     os.environ.update(req["env"])
     sys.path[0] = req["cwd"]
-    sys.argv = [snakemake.__file__, *req["args"]]
+    snakemake.workflow.Workflow._rundir = req["cwd"]  # read off the working directory at import
+    sys.argv = [str(Path(snakemake.__file__).with_name("__main__.py")), *req["args"]]
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
     for fd, path in ((1, req["out"]), (2, req["err"])):
