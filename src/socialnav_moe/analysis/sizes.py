@@ -26,6 +26,7 @@ memory bandwidth.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -75,10 +76,12 @@ def published_config(name: str):
 
 
 def meta_model(slm_cfg, vision_cfg, moe: tuple[int, int] | None = None, device: str = "meta"):
-    """The VLM of these configs on the meta device (no memory; ``device="cpu"``: initialised
-    weights), upcycled to ``moe = (experts, top_k)``."""
+    """The VLM of these configs on the meta device (no memory, and no weight initialisation, which
+    on meta tensors only costs time; ``device="cpu"``: initialised weights), upcycled to
+    ``moe = (experts, top_k)``."""
     import torch
     from transformers import LlavaForConditionalGeneration
+    from transformers.initialization import no_init_weights
 
     from socialnav_moe.model.build import llava_config
     from socialnav_moe.model.moe import upcycle
@@ -86,7 +89,7 @@ def meta_model(slm_cfg, vision_cfg, moe: tuple[int, int] | None = None, device: 
     if getattr(vision_cfg, "model_type", "") == "siglip_vision_model":
         vision_cfg.vision_use_head = False          # LLaVA never uses SigLIP's pooling head
     cfg = llava_config(slm_cfg, vision_cfg, image_token_id=slm_cfg.vocab_size - 1)
-    with torch.device(device):
+    with torch.device(device), (no_init_weights() if device == "meta" else contextlib.nullcontext()):
         model = LlavaForConditionalGeneration(cfg)
         if moe is not None:
             upcycle(model, experts=moe[0], top_k=moe[1])
