@@ -79,17 +79,22 @@ class _Server:
     def __init__(self) -> None:
         self.proc = subprocess.Popen([sys.executable, __file__], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, bufsize=1)
+        self.fd = self.proc.stdout.fileno()  # read raw: a buffered reader could hold a line the selector misses
         self.sel = selectors.DefaultSelector()
-        self.sel.register(self.proc.stdout, selectors.EVENT_READ)
+        self.sel.register(self.fd, selectors.EVENT_READ)
+        self.pending = b""
 
     def _answer(self, deadline: float | None) -> dict | None:
         """The server's next line, or None when ``deadline`` passes first."""
-        wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-        if not self.sel.select(wait):
-            return None
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the Snakemake server ended (status {self.proc.wait()})")
+        while b"\n" not in self.pending:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self.sel.select(wait):
+                return None
+            chunk = os.read(self.fd, 65536)
+            if not chunk:
+                raise RuntimeError(f"the Snakemake server ended (status {self.proc.wait()})")
+            self.pending += chunk
+        line, self.pending = self.pending.split(b"\n", 1)
         return json.loads(line)
 
     def run(self, args: list[str], cwd: Path, env: dict, timeout: float) -> subprocess.CompletedProcess:

@@ -65,6 +65,10 @@ def test_a_run_takes_the_requests_environment_and_a_bad_target_fails(tree):
     assert (tree / "b.txt").read_text() == "hello\n"
     bad = forked_snakemake.run("--cores", "1", "nosuch.txt", cwd=tree, env=dict(os.environ))
     assert bad.returncode != 0 and "MissingRuleException" in bad.stderr + bad.stdout
+    # a run that ends at once (the server's two answers may then arrive in one read) is not taken for a hang
+    for _ in range(5):
+        unknown = forked_snakemake.run("--no-such-option", cwd=tree, env=dict(os.environ), timeout=60)
+        assert unknown.returncode == 2 and "unrecognized arguments" in unknown.stderr
 
 
 def test_a_timeout_stops_snakemake_and_its_job(tree):
