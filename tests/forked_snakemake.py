@@ -78,7 +78,7 @@ class _Server:
 
     def __init__(self) -> None:
         self.proc = subprocess.Popen([sys.executable, __file__], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, text=True, bufsize=1)
+                                     stdout=subprocess.PIPE)
         self.fd = self.proc.stdout.fileno()  # read raw: a buffered reader could hold a line the selector misses
         self.sel = selectors.DefaultSelector()
         self.sel.register(self.fd, selectors.EVENT_READ)
@@ -101,17 +101,17 @@ class _Server:
         with tempfile.TemporaryDirectory() as tmp:
             out, err = Path(tmp, "stdout"), Path(tmp, "stderr")
             req = {"args": list(args), "cwd": str(Path(cwd).resolve()), "env": env, "out": str(out), "err": str(err)}
-            self.proc.stdin.write(json.dumps(req) + "\n")
+            self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()
             pid = self._answer(None)["pid"]
             done = self._answer(time.monotonic() + timeout)
             if done is None:
                 os.killpg(pid, signal.SIGKILL)
                 self._answer(None)
-                raise subprocess.TimeoutExpired(["snakemake", *args], timeout, out.read_text(errors="replace"),
-                                                err.read_text(errors="replace"))
-            return subprocess.CompletedProcess(["snakemake", *args], done["returncode"],
-                                               out.read_text(errors="replace"), err.read_text(errors="replace"))
+            cmd, stdout, stderr = ["snakemake", *args], out.read_text(errors="replace"), err.read_text(errors="replace")
+        if done is None:
+            raise subprocess.TimeoutExpired(cmd, timeout, stdout, stderr)
+        return subprocess.CompletedProcess(cmd, done["returncode"], stdout, stderr)
 
 
 _SERVER: _Server | None = None
